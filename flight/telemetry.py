@@ -1,0 +1,193 @@
+"""Typed telemetry: frozen dataclasses in SI units, and the :class:`VehicleState` snapshot.
+
+MAVLink integer encodings (degE7, mm, cdeg, cV, cA) are converted in the decoder
+(:mod:`flight.state`), never here. Every field carries its unit in its name. A value the
+autopilot has not sent (yet) is ``None`` or NaN, never a made-up number.
+
+This module is the contract between ``flight`` (which fills it) and ``companion`` /
+``sitl`` (which read it): add fields, do not rename them.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+
+class FlightMode(enum.Enum):
+    """Flight mode normalised across firmwares (the raw value is kept beside it)."""
+
+    UNKNOWN = "UNKNOWN"
+    MANUAL = "MANUAL"
+    STABILIZED = "STABILIZED"
+    ACRO = "ACRO"
+    ALT_HOLD = "ALT_HOLD"
+    POSITION = "POSITION"  # ArduPilot LOITER / PX4 POSCTL
+    HOLD = "HOLD"  # PX4 AUTO.LOITER / ArduPilot BRAKE-like hold
+    GUIDED = "GUIDED"  # ArduPilot GUIDED
+    OFFBOARD = "OFFBOARD"  # PX4 OFFBOARD
+    AUTO = "AUTO"  # mission
+    TAKEOFF = "TAKEOFF"
+    RTL = "RTL"
+    LAND = "LAND"
+    CIRCLE = "CIRCLE"
+    OTHER = "OTHER"
+
+
+class Autopilot(enum.Enum):
+    ARDUPILOT = "ardupilot"
+    PX4 = "px4"
+    UNKNOWN = "unknown"
+
+
+class LandedState(enum.IntEnum):
+    """MAV_LANDED_STATE values."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+class BatteryChargeState(enum.IntEnum):
+    """MAV_BATTERY_CHARGE_STATE values."""
+
+    UNDEFINED = 0
+    OK = 1
+    LOW = 2
+    CRITICAL = 3
+    EMERGENCY = 4
+    FAILED = 5
+    UNHEALTHY = 6
+    CHARGING = 7
+
+
+@dataclass(frozen=True, slots=True)
+class Position:
+    t_s: float
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    alt_rel_m: float
+    vel_ned_mps: tuple[float, float, float]
+    heading_deg: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class LocalPosition:
+    t_s: float
+    pos_ned_m: tuple[float, float, float]
+    vel_ned_mps: tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class Attitude:
+    t_s: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    rates_rps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    quat_wxyz: tuple[float, float, float, float] | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class GpsInfo:
+    t_s: float
+    fix_type: int  # GPS_FIX_TYPE (0 none, 1 no fix, 2 2D, 3 3D, 4 DGPS, 5 RTK float, 6 RTK fixed)
+    satellites: int
+    eph_m: float | None
+    epv_m: float | None
+    lat_deg: float | None = None
+    lon_deg: float | None = None
+    alt_amsl_m: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Battery:
+    t_s: float
+    voltage_v: float
+    current_a: float | None
+    remaining_pct: float | None
+    charge_state: BatteryChargeState = BatteryChargeState.UNDEFINED
+    cell_voltages_v: tuple[float, ...] = ()
+    consumed_mah: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class EstimatorHealth:
+    """EKF_STATUS_REPORT (ArduPilot) or ESTIMATOR_STATUS (PX4), normalised.
+
+    ``ok`` is True when attitude, horizontal velocity and absolute horizontal position are
+    all reported good and no variance exceeds 1.0 (the firmwares' own failsafe threshold).
+    """
+
+    t_s: float
+    ok: bool
+    flags: int
+    pos_horiz_ok: bool
+    vel_horiz_ok: bool
+    attitude_ok: bool
+    velocity_variance: float | None = None
+    pos_horiz_variance: float | None = None
+    pos_vert_variance: float | None = None
+    compass_variance: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class StatusText:
+    t_s: float
+    severity: int  # MAV_SEVERITY: 0 EMERGENCY ... 7 DEBUG
+    text: str
+
+
+@dataclass(frozen=True, slots=True)
+class Home:
+    t_s: float
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class ServoOutputs:
+    t_s: float
+    pwm_us: tuple[int, ...]  # servo1..servoN raw, 0 = unused
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """The latest known state of the vehicle, as one immutable snapshot stamped ``t_s``
+    (companion clock). Built by :class:`flight.state.StateTracker`; ``None`` = never received.
+    """
+
+    t_s: float
+    autopilot: Autopilot = Autopilot.UNKNOWN
+    vehicle_type: int = 0  # MAV_TYPE
+    sysid: int = 0
+    compid: int = 0
+    heartbeat_t_s: float | None = None
+    armed: bool = False
+    mode: FlightMode = FlightMode.UNKNOWN
+    mode_raw: int = 0  # HEARTBEAT.custom_mode as sent
+    system_status: int = 0  # MAV_STATE
+    landed_state: LandedState = LandedState.UNDEFINED
+    position: Position | None = None
+    local_position: LocalPosition | None = None
+    attitude: Attitude | None = None
+    gps: GpsInfo | None = None
+    battery: Battery | None = None
+    estimator: EstimatorHealth | None = None
+    home: Home | None = None
+    rangefinder_m: float | None = None
+    rangefinder_t_s: float | None = None
+    servo: ServoOutputs | None = None
+    throttle_pct: float | None = None  # VFR_HUD.throttle
+    airspeed_mps: float | None = None
+    groundspeed_mps: float | None = None
+    climb_mps: float | None = None
+    sensors_health: int = 0  # SYS_STATUS onboard_control_sensors_health bitmask
+    sensors_present: int = 0
+    sensors_enabled: int = 0
+    statustexts: tuple[StatusText, ...] = field(default=())  # most recent last, bounded
+    autopilot_time_offset_s: float | None = None  # companion_t = autopilot_boot_t + offset

@@ -191,3 +191,25 @@ class VehicleState:
     sensors_enabled: int = 0
     statustexts: tuple[StatusText, ...] = field(default=())  # most recent last, bounded
     autopilot_time_offset_s: float | None = None  # companion_t = autopilot_boot_t + offset
+    # --- added by the flight link (issue 3) ---
+    mode_name: str = ""  # firmware's own mode name, e.g. "GUIDED", "AUTO.LOITER"
+    base_mode: int = 0  # HEARTBEAT.base_mode
+    intended_mode: FlightMode | None = None  # PX4 CURRENT_MODE.intended_custom_mode, normalised
+    intended_mode_raw: int | None = None
+    standard_mode: int | None = None  # CURRENT_MODE.standard_mode (MAV_STANDARD_MODE)
+    last_statustext: StatusText | None = None
+    link_lost: bool = False  # nothing from the autopilot for LinkConfig.link_loss_timeout_s
+    time_sync_source: str = ""  # "timesync", "arrival" or "" (unmapped)
+    firmware_version: str | None = None  # AUTOPILOT_VERSION.flight_sw_version, e.g. "4.7.0-dev"
+    firmware_custom: str | None = None  # AUTOPILOT_VERSION.flight_custom_version (git hash)
+    capabilities: int | None = None  # MAV_PROTOCOL_CAPABILITY bitmask
+    autopilot_unix_time_s: float | None = None  # SYSTEM_TIME.time_unix_usec
+
+    @property
+    def ekf_ok(self) -> bool | None:
+        """Estimator health (None before any EKF_STATUS_REPORT / ESTIMATOR_STATUS)."""
+        return None if self.estimator is None else self.estimator.ok
+
+    @property
+    def gps_fix(self) -> int | None:
+        return None if self.gps is None else self.gps.fix_type

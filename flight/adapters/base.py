@@ -1,0 +1,282 @@
+"""The :class:`AutopilotAdapter` protocol and the behaviour both firmwares share.
+
+An adapter turns intentions ("land at this lat/lon") into what the firmware really honours
+(``../shared/data/sitl/BEHAVIOUR.md``) and confirms them from telemetry. All methods are
+``async``, use the link's injected clock (simulated time under :func:`sitl.vtime.run`) and
+raise typed errors: :class:`CommandRejected` (the autopilot said no), :class:`LinkTimeout`
+(nothing, or not the expected state, came back in time), :class:`NotSupported`.
+
+Pilot override: every mode we command is remembered (``last_commanded_mode``); a HEARTBEAT mode
+change we did not command while armed is classified at that very heartbeat as
+
+- ``"failsafe"`` — the autopilot's own action: system_status CRITICAL/EMERGENCY, or a failsafe
+  STATUSTEXT in the last 2 s (ArduPilot "Battery Failsafe", "GCS Failsafe", "EKF Failsafe…",
+  "Radio Failsafe"; PX4 "Failsafe activated"); the companion may take over from it;
+- ``"pilot"`` — anything else (RC mode switch, GCS): ``is_pilot_in_control()`` is True from that
+  heartbeat on, until we command again (the companion must stand down).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import pymap3d
+
+from flight.errors import CommandRejected, LinkTimeout, NotSupported
+from flight.link import MavLink, mavlink
+from flight.state import ModeChange, StateTracker
+from flight.telemetry import FlightMode, LandedState, VehicleState
+
+log = logging.getLogger(__name__)
+
+_FAILSAFE_WORDS = ("failsafe", "fail-safe")
+_CRITICAL_STATES = (mavlink.MAV_STATE_CRITICAL, mavlink.MAV_STATE_EMERGENCY)
+
+
+@runtime_checkable
+class AutopilotAdapter(Protocol):
+    """What the companion may ask of any autopilot."""
+
+    link: MavLink
+    tracker: StateTracker
+
+    @property
+    def state(self) -> VehicleState: ...
+
+    async def set_mode(self, mode: FlightMode) -> None: ...
+    async def arm(self) -> None: ...
+    async def disarm(self, force: bool = False) -> None: ...
+    async def takeoff(self, alt_rel_m: float, wait: bool = True) -> None: ...
+    async def reposition(
+        self, lat_deg: float, lon_deg: float, alt_amsl_m: float,
+        ground_speed_mps: float | None = None,
+    ) -> None: ...
+    async def wait_arrival(
+        self, lat_deg: float, lon_deg: float, tolerance_m: float = 0.5,
+        timeout_s: float | None = None,
+    ) -> float: ...
+    async def land_at(
+        self, lat_deg: float, lon_deg: float, alt_amsl_m: float | None = None,
+        tolerance_m: float = 0.5, timeout_s: float | None = None,
+    ) -> float: ...
+    async def land_here(self) -> None: ...
+    async def hold(self) -> None: ...
+    async def deploy_parachute(self) -> None: ...
+    async def wait_disarmed(self, timeout_s: float = 120.0) -> VehicleState: ...
+    def is_pilot_in_control(self) -> bool: ...
+
+    @property
+    def last_commanded_mode(self) -> FlightMode | None: ...
+
+
+@dataclass(frozen=True, slots=True)
+class Override:
+    """An uncommanded mode change, classified (see module docstring)."""
+
+    t_s: float
+    cause: str  # "pilot" | "failsafe"
+    change: ModeChange
+
+
+def distance_m(lat1_deg: float, lon1_deg: float, lat2_deg: float, lon2_deg: float) -> float:
+    """Horizontal distance on the WGS84 ellipsoid (local ENU at point 1), metres."""
+    e, n, _u = pymap3d.geodetic2enu(lat2_deg, lon2_deg, 0.0, lat1_deg, lon1_deg, 0.0)
+    return float(math.hypot(e, n))
+
+
+class AdapterBase:
+    """Shared machinery. Subclasses implement the firmware-specific commands."""
+
+    def __init__(self, link: MavLink, tracker: StateTracker | None = None) -> None:
+        self.link = link
+        self.tracker = tracker or StateTracker().attach(link)
+        self.cmd = link.commands
+        self._expected: set[FlightMode] = set()
+        self._last_commanded: FlightMode | None = None
+        self._override: Override | None = None
+        self.overrides: list[Override] = []
+        self.acks: list[Any] = []  # every CommandAck, for reports
+        self.stream_acks: dict[str, str] = {}
+        self.tracker.add_mode_listener(self._on_mode_change)
+
+    # -- state -------------------------------------------------------------------------------
+
+    @property
+    def state(self) -> VehicleState:
+        return self.tracker.state
+
+    @property
+    def last_commanded_mode(self) -> FlightMode | None:
+        return self._last_commanded
+
+    @property
+    def last_override(self) -> Override | None:
+        return self._override
+
+    def is_pilot_in_control(self) -> bool:
+        """True once a mode change we did not command (and not an autopilot failsafe) was seen
+        after our last command. Cleared by our next command."""
+        return self._override is not None and self._override.cause == "pilot"
+
+    def _expect(self, *modes: FlightMode, commanded: FlightMode | None = None) -> None:
+        self._expected = set(modes)
+        self._last_commanded = commanded if commanded is not None else (modes[0] if modes else None)
+        self._override = None
+
+    def _on_mode_change(self, ch: ModeChange) -> None:
+        if self._last_commanded is None or not ch.armed:
+            return  # we have not taken control (or on the ground): nothing to override
+        if ch.new in self._expected:
+            return
+        recent = [s for s in self.tracker.statustexts if ch.t_s - s.t_s <= 2.0]
+        fs_text = any(any(w in s.text.lower() for w in _FAILSAFE_WORDS) for s in recent)
+        cause = "failsafe" if (ch.system_status in _CRITICAL_STATES or fs_text) else "pilot"
+        ov = Override(ch.t_s, cause, ch)
+        self._override = ov
+        self.overrides.append(ov)
+        log.warning("uncommanded mode change %s -> %s (%s)", ch.old.value, ch.new_name, cause)
+
+    # -- waiting -----------------------------------------------------------------------------
+
+    async def wait_state(
+        self, pred: Callable[[VehicleState], bool], timeout_s: float, want: str
+    ) -> VehicleState:
+        return await self.tracker.wait_for(pred, timeout_s, want)
+
+    async def wait_mode(self, mode: FlightMode, timeout_s: float = 3.0) -> VehicleState:
+        return await self.wait_state(lambda s: s.mode is mode, timeout_s, f"mode {mode.value}")
+
+    async def wait_armed(self, armed: bool = True, timeout_s: float = 5.0) -> VehicleState:
+        return await self.wait_state(lambda s: s.armed is armed, timeout_s,
+                                     "armed" if armed else "disarmed")
+
+    async def wait_disarmed(self, timeout_s: float = 120.0) -> VehicleState:
+        return await self.wait_armed(False, timeout_s)
+
+    async def wait_altitude(
+        self, alt_rel_m: float, tolerance_m: float = 1.0, timeout_s: float = 60.0
+    ) -> VehicleState:
+        return await self.wait_state(
+            lambda s: s.position is not None and abs(s.position.alt_rel_m - alt_rel_m) <= tolerance_m,
+            timeout_s, f"relative altitude {alt_rel_m:.1f} ± {tolerance_m} m",
+        )
+
+    def distance_to(self, lat_deg: float, lon_deg: float) -> float:
+        pos = self.state.position
+        if pos is None:
+            return math.inf
+        return distance_m(pos.lat_deg, pos.lon_deg, lat_deg, lon_deg)
+
+    async def wait_arrival(
+        self, lat_deg: float, lon_deg: float, tolerance_m: float = 0.5,
+        timeout_s: float | None = None, settle_speed_mps: float = 0.3,
+    ) -> float:
+        """Wait until within ``tolerance_m`` of the point and slower than ``settle_speed_mps``
+        horizontally; returns the remaining distance. Timeout default: distance / 2 m/s + 20 s.
+        Raises :class:`LinkTimeout` (with where we are) or, when a pilot takes over on the way,
+        :class:`CommandRejected` with result ``PILOT_OVERRIDE``."""
+        d0 = self.distance_to(lat_deg, lon_deg)
+        if timeout_s is None:
+            timeout_s = (d0 / 2.0 if math.isfinite(d0) else 60.0) + 20.0
+
+        def arrived(s: VehicleState) -> bool:
+            if self.is_pilot_in_control():
+                return True
+            p = s.position
+            if p is None:
+                return False
+            vn, ve, _ = p.vel_ned_mps
+            return (distance_m(p.lat_deg, p.lon_deg, lat_deg, lon_deg) <= tolerance_m
+                    and math.hypot(vn, ve) <= settle_speed_mps)
+
+        await self.wait_state(arrived, timeout_s,
+                              f"arrival within {tolerance_m} m of {lat_deg:.7f},{lon_deg:.7f}")
+        if self.is_pilot_in_control():
+            raise CommandRejected("PILOT_OVERRIDE", "reposition", "arrival",
+                                  f"pilot switched to {self.state.mode_name}")
+        return self.distance_to(lat_deg, lon_deg)
+
+    # -- common commands ---------------------------------------------------------------------
+
+    async def _long(self, cmd: int, params: tuple[float, ...], want: str, **kw: Any) -> Any:
+        ack = await self.cmd.command_long(cmd, params, want=want, **kw)
+        self.acks.append(ack)
+        return ack
+
+    async def _int(self, cmd: int, frame: int, params: tuple[float, ...], x: int, y: int,
+                   z: float, want: str, **kw: Any) -> Any:
+        ack = await self.cmd.command_int(cmd, frame, params, x, y, z, want=want, **kw)
+        self.acks.append(ack)
+        return ack
+
+    async def arm(self) -> None:
+        if self.state.armed:
+            return
+        await self._long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1,), "arm")
+        await self.wait_armed(True, 5.0)
+
+    async def disarm(self, force: bool = False) -> None:
+        await self._long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0, 21196 if force else 0), "disarm")
+        await self.wait_armed(False, 5.0)
+
+    async def deploy_parachute(self) -> None:
+        """MAV_CMD_DO_PARACHUTE RELEASE. Raises :class:`CommandRejected` when the firmware has
+        no parachute configured (UNSUPPORTED/DENIED)."""
+        self._expect(*FlightMode, commanded=FlightMode.OTHER)
+        await self._long(mavlink.MAV_CMD_DO_PARACHUTE, (mavlink.PARACHUTE_RELEASE,),
+                         "parachute release", retries=1)
+
+    def _check_target(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> None:
+        for name, v, lo, hi in (("lat_deg", lat_deg, -90, 90), ("lon_deg", lon_deg, -180, 180),
+                                ("alt_amsl_m", alt_amsl_m, -500, 10000)):
+            if not (math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"{name} = {v!r} outside {lo}..{hi}")
+
+    async def land_at(
+        self, lat_deg: float, lon_deg: float, alt_amsl_m: float | None = None,
+        tolerance_m: float = 0.5, timeout_s: float | None = None,
+    ) -> float:
+        """Reposition over the point (at ``alt_amsl_m``, default the current altitude), confirm
+        arrival within ``tolerance_m`` and settled, then land in place (both firmwares ignore a
+        NAV_LAND lat/lon). Returns the horizontal error at the moment the land was commanded."""
+        if alt_amsl_m is None:
+            pos = self.state.position
+            if pos is None:
+                raise LinkTimeout("a position to land from", 0.0, "no GLOBAL_POSITION_INT yet")
+            alt_amsl_m = pos.alt_amsl_m
+        await self.reposition(lat_deg, lon_deg, alt_amsl_m)
+        err = await self.wait_arrival(lat_deg, lon_deg, tolerance_m, timeout_s)
+        await self.land_here()
+        return err
+
+    async def wait_landed(self, timeout_s: float = 120.0) -> VehicleState:
+        return await self.wait_state(
+            lambda s: not s.armed or s.landed_state is LandedState.ON_GROUND, timeout_s, "landed")
+
+    # -- to be provided by subclasses ------------------------------------------------------
+
+    async def configure_streams(self, rates_hz: dict[str, float] | None = None) -> dict[str, str]:
+        return {}
+
+    async def set_mode(self, mode: FlightMode) -> None:
+        raise NotSupported(f"{type(self).__name__}.set_mode")
+
+    async def takeoff(self, alt_rel_m: float, wait: bool = True) -> None:
+        raise NotSupported(f"{type(self).__name__}.takeoff")
+
+    async def hold(self) -> None:
+        raise NotSupported(f"{type(self).__name__}.hold")
+
+    async def reposition(
+        self, lat_deg: float, lon_deg: float, alt_amsl_m: float,
+        ground_speed_mps: float | None = None,
+    ) -> None:
+        raise NotSupported(f"{type(self).__name__}.reposition")
+
+    async def land_here(self) -> None:
+        raise NotSupported(f"{type(self).__name__}.land_here")
+

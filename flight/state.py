@@ -1,0 +1,768 @@
+"""Decode the MAVLink stream into one current :class:`flight.telemetry.VehicleState`.
+
+Public API
+----------
+``StateTracker(target_sysid=None, target_compid=None, statustext_max=64)``
+    ``tracker.update(msg, t_s) -> bool`` decodes one pymavlink message that arrived at companion
+    time ``t_s`` (True when it changed the state); ``tracker.state`` is the latest frozen
+    snapshot. ``tracker.attach(link)`` feeds it from a :class:`flight.link.MavLink` (and marks
+    ``link_lost``). Change notification: ``tracker.subscribe(maxsize=1)`` is a bounded
+    drop-oldest queue of snapshots, one per decoded update (maxsize 1 = always the freshest);
+    ``await tracker.wait_for(pred, timeout_s, want)`` returns the first snapshot for which
+    ``pred(state)`` holds (:class:`LinkTimeout` otherwise); ``tracker.subscribe_statustext()``
+    gives the autopilot's STATUSTEXTs (chunks reassembled), ``tracker.subscribe_mode_changes()``
+    every HEARTBEAT mode change as :class:`ModeChange`; ``tracker.statustexts`` the last ones.
+``normalise_mode(autopilot, vehicle_type, custom_mode) -> (FlightMode, name)``
+    ArduCopter / ArduPlane / PX4 ``custom_mode`` → normalised mode and firmware mode name.
+``ardupilot_custom_mode(mode, vehicle_type)`` / ``px4_custom_mode(mode)``
+    The reverse, used by the adapters.
+``TimeMapper``
+    Autopilot boot time (``time_boot_ms``/``time_usec``) → companion clock. TIMESYNC round trips
+    (the minimum-RTT sample of the last 20, offset = midpoint − tc1) when the autopilot answers;
+    otherwise a lower-envelope arrival regression: per 1-s bin the minimum of (arrival − boot
+    time), then a least-squares line through the last 30 bin minima (offset and drift). The
+    envelope removes queueing delay, the line follows clock drift. A backwards jump of the boot
+    time by > 1 s (reboot) resets it.
+
+Units: MAVLink encodings (degE7, mm, cm, cdeg, mV, cA) are converted here. Non-finite or
+out-of-range values never reach the snapshot: the field keeps its previous value and
+``invalid_values`` counts the rejection.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from flight.errors import LinkTimeout
+from flight.telemetry import (
+    Attitude,
+    Autopilot,
+    Battery,
+    BatteryChargeState,
+    EstimatorHealth,
+    FlightMode,
+    GpsInfo,
+    Home,
+    LandedState,
+    LocalPosition,
+    Position,
+    ServoOutputs,
+    StatusText,
+    VehicleState,
+)
+
+log = logging.getLogger(__name__)
+
+# --------------------------------------------------------------------------------------------
+# Mode tables
+# --------------------------------------------------------------------------------------------
+
+M = FlightMode
+ARDUCOPTER_MODES: dict[int, tuple[str, FlightMode]] = {
+    0: ("STABILIZE", M.STABILIZED), 1: ("ACRO", M.ACRO), 2: ("ALT_HOLD", M.ALT_HOLD),
+    3: ("AUTO", M.AUTO), 4: ("GUIDED", M.GUIDED), 5: ("LOITER", M.POSITION), 6: ("RTL", M.RTL),
+    7: ("CIRCLE", M.CIRCLE), 9: ("LAND", M.LAND), 11: ("DRIFT", M.OTHER), 13: ("SPORT", M.OTHER),
+    14: ("FLIP", M.OTHER), 15: ("AUTOTUNE", M.OTHER), 16: ("POSHOLD", M.POSITION),
+    17: ("BRAKE", M.HOLD), 18: ("THROW", M.OTHER), 19: ("AVOID_ADSB", M.OTHER),
+    20: ("GUIDED_NOGPS", M.GUIDED), 21: ("SMART_RTL", M.RTL), 22: ("FLOWHOLD", M.POSITION),
+    23: ("FOLLOW", M.OTHER), 24: ("ZIGZAG", M.OTHER), 25: ("SYSTEMID", M.OTHER),
+    26: ("AUTOROTATE", M.OTHER), 27: ("AUTO_RTL", M.RTL), 28: ("TURTLE", M.OTHER),
+}
+ARDUPLANE_MODES: dict[int, tuple[str, FlightMode]] = {
+    0: ("MANUAL", M.MANUAL), 1: ("CIRCLE", M.CIRCLE), 2: ("STABILIZE", M.STABILIZED),
+    3: ("TRAINING", M.STABILIZED), 4: ("ACRO", M.ACRO), 5: ("FBWA", M.STABILIZED),
+    6: ("FBWB", M.ALT_HOLD), 7: ("CRUISE", M.POSITION), 8: ("AUTOTUNE", M.OTHER),
+    10: ("AUTO", M.AUTO), 11: ("RTL", M.RTL), 12: ("LOITER", M.HOLD), 13: ("TAKEOFF", M.TAKEOFF),
+    14: ("AVOID_ADSB", M.OTHER), 15: ("GUIDED", M.GUIDED), 17: ("QSTABILIZE", M.STABILIZED),
+    18: ("QHOVER", M.ALT_HOLD), 19: ("QLOITER", M.POSITION), 20: ("QLAND", M.LAND),
+    21: ("QRTL", M.RTL), 22: ("QAUTOTUNE", M.OTHER), 23: ("QACRO", M.ACRO),
+    24: ("THERMAL", M.OTHER), 25: ("LOITER_ALT_QLAND", M.LAND),
+}
+PX4_MAIN_MODES: dict[int, tuple[str, FlightMode]] = {
+    1: ("MANUAL", M.MANUAL), 2: ("ALTCTL", M.ALT_HOLD), 3: ("POSCTL", M.POSITION),
+    5: ("ACRO", M.ACRO), 6: ("OFFBOARD", M.OFFBOARD), 7: ("STABILIZED", M.STABILIZED),
+    8: ("RATTITUDE", M.STABILIZED),
+}
+PX4_AUTO_SUB_MODES: dict[int, tuple[str, FlightMode]] = {
+    1: ("AUTO.READY", M.HOLD), 2: ("AUTO.TAKEOFF", M.TAKEOFF), 3: ("AUTO.LOITER", M.HOLD),
+    4: ("AUTO.MISSION", M.AUTO), 5: ("AUTO.RTL", M.RTL), 6: ("AUTO.LAND", M.LAND),
+    7: ("AUTO.RTGS", M.RTL), 8: ("AUTO.FOLLOW_TARGET", M.OTHER), 9: ("AUTO.PRECLAND", M.LAND),
+    10: ("AUTO.VTOL_TAKEOFF", M.TAKEOFF),
+}
+PX4_MAIN_AUTO = 4
+
+_FIXED_WING_TYPES = {1, 19, 20, 21, 22, 23, 24, 25}  # MAV_TYPE_FIXED_WING and VTOLs
+
+
+def normalise_mode(autopilot: Autopilot, vehicle_type: int, custom_mode: int) -> tuple[FlightMode, str]:
+    """(normalised mode, firmware name) of a HEARTBEAT/CURRENT_MODE ``custom_mode``."""
+    if autopilot is Autopilot.PX4:
+        main = (custom_mode >> 16) & 0xFF
+        sub = (custom_mode >> 24) & 0xFF
+        if main == PX4_MAIN_AUTO:
+            name, mode = PX4_AUTO_SUB_MODES.get(sub, (f"AUTO.{sub}", M.OTHER))
+            return mode, name
+        name, mode = PX4_MAIN_MODES.get(main, (f"PX4_{main}.{sub}", M.UNKNOWN))
+        return mode, name
+    if autopilot is Autopilot.ARDUPILOT:
+        table = ARDUPLANE_MODES if vehicle_type in _FIXED_WING_TYPES else ARDUCOPTER_MODES
+        name, mode = table.get(custom_mode, (f"MODE_{custom_mode}", M.OTHER))
+        return mode, name
+    return M.UNKNOWN, f"MODE_{custom_mode}"
+
+
+def ardupilot_custom_mode(mode: FlightMode, vehicle_type: int = 2) -> int:
+    """ArduPilot ``custom_mode`` for a normalised mode (first match in the table)."""
+    table = ARDUPLANE_MODES if vehicle_type in _FIXED_WING_TYPES else ARDUCOPTER_MODES
+    prefer = {M.POSITION: "LOITER", M.STABILIZED: "STABILIZE", M.GUIDED: "GUIDED", M.RTL: "RTL",
+              M.HOLD: "BRAKE" if table is ARDUCOPTER_MODES else "LOITER", M.LAND: "LAND"}
+    for num, (name, m) in table.items():
+        if m is mode and (mode not in prefer or prefer[mode] == name):
+            return num
+    raise ValueError(f"no ArduPilot mode for {mode.name} (vehicle type {vehicle_type})")
+
+
+def px4_custom_mode(mode: FlightMode) -> tuple[int, int]:
+    """PX4 (main mode, sub mode) for a normalised mode."""
+    for sub, (_name, m) in PX4_AUTO_SUB_MODES.items():
+        if m is mode and sub in (2, 3, 4, 5, 6):
+            return PX4_MAIN_AUTO, sub
+    for main, (_name, m) in PX4_MAIN_MODES.items():
+        if m is mode:
+            return main, 0
+    raise ValueError(f"no PX4 mode for {mode.name}")
+
+
+# --------------------------------------------------------------------------------------------
+# Time mapping
+# --------------------------------------------------------------------------------------------
+
+
+class TimeMapper:
+    """Autopilot boot seconds → companion seconds (see module docstring)."""
+
+    def __init__(self, bins: int = 30, timesync_samples: int = 20) -> None:
+        self._bins: collections.OrderedDict[int, tuple[float, float]] = collections.OrderedDict()
+        self._max_bins = bins
+        self._ts: collections.deque[tuple[float, float]] = collections.deque(maxlen=timesync_samples)
+        self._last_boot_s: float | None = None
+        self._fit: tuple[float, float] | None = None  # offset at boot 0, drift (s/s)
+        self.source = ""
+        self.resets = 0
+
+    def reset(self) -> None:
+        self._bins.clear()
+        self._ts.clear()
+        self._fit = None
+        self.source = ""
+        self.resets += 1
+
+    def observe(self, boot_s: float, arrival_s: float) -> None:
+        """A message stamped ``boot_s`` (autopilot) arrived at ``arrival_s`` (companion)."""
+        if not (math.isfinite(boot_s) and math.isfinite(arrival_s)) or boot_s <= 0:
+            return
+        if self._last_boot_s is not None and boot_s < self._last_boot_s - 1.0:
+            self.reset()
+        self._last_boot_s = boot_s if self._last_boot_s is None else max(self._last_boot_s, boot_s)
+        off = arrival_s - boot_s
+        k = int(boot_s)
+        cur = self._bins.get(k)
+        if cur is None or off < cur[1]:
+            self._bins[k] = (boot_s, off)
+            if cur is None:
+                while len(self._bins) > self._max_bins:
+                    self._bins.popitem(last=False)
+                self._refit()
+            elif len(self._bins) <= 2:
+                self._refit()
+
+    def observe_timesync(self, sent_s: float, autopilot_s: float, received_s: float) -> None:
+        """A TIMESYNC round trip: our ``sent_s``, the autopilot's ``autopilot_s`` (boot), our
+        ``received_s``."""
+        rtt = received_s - sent_s
+        if not (0 <= rtt < 1.0) or autopilot_s <= 0:
+            return
+        self._ts.append((rtt, (sent_s + received_s) / 2 - autopilot_s))
+
+    def _refit(self) -> None:
+        pts = list(self._bins.values())
+        if len(pts) < 3:
+            b = min(p[1] for p in pts)
+            self._fit = (b, 0.0)
+            return
+        n = len(pts)
+        mx = sum(p[0] for p in pts) / n
+        my = sum(p[1] for p in pts) / n
+        sxx = sum((p[0] - mx) ** 2 for p in pts)
+        d = 0.0 if sxx <= 0 else sum((p[0] - mx) * (p[1] - my) for p in pts) / sxx
+        d = max(-1e-3, min(1e-3, d))  # crystal drift is < 1000 ppm
+        b = my - d * mx
+        self._fit = (b, d)
+
+    def offset_s(self, boot_s: float | None = None) -> float | None:
+        """companion_t − autopilot_boot_t (at ``boot_s`` when drift is known), or None."""
+        if self._ts:
+            self.source = "timesync"
+            return min(self._ts)[1]
+        if self._fit is None:
+            return None
+        self.source = "arrival"
+        b, d = self._fit
+        x = boot_s if boot_s is not None else (self._last_boot_s or 0.0)
+        return b + d * x
+
+    def to_companion(self, boot_s: float) -> float | None:
+        off = self.offset_s(boot_s)
+        return None if off is None else boot_s + off
+
+
+# --------------------------------------------------------------------------------------------
+# Decoder
+# --------------------------------------------------------------------------------------------
+
+_U16_MAX = 65535
+
+
+def _f(x: Any) -> float | None:
+    """float(x) when finite, else None."""
+    try:
+        v = float(x)
+    except (TypeError, ValueError):
+        return None
+    return v if math.isfinite(v) else None
+
+
+def _text(raw: Any) -> str:
+    if isinstance(raw, bytes | bytearray):
+        raw = raw.decode("utf-8", "replace")
+    return str(raw).split("\x00", 1)[0]
+
+
+_FW_TYPES = {0: "dev", 64: "alpha", 128: "beta", 192: "rc", 255: "official"}
+
+
+def firmware_version_string(flight_sw_version: int) -> str:
+    major = (flight_sw_version >> 24) & 0xFF
+    minor = (flight_sw_version >> 16) & 0xFF
+    patch = (flight_sw_version >> 8) & 0xFF
+    kind = _FW_TYPES.get(flight_sw_version & 0xFF, str(flight_sw_version & 0xFF))
+    return f"{major}.{minor}.{patch}-{kind}" if kind != "official" else f"{major}.{minor}.{patch}"
+
+
+# EKF_STATUS_REPORT flags (ArduPilot) and ESTIMATOR_STATUS flags (PX4) share the bit layout.
+EKF_ATTITUDE = 1
+EKF_VELOCITY_HORIZ = 2
+EKF_POS_HORIZ_ABS = 16
+EKF_CONST_POS_MODE = 128
+EKF_GPS_GLITCH = 1 << 10  # ESTIMATOR_STATUS (PX4)
+EKF_UNINITIALIZED = 1 << 10  # EKF_STATUS_REPORT (ArduPilot)
+
+
+@dataclass(frozen=True, slots=True)
+class ModeChange:
+    """A HEARTBEAT mode change seen by the tracker."""
+
+    t_s: float
+    old: FlightMode
+    new: FlightMode
+    old_raw: int
+    new_raw: int
+    new_name: str
+    system_status: int
+    armed: bool
+
+
+class StateTracker:
+    """Keeps a :class:`VehicleState` current from decoded messages (see module docstring)."""
+
+    def __init__(
+        self,
+        target_sysid: int | None = None,
+        target_compid: int | None = None,
+        statustext_max: int = 64,
+    ) -> None:
+        self.target_sysid = target_sysid
+        self.target_compid = target_compid
+        self._f: dict[str, Any] = {"t_s": 0.0}
+        self._snapshot: VehicleState | None = None
+        self._texts: collections.deque[StatusText] = collections.deque(maxlen=statustext_max)
+        self._chunks: dict[int, list[str]] = {}
+        self.time = TimeMapper()
+        self.decoded = 0
+        self.ignored = 0
+        self.invalid_values = 0
+        self.mode_changes: collections.deque[ModeChange] = collections.deque(maxlen=64)
+        self._state_subs: list[Any] = []
+        self._text_subs: list[Any] = []
+        self._mode_subs: list[Any] = []
+        self._mode_listeners: list[Callable[[ModeChange], None]] = []
+        self._waiters: list[tuple[Callable[[VehicleState], bool], asyncio.Future[VehicleState]]] = []
+        self._link: Any = None
+        self._hb_count = 0
+        self._battery_source = ""
+        self.version = 0
+        self._handlers: dict[str, Callable[[Any, float], None]] = {
+            "HEARTBEAT": self._heartbeat,
+            "GLOBAL_POSITION_INT": self._global_position,
+            "LOCAL_POSITION_NED": self._local_position,
+            "ATTITUDE": self._attitude,
+            "ATTITUDE_QUATERNION": self._attitude_quaternion,
+            "GPS_RAW_INT": self._gps,
+            "SYS_STATUS": self._sys_status,
+            "BATTERY_STATUS": self._battery_status,
+            "EKF_STATUS_REPORT": self._ekf,
+            "ESTIMATOR_STATUS": self._estimator_status,
+            "EXTENDED_SYS_STATE": self._ext_sys_state,
+            "HOME_POSITION": self._home,
+            "DISTANCE_SENSOR": self._distance_sensor,
+            "RANGEFINDER": self._rangefinder,
+            "SERVO_OUTPUT_RAW": self._servo,
+            "VFR_HUD": self._vfr_hud,
+            "STATUSTEXT": self._statustext,
+            "SYSTEM_TIME": self._system_time,
+            "TIMESYNC": self._timesync,
+            "CURRENT_MODE": self._current_mode,
+            "AUTOPILOT_VERSION": self._autopilot_version,
+        }
+
+    # -- wiring ------------------------------------------------------------------------------
+
+    def attach(self, link: Any) -> StateTracker:
+        """Decode every message of ``link`` (a :class:`flight.link.MavLink`)."""
+        self._link = link
+        if self.target_sysid is None and link.config.target_sysid is not None:
+            self.target_sysid = link.config.target_sysid
+        link.add_listener(self.update)
+        link.add_link_listener(self._on_link_event)
+        return self
+
+    def _on_link_event(self, ev: Any) -> None:
+        self._set(ev.t_s, link_lost=bool(ev.lost))
+        self._changed()
+
+    def subscribe(self, maxsize: int = 1) -> Any:
+        """Bounded drop-oldest queue of snapshots, one per decoded update."""
+        from flight.link import Subscription
+
+        sub: Subscription[VehicleState] = Subscription(
+            maxsize, lambda s: self._state_subs.remove(s) if s in self._state_subs else None
+        )
+        self._state_subs.append(sub)
+        return sub
+
+    def subscribe_statustext(self, maxsize: int = 64) -> Any:
+        """Bounded queue of :class:`StatusText` from the autopilot (reassembled chunks)."""
+        from flight.link import Subscription
+
+        sub: Subscription[StatusText] = Subscription(
+            maxsize, lambda s: self._text_subs.remove(s) if s in self._text_subs else None
+        )
+        self._text_subs.append(sub)
+        return sub
+
+    def subscribe_mode_changes(self, maxsize: int = 16) -> Any:
+        from flight.link import Subscription
+
+        sub: Subscription[ModeChange] = Subscription(
+            maxsize, lambda s: self._mode_subs.remove(s) if s in self._mode_subs else None
+        )
+        self._mode_subs.append(sub)
+        return sub
+
+    def add_mode_listener(self, fn: Callable[[ModeChange], None]) -> None:
+        """Call ``fn(ModeChange)`` synchronously at the HEARTBEAT that shows a new mode."""
+        self._mode_listeners.append(fn)
+
+    async def wait_for(
+        self, pred: Callable[[VehicleState], bool], timeout_s: float, want: str = "state"
+    ) -> VehicleState:
+        """Return the first snapshot (now or later) for which ``pred`` holds."""
+        st = self.state
+        if pred(st):
+            return st
+        fut: asyncio.Future[VehicleState] = asyncio.get_running_loop().create_future()
+        entry = (pred, fut)
+        self._waiters.append(entry)
+        try:
+            async with asyncio.timeout(timeout_s):
+                return await fut
+        except TimeoutError:
+            raise LinkTimeout(want, timeout_s, _describe(self.state)) from None
+        finally:
+            if entry in self._waiters:
+                self._waiters.remove(entry)
+
+    # -- state -------------------------------------------------------------------------------
+
+    @property
+    def state(self) -> VehicleState:
+        if self._snapshot is None:
+            f = self._f
+            f["statustexts"] = tuple(self._texts)
+            f["autopilot_time_offset_s"] = self.time.offset_s()
+            f["time_sync_source"] = self.time.source
+            self._snapshot = VehicleState(**f)
+        return self._snapshot
+
+    @property
+    def statustexts(self) -> tuple[StatusText, ...]:
+        return tuple(self._texts)
+
+    def _set(self, t_s: float, **kw: Any) -> None:
+        self._f.update(kw)
+        self._f["t_s"] = t_s
+        self._snapshot = None
+
+    def _stamp(self, boot_ms: Any, t_s: float) -> float:
+        """Companion time of an autopilot ``time_boot_ms`` sample (arrival if unmapped)."""
+        b = _f(boot_ms)
+        if b is None or b <= 0:
+            return t_s
+        boot_s = b / 1000.0
+        self.time.observe(boot_s, t_s)
+        mapped = self.time.to_companion(boot_s)
+        return t_s if mapped is None or mapped > t_s + 0.5 else min(mapped, t_s)
+
+    def _stamp_us(self, usec: Any, t_s: float) -> float:
+        u = _f(usec)
+        if u is None or u <= 0 or u > 1e13:  # > 115 days since boot: a Unix time, not boot time
+            return t_s
+        return self._stamp(u / 1000.0, t_s)
+
+    def _bad(self, what: str) -> None:
+        self.invalid_values += 1
+        log.debug("invalid value in %s", what)
+
+    def update(self, msg: Any, t_s: float) -> bool:
+        """Decode ``msg`` that arrived at ``t_s``. Never raises for bad content."""
+        name = msg.get_type()
+        h = self._handlers.get(name)
+        if h is None:
+            self.ignored += 1
+            return False
+        src = msg.get_srcSystem()
+        if name not in ("HEARTBEAT",):
+            tsys = self.target_sysid or self._f.get("sysid") or None
+            if tsys is not None and src != tsys:
+                self.ignored += 1
+                return False
+        try:
+            h(msg, t_s)
+        except Exception:  # noqa: BLE001 - a malformed field must not kill the link
+            self.invalid_values += 1
+            log.exception("decoding %s failed", name)
+            return False
+        self.decoded += 1
+        self._changed()
+        return True
+
+    def _changed(self) -> None:
+        self.version += 1
+        if not (self._state_subs or self._waiters):
+            return
+        st = self.state
+        for sub in self._state_subs:
+            sub.put(st)
+        if self._waiters:
+            for pred, fut in list(self._waiters):
+                if not fut.done():
+                    try:
+                        ok = pred(st)
+                    except Exception:  # noqa: BLE001
+                        ok = False
+                    if ok:
+                        fut.set_result(st)
+
+    # -- handlers ----------------------------------------------------------------------------
+
+    def _is_target_heartbeat(self, msg: Any) -> bool:
+        src, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if self.target_sysid is not None:
+            return src == self.target_sysid and (
+                self.target_compid is None or comp == self.target_compid
+            )
+        if msg.type in (6, 18, 26, 27, 30, 5) or msg.autopilot == 8:  # GCS, companion, gimbal...
+            return False
+        known = self._f.get("sysid")
+        if known:
+            return src == known and comp == self._f.get("compid")
+        return True
+
+    def _heartbeat(self, msg: Any, t_s: float) -> None:
+        if not self._is_target_heartbeat(msg):
+            return
+        ap = {3: Autopilot.ARDUPILOT, 12: Autopilot.PX4}.get(msg.autopilot, Autopilot.UNKNOWN)
+        mode, name = normalise_mode(ap, msg.type, msg.custom_mode)
+        armed = bool(msg.base_mode & 0x80)
+        f = self._f
+        old_mode, old_raw = f.get("mode", FlightMode.UNKNOWN), f.get("mode_raw", 0)
+        self._set(
+            t_s, autopilot=ap, vehicle_type=msg.type, sysid=msg.get_srcSystem(),
+            compid=msg.get_srcComponent(), heartbeat_t_s=t_s, armed=armed, mode=mode,
+            mode_raw=int(msg.custom_mode), mode_name=name, system_status=int(msg.system_status),
+            base_mode=int(msg.base_mode),
+        )
+        if self._hb_count and old_raw != msg.custom_mode:
+            ch = ModeChange(t_s, old_mode, mode, old_raw, int(msg.custom_mode), name,
+                            int(msg.system_status), armed)
+            self.mode_changes.append(ch)
+            for sub in self._mode_subs:
+                sub.put(ch)
+            for fn in self._mode_listeners:
+                try:
+                    fn(ch)
+                except Exception:  # noqa: BLE001
+                    log.exception("mode-change listener failed")
+        self._hb_count += 1
+
+    def _global_position(self, msg: Any, t_s: float) -> None:
+        lat, lon = _f(msg.lat), _f(msg.lon)
+        if lat is None or lon is None or abs(lat) > 90e7 or abs(lon) > 180e7:
+            return self._bad("GLOBAL_POSITION_INT lat/lon")
+        if lat == 0 and lon == 0:
+            return  # no position estimate yet
+        alt, rel = _f(msg.alt), _f(msg.relative_alt)
+        if alt is None or rel is None:
+            return self._bad("GLOBAL_POSITION_INT alt")
+        hdg = None if msg.hdg == _U16_MAX else msg.hdg / 100.0
+        pos = Position(
+            t_s=self._stamp(msg.time_boot_ms, t_s), lat_deg=lat / 1e7, lon_deg=lon / 1e7,
+            alt_amsl_m=alt / 1000.0, alt_rel_m=rel / 1000.0,
+            vel_ned_mps=(msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0), heading_deg=hdg,
+        )
+        self._set(t_s, position=pos)
+
+    def _local_position(self, msg: Any, t_s: float) -> None:
+        vals = [_f(v) for v in (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)]
+        if any(v is None for v in vals):
+            return self._bad("LOCAL_POSITION_NED")
+        x, y, z, vx, vy, vz = (float(v) for v in vals)  # type: ignore[arg-type]
+        self._set(t_s, local_position=LocalPosition(
+            self._stamp(msg.time_boot_ms, t_s), (x, y, z), (vx, vy, vz)))
+
+    def _attitude(self, msg: Any, t_s: float) -> None:
+        vals = [_f(v) for v in (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)]
+        if any(v is None for v in vals[:3]):
+            return self._bad("ATTITUDE")
+        r, p, y = (float(v) for v in vals[:3])  # type: ignore[arg-type]
+        rates = tuple(v if v is not None else 0.0 for v in vals[3:])
+        prev = self._f.get("attitude")
+        q = prev.quat_wxyz if prev is not None else None
+        self._set(t_s, attitude=Attitude(self._stamp(msg.time_boot_ms, t_s), r, p, y,
+                                         rates, q))  # type: ignore[arg-type]
+
+    def _attitude_quaternion(self, msg: Any, t_s: float) -> None:
+        q = [_f(v) for v in (msg.q1, msg.q2, msg.q3, msg.q4)]
+        if any(v is None for v in q):
+            return self._bad("ATTITUDE_QUATERNION")
+        w, x, y, z = (float(v) for v in q)  # type: ignore[arg-type]
+        n = math.sqrt(w * w + x * x + y * y + z * z)
+        if n < 0.5:
+            return self._bad("ATTITUDE_QUATERNION norm")
+        w, x, y, z = w / n, x / n, y / n, z / n
+        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        rates = tuple(_f(v) or 0.0 for v in (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+        self._set(t_s, attitude=Attitude(self._stamp(msg.time_boot_ms, t_s), roll, pitch, yaw,
+                                         rates, (w, x, y, z)))  # type: ignore[arg-type]
+
+    def _gps(self, msg: Any, t_s: float) -> None:
+        lat = _f(msg.lat)
+        lon = _f(msg.lon)
+        ok = lat is not None and lon is not None and (lat != 0 or lon != 0)
+        gps = GpsInfo(
+            t_s=self._stamp_us(msg.time_usec, t_s), fix_type=int(msg.fix_type),
+            satellites=int(msg.satellites_visible) if msg.satellites_visible != 255 else 0,
+            eph_m=None if msg.eph == _U16_MAX else msg.eph / 100.0,
+            epv_m=None if msg.epv == _U16_MAX else msg.epv / 100.0,
+            lat_deg=lat / 1e7 if ok and lat is not None else None,
+            lon_deg=lon / 1e7 if ok and lon is not None else None,
+            alt_amsl_m=msg.alt / 1000.0 if ok else None,
+        )
+        self._set(t_s, gps=gps)
+
+    def _sys_status(self, msg: Any, t_s: float) -> None:
+        kw: dict[str, Any] = {
+            "sensors_present": int(msg.onboard_control_sensors_present),
+            "sensors_enabled": int(msg.onboard_control_sensors_enabled),
+            "sensors_health": int(msg.onboard_control_sensors_health),
+        }
+        v = None if msg.voltage_battery == _U16_MAX else msg.voltage_battery / 1000.0
+        if v is not None:
+            prev: Battery | None = self._f.get("battery")
+            if prev is None or self._battery_source != "BATTERY_STATUS":
+                cur = None if msg.current_battery == -1 else msg.current_battery / 100.0
+                rem = None if msg.battery_remaining < 0 else float(msg.battery_remaining)
+                kw["battery"] = Battery(t_s, v, cur, rem, BatteryChargeState.UNDEFINED)
+                self._battery_source = "SYS_STATUS"
+        self._set(t_s, **kw)
+
+    def _battery_status(self, msg: Any, t_s: float) -> None:
+        if msg.id != 0:
+            return  # battery 1 only (the one the failsafes use)
+        cells_mv = [c for c in msg.voltages if c != _U16_MAX]
+        ext = [c for c in getattr(msg, "voltages_ext", ()) if c not in (0, _U16_MAX)]
+        cells_mv += ext
+        if not cells_mv:
+            prev: Battery | None = self._f.get("battery")
+            volt = prev.voltage_v if prev is not None else math.nan
+            cells: tuple[float, ...] = ()
+        else:
+            volt = sum(cells_mv) / 1000.0
+            # one value above 5 V is the pack voltage (ArduPilot/PX4 without cell sensing)
+            cells = tuple(c / 1000.0 for c in cells_mv) if max(cells_mv) <= 5000 else ()
+        try:
+            cs = BatteryChargeState(int(msg.charge_state))
+        except ValueError:
+            cs = BatteryChargeState.UNDEFINED
+        cur = None if msg.current_battery == -1 else msg.current_battery / 100.0
+        rem = None if msg.battery_remaining < 0 else float(msg.battery_remaining)
+        consumed = None if msg.current_consumed < 0 else float(msg.current_consumed)
+        self._battery_source = "BATTERY_STATUS"
+        self._set(t_s, battery=Battery(t_s, volt, cur, rem, cs, cells, consumed))
+
+    def _ekf(self, msg: Any, t_s: float) -> None:
+        flags = int(msg.flags)
+        variances = [_f(v) for v in (msg.velocity_variance, msg.pos_horiz_variance,
+                                     msg.pos_vert_variance, msg.compass_variance)]
+        att, vel, pos = bool(flags & EKF_ATTITUDE), bool(flags & EKF_VELOCITY_HORIZ), bool(
+            flags & EKF_POS_HORIZ_ABS)
+        const_pos = bool(flags & EKF_CONST_POS_MODE)
+        var_ok = all(v is None or v < 1.0 for v in variances)
+        ok = att and vel and pos and not const_pos and var_ok and not flags & EKF_UNINITIALIZED
+        self._set(t_s, estimator=EstimatorHealth(
+            t_s, ok, flags, pos and not const_pos, vel, att, *variances))
+
+    def _estimator_status(self, msg: Any, t_s: float) -> None:
+        flags = int(msg.flags)
+        ratios = [_f(v) for v in (msg.vel_ratio, msg.pos_horiz_ratio, msg.pos_vert_ratio,
+                                  msg.mag_ratio)]
+        att, vel, pos = bool(flags & EKF_ATTITUDE), bool(flags & EKF_VELOCITY_HORIZ), bool(
+            flags & EKF_POS_HORIZ_ABS)
+        # PX4 sets CONST_POS_MODE whenever it sits on the ground: not a fault there
+        var_ok = all(v is None or v < 1.0 for v in ratios)
+        ok = att and vel and pos and var_ok and not flags & EKF_GPS_GLITCH
+        self._set(t_s, estimator=EstimatorHealth(
+            self._stamp_us(msg.time_usec, t_s), ok, flags, pos, vel, att,
+            *ratios))
+
+    def _ext_sys_state(self, msg: Any, t_s: float) -> None:
+        try:
+            ls = LandedState(int(msg.landed_state))
+        except ValueError:
+            ls = LandedState.UNDEFINED
+        self._set(t_s, landed_state=ls)
+
+    def _home(self, msg: Any, t_s: float) -> None:
+        lat, lon, alt = _f(msg.latitude), _f(msg.longitude), _f(msg.altitude)
+        if lat is None or lon is None or alt is None or abs(lat) > 90e7 or abs(lon) > 180e7:
+            return self._bad("HOME_POSITION")
+        self._set(t_s, home=Home(t_s, lat / 1e7, lon / 1e7, alt / 1000.0))
+
+    def _distance_sensor(self, msg: Any, t_s: float) -> None:
+        if msg.orientation != 25:  # MAV_SENSOR_ROTATION_PITCH_270 = downward
+            return
+        d = msg.current_distance / 100.0
+        lo, hi = msg.min_distance / 100.0, msg.max_distance / 100.0
+        val = d if (hi <= 0 or lo <= d <= hi) else None
+        self._set(t_s, rangefinder_m=val, rangefinder_t_s=self._stamp(msg.time_boot_ms, t_s))
+
+    def _rangefinder(self, msg: Any, t_s: float) -> None:
+        d = _f(msg.distance)
+        if d is None or d < 0:
+            return self._bad("RANGEFINDER")
+        self._set(t_s, rangefinder_m=d, rangefinder_t_s=t_s)
+
+    def _servo(self, msg: Any, t_s: float) -> None:
+        if msg.port != 0:
+            return
+        pwm = tuple(int(getattr(msg, f"servo{i}_raw", 0) or 0) for i in range(1, 17))
+        self._set(t_s, servo=ServoOutputs(self._stamp_us(msg.time_usec, t_s), pwm))
+
+    def _vfr_hud(self, msg: Any, t_s: float) -> None:
+        self._set(t_s, throttle_pct=_f(msg.throttle), airspeed_mps=_f(msg.airspeed),
+                  groundspeed_mps=_f(msg.groundspeed), climb_mps=_f(msg.climb))
+
+    def _statustext(self, msg: Any, t_s: float) -> None:
+        chunk = _text(msg.text)
+        sid = int(getattr(msg, "id", 0) or 0)
+        if sid:
+            parts = self._chunks.setdefault(sid, [])
+            parts.append(chunk)
+            if len(chunk) >= 50 and len(parts) < 8:
+                return  # more chunks follow
+            chunk = "".join(self._chunks.pop(sid))
+        st = StatusText(t_s, int(msg.severity), chunk.strip())
+        self._texts.append(st)
+        for sub in self._text_subs:
+            sub.put(st)
+        self._set(t_s, last_statustext=st)
+
+    def _system_time(self, msg: Any, t_s: float) -> None:
+        self._stamp(msg.time_boot_ms, t_s)
+        unix = _f(msg.time_unix_usec)
+        self._set(t_s, autopilot_unix_time_s=(unix / 1e6) if unix else None)
+
+    def _timesync(self, msg: Any, t_s: float) -> None:
+        if msg.tc1 == 0:
+            return  # a request from the autopilot (the link answers it)
+        sent = msg.ts1 / 1e9  # our requests carry companion-clock nanoseconds in ts1
+        if not 0 <= t_s - sent < 1.0:
+            return  # not an answer to one of our recent requests
+        self.time.observe_timesync(sent, msg.tc1 / 1e9, t_s)
+        self._set(t_s)
+
+    def _current_mode(self, msg: Any, t_s: float) -> None:
+        ap = self._f.get("autopilot", Autopilot.UNKNOWN)
+        mode, name = normalise_mode(ap, self._f.get("vehicle_type", 0), msg.intended_custom_mode)
+        self._set(t_s, intended_mode=mode, intended_mode_raw=int(msg.intended_custom_mode),
+                  standard_mode=int(msg.standard_mode))
+
+    def _autopilot_version(self, msg: Any, t_s: float) -> None:
+        custom = bytes(msg.flight_custom_version).split(b"\x00", 1)[0].decode("ascii", "replace")
+        self._set(t_s, firmware_version=firmware_version_string(int(msg.flight_sw_version)),
+                  firmware_custom=custom, capabilities=int(msg.capabilities))
+
+
+def _describe(st: VehicleState) -> str:
+    pos = st.position
+    p = f"rel_alt {pos.alt_rel_m:.1f} m" if pos else "no position"
+    return f"mode {st.mode.value} ({st.mode_name}), armed {st.armed}, {p}"
+
+
+def tlog_messages(path: Any) -> Any:
+    """Yield ``(t_s, msg)`` for every decodable packet of a .tlog (``t_s`` = record time,
+    Unix seconds). Corrupt records are skipped."""
+    from flight.link import mavlink
+    from flight.tlog import iter_tlog
+
+    mav = mavlink.MAVLink(None)
+    mav.robust_parsing = True
+    for rec in iter_tlog(path):
+        try:
+            msgs = mav.parse_buffer(rec.packet) or []
+        except Exception:  # noqa: BLE001
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            continue
+        for m in msgs:
+            name = m.get_type()
+            if name == "BAD_DATA" or name.startswith("UNKNOWN"):
+                continue
+            yield rec.t_s, m
+
+
+def replay_tlog(path: Any, tracker: StateTracker | None = None) -> Any:
+    """Feed a .tlog through a :class:`StateTracker`; yields ``(t_s, msg, state)`` after each
+    decoded message."""
+    tr = tracker or StateTracker()
+    for t_s, m in tlog_messages(path):
+        if tr.update(m, t_s):
+            yield t_s, m, tr.state

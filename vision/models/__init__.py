@@ -1,0 +1,1 @@
+"""Trained site-classifier model shipped with the package (``site_pnn.npz``)."""

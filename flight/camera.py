@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
@@ -173,3 +174,163 @@ def project_cam_points(cam: CameraIntrinsics, pts_cam: npt.ArrayLike) -> F64:
     out = pixels_from_normalized(cam, xy)
     out[z <= 0] = np.nan
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# Extensions (issue 5): rotations from quaternions, Euler extraction, gimbal angles, calibration
+# files. Nothing above this line changes meaning.
+# --------------------------------------------------------------------------------------------
+
+# Camera axes expressed in a gimbal's FRD frame (gimbal x = optical axis, MAVLink gimbal
+# convention): camera x = gimbal y, camera y = gimbal z, camera z = gimbal x.
+R_GIMBAL_FROM_CAM: F64 = np.array(
+    [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], dtype=np.float64
+)
+
+
+def rot_from_quat_wxyz(q_wxyz: npt.ArrayLike) -> F64:
+    """3x3 rotation of a quaternion ``(w, x, y, z)`` (Hamilton, maps child -> parent, like
+    MAVLink ATTITUDE_QUATERNION body -> NED). Normalised here; raises
+    :class:`flight.errors.TelemetryInvalid` for a non-finite or (near) zero-norm quaternion."""
+    from flight.errors import TelemetryInvalid
+
+    q = np.asarray(q_wxyz, dtype=np.float64).reshape(-1)
+    if q.shape != (4,) or not np.all(np.isfinite(q)):
+        raise TelemetryInvalid(f"quaternion must be 4 finite values (w, x, y, z), got {q.tolist()}")
+    n = float(np.linalg.norm(q))
+    if n < 1e-6:
+        raise TelemetryInvalid(f"quaternion of (near) zero norm {n:.3g}: {q.tolist()}")
+    w, x, y, z = q / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ],
+        dtype=np.float64,
+    )
+
+
+def euler_zyx_from_rot(r: npt.ArrayLike) -> tuple[float, float, float]:
+    """``(roll, pitch, yaw)`` rad of a rotation ``r = rot_zyx(roll, pitch, yaw)``; pitch in
+    [-pi/2, pi/2], roll and yaw in (-pi, pi]. At pitch = +-90 deg roll is set to 0 (gimbal lock)."""
+    m = np.asarray(r, dtype=np.float64)
+    sp = -float(m[2, 0])
+    pitch = math.asin(max(-1.0, min(1.0, sp)))
+    if abs(sp) > 1.0 - 1e-12:
+        return 0.0, pitch, math.atan2(-float(m[0, 1]), float(m[1, 1]))
+    return (
+        math.atan2(float(m[2, 1]), float(m[2, 2])),
+        pitch,
+        math.atan2(float(m[1, 0]), float(m[0, 0])),
+    )
+
+
+def euler_zyx_from_quat_wxyz(q_wxyz: npt.ArrayLike) -> tuple[float, float, float]:
+    """``(roll, pitch, yaw)`` rad of a quaternion (raises TelemetryInvalid like
+    :func:`rot_from_quat_wxyz`)."""
+    return euler_zyx_from_rot(rot_from_quat_wxyz(q_wxyz))
+
+
+def mount_from_gimbal(
+    roll_rad: float,
+    pitch_rad: float,
+    yaw_rad: float,
+    lever_arm_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> Mount:
+    """:class:`Mount` for gimbal angles relative to the vehicle body (MAVLink gimbal frame:
+    x along the optical axis, ZYX Euler; pitch -90 deg = nadir, as MOUNT_STATUS /
+    GIMBAL_DEVICE_ATTITUDE_STATUS in vehicle frame report them). Pitch -90, roll 0, yaw 0 gives
+    the default nadir mount (image top toward the nose)."""
+    r = rot_zyx(roll_rad, pitch_rad, yaw_rad) @ R_GIMBAL_FROM_CAM @ R_BODY_FROM_CAM_NADIR.T
+    mr, mp, my = euler_zyx_from_rot(r)
+    return Mount(mr, mp, my, lever_arm_m)
+
+
+def mount_from_gimbal_quat_wxyz(
+    q_wxyz: npt.ArrayLike,
+    lever_arm_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    *,
+    earth_frame: bool = False,
+    vehicle_yaw_rad: float = 0.0,
+    vehicle_roll_rad: float = 0.0,
+    vehicle_pitch_rad: float = 0.0,
+) -> Mount:
+    """:class:`Mount` from a GIMBAL_DEVICE_ATTITUDE_STATUS quaternion. With ``earth_frame``
+    (the yaw-lock / earth-frame flag) the quaternion is gimbal -> NED and is brought into the
+    body frame with the vehicle attitude at the same time."""
+    r_parent_from_gimbal = rot_from_quat_wxyz(q_wxyz)
+    if earth_frame:
+        r_nb = rot_body_to_ned(vehicle_roll_rad, vehicle_pitch_rad, vehicle_yaw_rad)
+        r_parent_from_gimbal = r_nb.T @ r_parent_from_gimbal
+    r = r_parent_from_gimbal @ R_GIMBAL_FROM_CAM @ R_BODY_FROM_CAM_NADIR.T
+    mr, mp, my = euler_zyx_from_rot(r)
+    return Mount(mr, mp, my, lever_arm_m)
+
+
+class CalibrationError(ValueError):
+    """A camera calibration file is missing, unreadable or lacks a required node."""
+
+
+def load_calibration(path: str | Path) -> CameraIntrinsics:
+    """:class:`CameraIntrinsics` from an OpenCV calibration file (YAML/XML/JSON as
+    ``cv2.FileStorage`` writes it; node names of OpenCV's calibration sample:
+    ``camera_matrix`` (3x3), ``distortion_coefficients`` (4/5/8/12/14 values, optional),
+    ``image_width``, ``image_height``). Raises :class:`CalibrationError` naming what is wrong."""
+    import cv2
+
+    p = Path(path)
+    if not p.is_file():
+        raise CalibrationError(f"calibration file not found: {p}")
+    try:
+        fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+    except cv2.error as exc:  # malformed file
+        raise CalibrationError(f"{p}: not a cv2.FileStorage YAML/XML/JSON file ({exc})") from exc
+    try:
+        if not fs.isOpened():
+            raise CalibrationError(f"{p}: cv2.FileStorage could not open it")
+        node = fs.getNode("camera_matrix")
+        if node.empty():
+            raise CalibrationError(f"{p}: node 'camera_matrix' missing")
+        k = node.mat()
+        if k is None or np.asarray(k).shape != (3, 3):
+            raise CalibrationError(f"{p}: camera_matrix must be a 3x3 matrix, got {k!r}")
+        k = np.asarray(k, dtype=np.float64)
+        dnode = fs.getNode("distortion_coefficients")
+        dist: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+        if not dnode.empty():
+            d = dnode.mat()
+            if d is None:
+                raise CalibrationError(f"{p}: distortion_coefficients is not a matrix")
+            dist = tuple(float(v) for v in np.asarray(d, dtype=np.float64).reshape(-1))
+        size = []
+        for name in ("image_width", "image_height"):
+            n = fs.getNode(name)
+            if n.empty() or not n.isReal() and not n.isInt():
+                raise CalibrationError(f"{p}: node '{name}' missing or not a number")
+            size.append(int(round(n.real())))
+    finally:
+        fs.release()
+    if abs(k[0, 1]) > 1e-9 or np.any(np.abs(k[2] - (0.0, 0.0, 1.0)) > 1e-9) or abs(k[1, 0]) > 1e-9:
+        raise CalibrationError(f"{p}: camera_matrix must be [[fx,0,cx],[0,fy,cy],[0,0,1]], got {k.tolist()}")
+    try:
+        return CameraIntrinsics(
+            float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]), size[0], size[1], dist
+        )
+    except ValueError as exc:
+        raise CalibrationError(f"{p}: {exc}") from exc
+
+
+def save_calibration(path: str | Path, cam: CameraIntrinsics) -> None:
+    """Write ``cam`` with the node names :func:`load_calibration` reads (format from suffix:
+    .yaml/.yml, .json, .xml)."""
+    import cv2
+
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    try:
+        fs.write("image_width", int(cam.width_px))
+        fs.write("image_height", int(cam.height_px))
+        fs.write("camera_matrix", cam.K)
+        fs.write("distortion_coefficients", cam.dist_array.reshape(-1, 1))
+    finally:
+        fs.release()

@@ -1,0 +1,123 @@
+"""WGS84 geodetic <-> local NED about a reference point, via :mod:`pymap3d` (exact ellipsoidal
+transforms through ECEF, not a flat-earth approximation). Round trip is better than 1 mm
+within tens of kilometres of the reference (tests/test_geo_geodesy.py).
+
+Units: degrees for lat/lon, metres for altitude (WGS84 ellipsoidal height — the autopilot's
+``alt_amsl_m`` is used as-is; the geoid offset is common to every point we convert and cancels
+in relative geometry) and NED coordinates.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import pymap3d
+
+from flight.errors import TelemetryInvalid
+
+F64 = npt.NDArray[np.float64]
+
+WGS84_A_M = 6378137.0
+WGS84_F = 1.0 / 298.257223563
+_ELL = pymap3d.Ellipsoid.from_name("wgs84")
+
+
+def _check_finite(**vals: float) -> None:
+    for name, v in vals.items():
+        if not math.isfinite(v):
+            raise TelemetryInvalid(f"{name} must be finite, got {v}")
+
+
+@dataclass(frozen=True, slots=True)
+class LocalFrame:
+    """Local NED tangent frame at a WGS84 reference.
+
+    lat0_deg in [-90, 90], lon0_deg in [-180, 360], alt0_m finite (ellipsoidal height, m).
+    """
+
+    lat0_deg: float
+    lon0_deg: float
+    alt0_m: float
+
+    def __post_init__(self) -> None:
+        _check_finite(lat0_deg=self.lat0_deg, lon0_deg=self.lon0_deg, alt0_m=self.alt0_m)
+        if not -90.0 <= self.lat0_deg <= 90.0:
+            raise ValueError(f"LocalFrame.lat0_deg must be in [-90, 90], got {self.lat0_deg}")
+        if not -180.0 <= self.lon0_deg <= 360.0:
+            raise ValueError(f"LocalFrame.lon0_deg must be in [-180, 360], got {self.lon0_deg}")
+
+    def to_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> F64:
+        """NED position (3,) m of a geodetic point."""
+        _check_finite(lat_deg=lat_deg, lon_deg=lon_deg, alt_m=alt_m)
+        n, e, d = pymap3d.geodetic2ned(
+            lat_deg, lon_deg, alt_m, self.lat0_deg, self.lon0_deg, self.alt0_m, ell=_ELL
+        )
+        return np.array([float(n), float(e), float(d)], dtype=np.float64)
+
+    def to_geodetic(self, ned_m: npt.ArrayLike) -> tuple[float, float, float]:
+        """``(lat_deg, lon_deg, alt_m)`` of a NED position (3,) m."""
+        p = np.asarray(ned_m, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(p)):
+            raise TelemetryInvalid(f"NED position must be finite, got {p.tolist()}")
+        lat, lon, alt = pymap3d.ned2geodetic(
+            p[0], p[1], p[2], self.lat0_deg, self.lon0_deg, self.alt0_m, ell=_ELL
+        )
+        return float(lat), float(lon), float(alt)
+
+    def to_ned_many(self, lat_deg: npt.ArrayLike, lon_deg: npt.ArrayLike, alt_m: npt.ArrayLike) -> F64:
+        """NED positions (N, 3) of N geodetic points (vectorised)."""
+        lat = np.asarray(lat_deg, dtype=np.float64).reshape(-1)
+        lon = np.asarray(lon_deg, dtype=np.float64).reshape(-1)
+        alt = np.asarray(alt_m, dtype=np.float64).reshape(-1)
+        if not (np.all(np.isfinite(lat)) and np.all(np.isfinite(lon)) and np.all(np.isfinite(alt))):
+            raise TelemetryInvalid("geodetic coordinates must be finite")
+        n, e, d = pymap3d.geodetic2ned(
+            lat, lon, alt, self.lat0_deg, self.lon0_deg, self.alt0_m, ell=_ELL
+        )
+        return np.stack((np.asarray(n), np.asarray(e), np.asarray(d)), axis=1).astype(np.float64)
+
+    def to_geodetic_many(self, ned_m: npt.ArrayLike) -> F64:
+        """``(N, 3)`` array of (lat_deg, lon_deg, alt_m) for NED positions (N, 3)."""
+        p = np.asarray(ned_m, dtype=np.float64).reshape(-1, 3)
+        if not np.all(np.isfinite(p)):
+            raise TelemetryInvalid("NED positions must be finite")
+        lat, lon, alt = pymap3d.ned2geodetic(
+            p[:, 0], p[:, 1], p[:, 2], self.lat0_deg, self.lon0_deg, self.alt0_m, ell=_ELL
+        )
+        return np.stack((np.asarray(lat), np.asarray(lon), np.asarray(alt)), axis=1).astype(np.float64)
+
+    def curvature_drop_m(self, north_m: float | F64, east_m: float | F64) -> float | F64:
+        """How far (m, positive down) the ellipsoid surface of height ``alt0_m`` lies below the
+        tangent plane at a horizontal offset: ``n^2 / (2 M) + e^2 / (2 N)`` (Euler's theorem on
+        normal curvatures, M meridian and N prime-vertical radius at ``lat0``); 0.8 mm at 100 m,
+        error of the formula ~1e-6 m at 300 m."""
+        m, n = self.radii_m()
+        return (  # type: ignore[no-any-return]
+            np.asarray(north_m) ** 2 / (2.0 * m) + np.asarray(east_m) ** 2 / (2.0 * n)
+        )
+
+    def radii_m(self) -> tuple[float, float]:
+        """Meridian and prime-vertical radii of curvature (M, N) in m at the reference,
+        including the reference height."""
+        s = math.sin(math.radians(self.lat0_deg))
+        e2 = WGS84_F * (2.0 - WGS84_F)
+        w = math.sqrt(1.0 - e2 * s * s)
+        return WGS84_A_M * (1.0 - e2) / w**3 + self.alt0_m, WGS84_A_M / w + self.alt0_m
+
+
+def r_ecef_from_ned(lat_deg: float, lon_deg: float) -> F64:
+    """3x3 rotation taking NED vectors at (lat, lon) to ECEF."""
+    sp, cp = math.sin(math.radians(lat_deg)), math.cos(math.radians(lat_deg))
+    sl, cl = math.sin(math.radians(lon_deg)), math.cos(math.radians(lon_deg))
+    return np.array(
+        [[-sp * cl, -sl, -cp * cl], [-sp * sl, cl, -cp * sl], [cp, 0.0, -sp]], dtype=np.float64
+    )
+
+
+def r_frame_from_local_ned(frame: LocalFrame, lat_deg: float, lon_deg: float) -> F64:
+    """Rotation taking vectors in the local NED at (lat, lon) into ``frame``'s NED axes
+    (the tangent planes tilt by ~distance / R_earth: 1.6e-4 rad at 1 km)."""
+    return r_ecef_from_ned(frame.lat0_deg, frame.lon0_deg).T @ r_ecef_from_ned(lat_deg, lon_deg)

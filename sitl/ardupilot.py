@@ -1,0 +1,1099 @@
+"""ArduPilot flavour (Copter 4.7 and Plane) as observed in the real SITL recordings
+(``../shared/data/sitl/BEHAVIOUR.md``): HEARTBEAT encoding, ArduCopter/ArduPlane mode
+numbers, streams only after REQUEST_DATA_STREAM / SET_MESSAGE_INTERVAL, command ACKs
+(DO_REPOSITION only as COMMAND_INT, NAV_TAKEOFF COMMAND_INT frame 6 DENIED, GUIDED refused
+without a position, NAV_LAND lands where it is; Plane has no NAV_LAND), failsafes with the
+firmware's texts (battery BATT_FS_*, "Potential Thrust Loss (N)", EKF, GCS, radio), the SITL
+``SIM_*`` failure parameters and the "SIM Hit ground at X m/s" text.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from sitl.autopilot import Firmware, M
+from sitl.vehicle import CopterSetpoint, PlaneSetpoint
+
+COPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
+                6: "RTL", 7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 16: "POSHOLD",
+                17: "BRAKE", 21: "SMART_RTL"}
+COPTER_NEEDS_POS = {3, 4, 5, 6, 7, 16, 17, 21}
+PLANE_MODES = {0: "MANUAL", 1: "CIRCLE", 2: "STABILIZE", 5: "FBWA", 6: "FBWB", 7: "CRUISE",
+               10: "AUTO", 11: "RTL", 12: "LOITER", 13: "TAKEOFF", 15: "GUIDED"}
+
+# REQUEST_DATA_STREAM groups (ArduPilot GCS_MAVLink stream tables, the messages simulated)
+STREAM_GROUPS = {
+    M.MAV_DATA_STREAM_RAW_SENSORS: ("RAW_IMU", "SCALED_PRESSURE"),
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT", "POSITION_TARGET_GLOBAL_INT",
+                                        "MISSION_CURRENT"),
+    M.MAV_DATA_STREAM_RC_CHANNELS: ("SERVO_OUTPUT_RAW", "RC_CHANNELS"),
+    M.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
+    M.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE", "SIMSTATE"),
+    M.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
+    M.MAV_DATA_STREAM_EXTRA3: ("SYSTEM_TIME", "BATTERY_STATUS", "EKF_STATUS_REPORT",
+                               "DISTANCE_SENSOR", "EXTENDED_SYS_STATE", "VIBRATION"),
+}
+_FLAG_CUSTOM = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+_SYS_PRESENT = 0x5371FC2F
+_SYS_ENABLED = 0x52619C2F
+_SYS_HEALTH = 0x57719C2F
+_ZXY = M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+
+
+class ArduPilotBase(Firmware):
+    MAV_AUTOPILOT = M.MAV_AUTOPILOT_ARDUPILOTMEGA
+    GPS_FIX_OK = 6
+    MODES: dict[int, str] = COPTER_MODES
+    BANNER: tuple[str, ...] = ("ArduCopter V4.7.0-dev (90700977)",
+                               "7d1219c7c4c5404aaa1f6d2a48adfda4", "Frame: QUAD/PLUS")
+
+    def __init__(self, sim: Any) -> None:
+        super().__init__(sim)
+        self.mode = 0
+        self.mode_name = self.MODES[0]
+        self.failsafe_critical = False
+        self.health_clear = 0  # SYS_STATUS health bits cleared by failsafes
+        self.rc = [1500, 1500, 1000, 1500, 1800, 1000, 1000, 1800]
+        self.rc_override: list[int] = [0] * 8
+        self._rc_slot = self._mode_slot(self.rc[4])
+        self._rc_lost_t: float | None = None
+        self._rc_failsafe = False
+        self._gcs_failsafe = False
+        self._batt_below_t = [None, None]  # low, critical
+        self._batt_level = 0  # 0 ok, 1 low, 2 critical
+        self._hb_next = 0.0
+        self._later: list[tuple[float, int, str]] = []
+        self._prearm_next = float("inf")
+        self._yaw_aligned = False
+        self.ekf_failsafe = False
+        self._pos_bad_t: float | None = None
+        self.spool_until = 0.0
+        self.takeoff_alt_d: float | None = None
+        self.target_geo_echo: tuple[float, float, float] | None = None
+        defaults = {
+            "SYSID_THISMAV": 1, "SYSID_MYGCS": 255, "FS_GCS_ENABLE": 0, "FS_GCS_TIMEOUT": 5,
+            "FS_THR_ENABLE": 1, "FS_EKF_ACTION": 1, "FS_EKF_THRESH": 0.8, "FS_OPTIONS": 16,
+            "BATT_MONITOR": 4, "BATT_CAPACITY": 3300, "BATT_LOW_VOLT": 10.5,
+            "BATT_CRT_VOLT": 0, "BATT_LOW_MAH": 0, "BATT_CRT_MAH": 0, "BATT_FS_LOW_ACT": 0,
+            "BATT_FS_CRT_ACT": 0, "BATT_LOW_TIMER": 10, "BATT_FS_VOLTSRC": 0,
+            "RTL_ALT": 1500, "RTL_LOIT_TIME": 5000, "RTL_SPEED": 0, "WPNAV_SPEED": 1000,
+            "WPNAV_SPEED_UP": 250, "WPNAV_SPEED_DN": 150, "WPNAV_ACCEL": 250, "LAND_SPEED": 50,
+            "LAND_SPEED_HIGH": 0, "LAND_ALT_LOW": 1000, "PILOT_SPEED_UP": 250,
+            "PILOT_SPEED_DN": 0, "DISARM_DELAY": 10, "FLTMODE_CH": 5, "FLTMODE1": 7,
+            "FLTMODE2": 9, "FLTMODE3": 6, "FLTMODE4": 3, "FLTMODE5": 5, "FLTMODE6": 0,
+            "CHUTE_ENABLED": 0, "CHUTE_ALT_MIN": 10, "ARMING_CHECK": 1, "TKOFF_ALT": 50,
+            "WP_LOITER_RAD": 80, "THR_MAX": 100, "AIRSPEED_CRUISE": 22,
+            "SIM_BATT_VOLTAGE": 12.6, "SIM_ENGINE_FAIL": 0, "SIM_ENGINE_MUL": 1,
+            "SIM_GPS1_ENABLE": 1, "SIM_RC_FAIL": 0, "SIM_SPEEDUP": 1,
+        }
+        ints = {k for k in defaults if k not in ("FS_EKF_THRESH", "BATT_LOW_VOLT", "BATT_CRT_VOLT",
+                                                  "SIM_BATT_VOLTAGE", "SIM_ENGINE_MUL",
+                                                  "AIRSPEED_CRUISE")}
+        for k, v in defaults.items():
+            self.set_param_default(k, v, k in ints)
+        self.home_q_yaw = math.radians(sim.config.home_yaw_deg)
+
+    # ---------------------------------------------------------------- identity
+
+    def base_mode(self) -> int:
+        bm = _FLAG_CUSTOM | M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        if self.mode in self.GUIDED_LIKE:
+            bm |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        if self.armed:
+            bm |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        return bm
+
+    GUIDED_LIKE = {3, 4, 6, 7, 9, 21}
+
+    def system_status(self) -> int:
+        if not self.armed:
+            return M.MAV_STATE_STANDBY
+        if self.failsafe_critical:
+            return M.MAV_STATE_CRITICAL
+        return M.MAV_STATE_STANDBY if self.landed else M.MAV_STATE_ACTIVE
+
+    def send_heartbeat(self) -> None:
+        self.send(self.mav.heartbeat_encode(self.MAV_TYPE, self.MAV_AUTOPILOT, self.base_mode(),
+                                            self.mode, self.system_status(), 3))
+
+    # ---------------------------------------------------------------- params
+
+    def encode_param(self, name: str) -> tuple[float, int]:
+        if name in self.param_int:
+            return float(int(self.params[name])), M.MAV_PARAM_TYPE_INT32
+        return self.params[name], M.MAV_PARAM_TYPE_REAL32
+
+    def gps_lost(self) -> None:
+        self.gps_enabled = False
+        self.gps_lost_t = self.t
+        if self.armed:
+            for imu in (0, 1):
+                self.say_at(self.t + 15.14, M.MAV_SEVERITY_WARNING, f"EKF3 IMU{imu} stopped aiding")
+            self.say_at(self.t + 22.2, M.MAV_SEVERITY_WARNING, "SmartRTL deactivated: bad position")
+
+    def on_failure_start(self, f: Any) -> None:
+        if f.kind == "gps_loss":
+            self.gps_lost()
+            return
+        super().on_failure_start(f)
+
+    def on_param_changed(self, name: str, value: float) -> None:
+        if name in self.param_int:
+            self.params[name] = float(int(value))
+        b = self.sim.battery
+        if name == "SIM_BATT_VOLTAGE":
+            b.forced_voltage_v = value
+        elif name in ("SIM_ENGINE_FAIL", "SIM_ENGINE_MUL"):
+            self._apply_engine_params()
+        elif name == "SIM_GPS1_ENABLE":
+            if value == 0 and self.gps_enabled:
+                self.gps_lost()
+            elif value != 0:
+                self.gps_enabled = True
+                self.gps_lost_t = None
+                self._later = [x for x in self._later if "aiding" not in x[2] and
+                               "SmartRTL" not in x[2]]
+        elif name == "SIM_RC_FAIL":
+            if value == 0:
+                self.rc_regained()
+            else:
+                self.rc_lost(throttle_950=(int(value) == 2))
+
+    def _apply_engine_params(self) -> None:
+        mask = int(self.p("SIM_ENGINE_FAIL"))
+        mul = max(0.0, min(1.0, self.p("SIM_ENGINE_MUL")))
+        sim = self.sim
+        if sim.copter is not None:
+            for i in range(4):
+                want = mul if mask & (1 << i) else 1.0
+                if sim.copter.motor_mul[i] != want:
+                    sim.copter.set_motor_mul(i, want)
+        elif sim.plane is not None:
+            sim.plane.engine_mul = mul if mask & (1 << 2) else 1.0
+
+    # ---------------------------------------------------------------- input
+
+    def on_msg_HEARTBEAT(self, msg: Any) -> None:
+        super().on_msg_HEARTBEAT(msg)
+
+    def on_gcs_heartbeat(self, msg: Any) -> None:
+        if msg.get_srcSystem() == int(self.p("SYSID_MYGCS")):
+            self.last_gcs_hb_t = self.t
+            if self._gcs_failsafe:
+                self._gcs_failsafe = False
+                self.statustext(M.MAV_SEVERITY_WARNING, "GCS Failsafe Cleared")
+                self._recompute_critical()
+
+    def on_msg_REQUEST_DATA_STREAM(self, msg: Any) -> None:
+        if not self._addressed_to_me(msg):
+            return
+        groups = list(STREAM_GROUPS) if msg.req_stream_id == M.MAV_DATA_STREAM_ALL else [
+            msg.req_stream_id]
+        for g in groups:
+            for name in STREAM_GROUPS.get(g, ()):
+                if msg.start_stop == 0 or msg.req_message_rate == 0:
+                    self.set_interval(name, None)
+                else:
+                    self.set_interval(name, 1.0 / msg.req_message_rate)
+
+    def on_msg_SET_MODE(self, msg: Any) -> None:
+        if msg.target_system not in (0, self.sim.config.sysid):
+            return
+        result = self.try_set_mode(int(msg.custom_mode), reason="GCS")
+        self.ack(M.MAV_CMD_DO_SET_MODE, result, msg)
+
+    def on_msg_RC_CHANNELS_OVERRIDE(self, msg: Any) -> None:
+        if msg.get_srcSystem() != int(self.p("SYSID_MYGCS")):
+            return
+        vals = [msg.chan1_raw, msg.chan2_raw, msg.chan3_raw, msg.chan4_raw, msg.chan5_raw,
+                msg.chan6_raw, msg.chan7_raw, msg.chan8_raw]
+        for i, v in enumerate(vals):
+            if v == 65535:
+                continue
+            self.rc_override[i] = v
+        self._check_mode_switch()
+
+    def rc_value(self, ch: int) -> int:
+        o = self.rc_override[ch]
+        return o if o else self.rc[ch]
+
+    def _mode_slot(self, pwm: int) -> int:
+        if pwm <= 1230:
+            return 1
+        if pwm <= 1360:
+            return 2
+        if pwm <= 1490:
+            return 3
+        if pwm <= 1620:
+            return 4
+        if pwm <= 1749:
+            return 5
+        return 6
+
+    def _check_mode_switch(self) -> None:
+        if not self.rc_ok:
+            return
+        ch = int(self.p("FLTMODE_CH")) - 1
+        slot = self._mode_slot(self.rc_value(ch))
+        if slot != self._rc_slot:
+            self._rc_slot = slot
+            self.try_set_mode(int(self.p(f"FLTMODE{slot}")), reason="RC")
+
+    def rc_mode_switch(self, mode: str) -> None:
+        """Pilot moves the mode switch to the slot whose FLTMODEn is ``mode`` (sticks
+        centred, as in pilot_override.tlog)."""
+        num = next((k for k, v in self.MODES.items() if v == mode), None)
+        if num is None:
+            return
+        pwm_for_slot = {1: 1165, 2: 1295, 3: 1425, 4: 1555, 5: 1685, 6: 1815}
+        for slot in range(1, 7):
+            if int(self.p(f"FLTMODE{slot}")) == num:
+                self.rc_override[:4] = [1500, 1500, 1500, 1500]
+                self.rc_override[int(self.p("FLTMODE_CH")) - 1] = pwm_for_slot[slot]
+                self._check_mode_switch()
+                return
+
+    def rc_lost(self, throttle_950: bool = False) -> None:
+        super().rc_lost()
+        self._rc_lost_t = self.t - (0.99 if throttle_950 else 0.0)
+        if throttle_950:
+            self.rc[2] = 950
+
+    def rc_regained(self) -> None:
+        super().rc_regained()
+        self._rc_lost_t = None
+        self.rc[2] = 1000
+        if self._rc_failsafe:
+            self._rc_failsafe = False
+            self.statustext(M.MAV_SEVERITY_WARNING, "Radio Failsafe Cleared")
+            self.health_clear &= ~M.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+            self._recompute_critical()
+
+    # ---------------------------------------------------------------- modes
+
+    def try_set_mode(self, num: int, reason: str = "GCS") -> int:
+        if num not in self.MODES:
+            return M.MAV_RESULT_FAILED
+        if num == self.mode:
+            return M.MAV_RESULT_ACCEPTED
+        name = self.MODES[num]
+        if num in self.NEEDS_POS and not self.pos_ok:
+            self.statustext(M.MAV_SEVERITY_WARNING,
+                            f"Mode change to {name} failed: requires position")
+            return M.MAV_RESULT_FAILED
+        if not self.mode_allowed(num):
+            self.statustext(M.MAV_SEVERITY_WARNING, f"Mode change to {name} failed")
+            return M.MAV_RESULT_FAILED
+        self.enter_mode(num)
+        return M.MAV_RESULT_ACCEPTED
+
+    NEEDS_POS = COPTER_NEEDS_POS
+
+    def mode_allowed(self, num: int) -> bool:
+        return True
+
+    def enter_mode(self, num: int) -> None:
+        self.mode = num
+        self.mode_name = self.MODES[num]
+
+    # ---------------------------------------------------------------- commands
+
+    def handle_command(self, command: int, params: list[float], msg: Any, is_int: bool,
+                       frame: int | None) -> None:
+        result = self.command_result(command, params, msg, is_int, frame)
+        if result is not None:
+            self.ack(command, result, msg)
+
+    def command_result(self, command: int, params: list[float], msg: Any, is_int: bool,
+                       frame: int | None) -> int | None:
+        c = M
+        if command == c.MAV_CMD_SET_MESSAGE_INTERVAL:
+            name = self._msg_name(int(params[0]))
+            if name is None:
+                return c.MAV_RESULT_FAILED
+            iv = params[1]
+            self.set_interval(name, None if iv < 0 else (1.0 if iv == 0 else iv / 1e6))
+            return c.MAV_RESULT_ACCEPTED
+        if command == c.MAV_CMD_REQUEST_MESSAGE:
+            name = self._msg_name(int(params[0]))
+            if name == "AUTOPILOT_VERSION":
+                self.ack(command, c.MAV_RESULT_ACCEPTED, msg)
+                self.emit_once(name)
+                return None
+            if name is None or not hasattr(self, "build_" + name):
+                return c.MAV_RESULT_FAILED
+            self.ack(command, c.MAV_RESULT_ACCEPTED, msg)
+            self.emit_once(name)
+            return None
+        if command == c.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self.ack(command, c.MAV_RESULT_ACCEPTED, msg)
+            self.emit_once("AUTOPILOT_VERSION")
+            return None
+        if command == c.MAV_CMD_GET_HOME_POSITION:
+            self.ack(command, c.MAV_RESULT_ACCEPTED, msg)
+            self.emit_once("HOME_POSITION")
+            return None
+        if command == c.MAV_CMD_DO_SEND_BANNER:
+            self.ack(command, c.MAV_RESULT_ACCEPTED, msg)
+            for line in self.BANNER:
+                self.statustext(M.MAV_SEVERITY_INFO, line)
+            return None
+        if command == c.MAV_CMD_DO_SET_MODE:
+            if not (int(params[0]) & _FLAG_CUSTOM):
+                return c.MAV_RESULT_UNSUPPORTED
+            return self.try_set_mode(int(params[1]))
+        if command == c.MAV_CMD_COMPONENT_ARM_DISARM:
+            return self.cmd_arm(params)
+        if command == c.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return self.try_set_mode(self.RTL_MODE)
+        if command == c.MAV_CMD_DO_CHANGE_SPEED:
+            if params[1] > 0:
+                self.params["WPNAV_SPEED"] = params[1] * 100
+            return c.MAV_RESULT_ACCEPTED
+        if command == c.MAV_CMD_INJECT_FAILURE:
+            return c.MAV_RESULT_UNSUPPORTED
+        if command == c.MAV_CMD_DO_SET_MISSION_CURRENT:
+            return self.set_mission_current(params[0])
+        if command == c.MAV_CMD_MISSION_START:
+            if len(self.mission) < 2:
+                return c.MAV_RESULT_FAILED
+            return self.try_set_mode(self.AUTO_MODE)
+        return self.vehicle_command(command, params, msg, is_int, frame)
+
+    AUTO_MODE = 3
+    MISSION_ITEM0_IS_HOME = True
+
+    RTL_MODE = 6
+
+    def vehicle_command(self, command: int, params: list[float], msg: Any, is_int: bool,
+                        frame: int | None) -> int | None:
+        return M.MAV_RESULT_UNSUPPORTED
+
+    def _msg_name(self, msg_id: int) -> str | None:
+        cls = M.mavlink_map.get(msg_id)
+        if cls is None:
+            return None
+        return str(cls.msgname)
+
+    def arm_checks_ok(self) -> bool:
+        return self.ekf_ready and self.gps_fix >= 3 and self._batt_level == 0
+
+    def cmd_arm(self, params: list[float]) -> int:
+        if params[0] == 1.0:
+            if self.armed:
+                return M.MAV_RESULT_ACCEPTED
+            if not self.arm_checks_ok():
+                if not self.ekf_ready:
+                    self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: EKF3 waiting for GPS config data")
+                elif self._batt_level:
+                    self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: Battery 1 low voltage failsafe")
+                else:
+                    self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate")
+                return M.MAV_RESULT_FAILED
+            if self.mode in self.NEEDS_POS and not self.pos_ok:
+                return M.MAV_RESULT_FAILED
+            self.do_arm()
+            return M.MAV_RESULT_ACCEPTED
+        if params[0] == 0.0:
+            if not self.armed:
+                return M.MAV_RESULT_ACCEPTED
+            if not self.landed and int(params[1]) != 21196:
+                return M.MAV_RESULT_FAILED
+            self.do_disarm()
+            return M.MAV_RESULT_ACCEPTED
+        return M.MAV_RESULT_DENIED
+
+    def do_arm(self) -> None:
+        self.armed = True
+        self.statustext(M.MAV_SEVERITY_INFO, "Arming motors")
+        self.hold_pos = tuple(self.est_pos_ned())  # type: ignore[assignment]
+
+    def do_disarm(self) -> None:
+        self.armed = False
+        self.statustext(M.MAV_SEVERITY_INFO, "Disarming motors")
+        self.takeoff_alt_d = None
+        self._prearm_next = self.t + 1.4
+
+    def say_at(self, t_s: float, severity: int, text: str) -> None:
+        """Queue a STATUSTEXT for simulated time ``t_s`` (firmware texts with fixed delays)."""
+        self._later.append((t_s, severity, text))
+
+    def _say_due(self) -> None:
+        if not self._later:
+            return
+        due = [x for x in self._later if x[0] <= self.t]
+        if due:
+            self._later = [x for x in self._later if x[0] > self.t]
+            for _, sev, text in due:
+                self.statustext(sev, text)
+
+    def prearm_report(self) -> None:
+        """ArduPilot repeats its failed pre-arm checks every 30 s while disarmed."""
+        if self.armed or self.t < self._prearm_next:
+            return
+        self._prearm_next = self.t + 30.0
+        if self._batt_level:
+            self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: Battery 1 low voltage failsafe")
+            self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: Battery failsafe")
+
+    # ---------------------------------------------------------------- failsafes
+
+    def _recompute_critical(self) -> None:
+        self.failsafe_critical = bool(self._batt_level or self._gcs_failsafe or
+                                      self._rc_failsafe or self.ekf_failsafe)
+
+    def failsafe_action(self, action_mode: int) -> None:
+        """Failsafes enter LAND with ArduPilot's 4 s pause (set_mode_land_with_pause)."""
+        if self.mode != action_mode:
+            r = self.try_set_mode(action_mode, reason="failsafe")
+            if r != M.MAV_RESULT_ACCEPTED and action_mode != 9:
+                self.try_set_mode(9 if self.MODES is COPTER_MODES else self.RTL_MODE)
+            if self.mode == 9:
+                self.land_pause_until = self.t + 4.0
+
+    land_pause_until = 0.0
+
+    def check_battery(self) -> None:
+        if int(self.p("BATT_MONITOR")) == 0:
+            return
+        v = self.sim.battery.voltage_v
+        used = self.sim.battery.consumed_mah
+        timer = self.p("BATT_LOW_TIMER")
+        for level, vname, mname in ((2, "BATT_CRT_VOLT", "BATT_CRT_MAH"),
+                                    (1, "BATT_LOW_VOLT", "BATT_LOW_MAH")):
+            thr = self.p(vname)
+            below = thr > 0 and v < thr
+            idx = level - 1
+            if below:
+                if self._batt_below_t[idx] is None:
+                    self._batt_below_t[idx] = self.t  # type: ignore[call-overload]
+            else:
+                self._batt_below_t[idx] = None  # type: ignore[call-overload]
+            mah = self.p(mname)
+            cap = self.p("BATT_CAPACITY")
+            by_mah = mah > 0 and cap - used < mah
+            t0 = self._batt_below_t[idx]
+            fired = by_mah or (t0 is not None and self.t - t0 >= timer)
+            if fired and self._batt_level < level:
+                self._batt_level = level
+                word = "critical" if level == 2 else "low"
+                self.statustext(M.MAV_SEVERITY_WARNING,
+                                f"Battery 1 is {word} {v:.2f}V used {used:.0f} mAh")
+                self.statustext(M.MAV_SEVERITY_WARNING, "Battery Failsafe")
+                self.health_clear |= M.MAV_SYS_STATUS_SENSOR_BATTERY
+                self._recompute_critical()
+                act = int(self.p("BATT_FS_CRT_ACT" if level == 2 else "BATT_FS_LOW_ACT"))
+                if self.armed and not self.landed and act:
+                    self.failsafe_action(self.batt_action_mode(act))
+                break
+
+    def batt_action_mode(self, act: int) -> int:
+        return {1: 9, 2: 6, 3: 21, 4: 21, 5: 9}.get(act, 9)
+
+    def check_gcs(self) -> None:
+        en = int(self.p("FS_GCS_ENABLE"))
+        if not en or self.last_gcs_hb_t is None or not self.armed or self._gcs_failsafe:
+            return
+        if self.t - self.last_gcs_hb_t > self.p("FS_GCS_TIMEOUT"):
+            self._gcs_failsafe = True
+            self.statustext(M.MAV_SEVERITY_WARNING, "GCS Failsafe")
+            self._recompute_critical()
+            if not self.landed:
+                self.failsafe_action(9 if en == 5 else self.RTL_MODE)
+
+    def check_rc(self) -> None:
+        if self._rc_lost_t is None or self._rc_failsafe:
+            return
+        if self.t - self._rc_lost_t >= 1.0 and int(self.p("FS_THR_ENABLE")):
+            self._rc_failsafe = True
+            self.statustext(M.MAV_SEVERITY_WARNING, "Radio Failsafe")
+            self._recompute_critical()
+            if self.armed and not self.landed:
+                self.failsafe_action(self.RTL_MODE)
+        if self._rc_failsafe:
+            self.health_clear |= M.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
+
+    # ---------------------------------------------------------------- builders
+
+    def build_HEARTBEAT(self) -> Any:
+        return self.mav.heartbeat_encode(self.MAV_TYPE, self.MAV_AUTOPILOT, self.base_mode(),
+                                         self.mode, self.system_status(), 3)
+
+    def build_AUTOPILOT_VERSION(self) -> Any:
+        return self.mav.autopilot_version_encode(
+            64495, 67567616, 0, 0, 0, [57, 48, 55, 48, 48, 57, 55, 55], [0] * 8, [0] * 8, 0, 0,
+            0, [55, 100, 49, 50, 49, 57, 99, 55, 99, 52, 99, 53, 52, 48, 52, 97, 97, 0])
+
+    def home_q(self) -> list[float]:
+        nan = float("nan")
+        return [nan, nan, nan, nan]
+
+    def sys_health(self) -> int:
+        h = _SYS_HEALTH & ~self.health_clear
+        if self.armed:
+            h |= _ZXY
+        if not self.ekf_ready or self._batt_level:
+            h &= ~M.MAV_SYS_STATUS_PREARM_CHECK
+        if not self.pos_ok and self.ekf_failsafe:
+            h &= ~M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+        return h
+
+    def build_SYS_STATUS(self) -> Any:
+        b = self.sim.battery
+        en = _SYS_ENABLED | (_ZXY if self.armed else 0)
+        return self.mav.sys_status_encode(
+            _SYS_PRESENT, en, self.sys_health(), 0, int(b.voltage_v * 1000),
+            int(b.current_a * 100), int(round(b.remaining_frac * 100)), 0, 0, 0, 0, 0, 0)
+
+    def charge_state(self) -> int:
+        return (M.MAV_BATTERY_CHARGE_STATE_OK, M.MAV_BATTERY_CHARGE_STATE_LOW,
+                M.MAV_BATTERY_CHARGE_STATE_CRITICAL)[self._batt_level]
+
+    def build_BATTERY_STATUS(self) -> Any:
+        b = self.sim.battery
+        volts = [int(b.voltage_v * 1000)] + [65535] * 9
+        return self.mav.battery_status_encode(
+            0, 0, 0, 32767, volts, int(b.current_a * 100), int(b.consumed_mah), 0,
+            int(round(b.remaining_frac * 100)), 0, self.charge_state(), [0, 0, 0, 0], 0, 0)
+
+    def ekf_flags(self) -> int:
+        if not self.ekf_ready:
+            return 0
+        if self.pos_ok:
+            return 0x33F
+        if self.gps_lost_t is not None and self.t - self.gps_lost_t > 15.3:
+            return 0xA7
+        return 0x25
+
+    def build_EKF_STATUS_REPORT(self) -> Any:
+        bad = not self.pos_ok
+        return self.mav.ekf_status_report_encode(self.ekf_flags(), 0.003, 1.2 if bad else 0.0004,
+                                                 0.0001, 0.03, 0.0, 0.0)
+
+    def build_VFR_HUD(self) -> Any:
+        v = self.truth_vel()
+        alt = self.ned_to_geo(*self.est_pos_ned())[2]
+        tr = self.sim.truth
+        return self.mav.vfr_hud_encode(tr.airspeed_mps, math.hypot(v[0], v[1]),
+                                       int(self.heading_deg()), int(round(self.throttle() * 100)),
+                                       alt, -v[2])
+
+    def build_RC_CHANNELS(self) -> Any:
+        ch = [self.rc_value(i) for i in range(8)] + [0] * 10
+        return self.mav.rc_channels_encode(self.time_boot_ms, 8, *ch, 255)
+
+    def build_SIMSTATE(self) -> Any:
+        tr = self.sim.truth
+        return self.mav.simstate_encode(tr.roll_rad, tr.pitch_rad, tr.yaw_rad, 0.0, 0.0, -9.8,
+                                        0.0, 0.0, 0.0, int(round(tr.lat_deg * 1e7)),
+                                        int(round(tr.lon_deg * 1e7)))
+
+    def build_VIBRATION(self) -> Any:
+        return self.mav.vibration_encode(self.time_usec, 0.01, 0.01, 0.01, 0, 0, 0)
+
+    def build_POSITION_TARGET_GLOBAL_INT(self) -> Any:
+        if self.target_geo_echo is None:
+            return None
+        lat, lon, alt = self.target_geo_echo
+        return self.mav.position_target_global_int_encode(
+            self.time_boot_ms, 0, 0x0FF8, int(round(lat * 1e7)), int(round(lon * 1e7)), alt,
+            0, 0, 0, 0, 0, 0, 0, 0)
+
+    # ---------------------------------------------------------------- update
+
+    def update_firmware(self, dt: float) -> None:
+        if self.t >= self._hb_next:
+            self._hb_next = self.t + 1.0
+            self.send_heartbeat()
+        self._say_due()
+        self.prearm_report()
+        self.check_battery()
+        self.check_gcs()
+        self.check_rc()
+        self.check_ekf()
+        self.vehicle_update(dt)
+
+    def check_ekf(self) -> None:
+        pass
+
+    def vehicle_update(self, dt: float) -> None:
+        pass
+
+
+class ArduCopter(ArduPilotBase):
+    MAV_TYPE = M.MAV_TYPE_QUADROTOR
+    # LOITER braking seen in pilot_override.tlog: 8.7 m/s to rest in 13 m
+    LOITER_BRAKE_MPS2 = 3.5
+
+    def __init__(self, sim: Any) -> None:
+        super().__init__(sim)
+        self.goto: tuple[float, float, float] | None = None
+        self.vel_target: tuple[float, float, float] | None = None
+        self.vel_target_t = 0.0
+        self.rtl_stage = ""
+        self.rtl_t = 0.0
+        self._ground_t: float | None = None
+        self._landed_t: float | None = None
+        self._hit_reported = 0
+        self._thrust_counter = 0.0
+        self._thrust_boost = False
+        self._prop_unhealthy_until = 0.0
+        self.chute = False
+
+    # ------------------------------------------------------------ modes
+
+    def mode_allowed(self, num: int) -> bool:
+        return num != 3 or len(self.mission) > 1  # AUTO needs a mission (item 0 is home)
+
+    def enter_mode(self, num: int) -> None:
+        super().enter_mode(num)
+        pos = self.est_pos_ned()
+        v = self.truth_vel()
+        # pilot position modes brake harder (LOIT_ACC_MAX) than waypoint navigation
+        a = self.LOITER_BRAKE_MPS2 if num in (5, 16, 17) else self.p("WPNAV_ACCEL") / 100.0
+        spd = math.hypot(v[0], v[1])
+        stop = spd * spd / (2 * a) if spd > 0.1 else 0.0
+        bn = pos[0] + (v[0] / spd * stop if spd > 0.1 else 0.0)
+        be = pos[1] + (v[1] / spd * stop if spd > 0.1 else 0.0)
+        self.hold_pos = (bn, be, pos[2])
+        self.goto = None
+        self.vel_target = None
+        if num != 4:
+            self.target_geo_echo = None
+        if num in (6, 21):
+            self.rtl_stage = "climb"
+        if num != 4:
+            self.takeoff_alt_d = None
+
+    # ------------------------------------------------------------ commands
+
+    def vehicle_command(self, command: int, params: list[float], msg: Any, is_int: bool,
+                        frame: int | None) -> int | None:
+        c = M
+        if command == c.MAV_CMD_NAV_TAKEOFF:
+            if is_int and frame != c.MAV_FRAME_GLOBAL_RELATIVE_ALT:
+                return c.MAV_RESULT_DENIED
+            if self.mode != 4 or not self.armed or not self.landed:
+                return c.MAV_RESULT_FAILED
+            alt = params[6]
+            if not math.isfinite(alt) or alt <= 0:
+                return c.MAV_RESULT_FAILED
+            self.takeoff_alt_d = self.home_ned[2] - alt
+            self.spool_until = self.t + 2.0
+            if not self._yaw_aligned:  # EKF3 aligns yaw in flight a few seconds after liftoff
+                self._yaw_aligned = True
+                for imu in (0, 1):
+                    self.say_at(self.t + 4.9, M.MAV_SEVERITY_INFO,
+                                f"EKF3 IMU{imu} MAG0 in-flight yaw alignment complete")
+            pos = self.est_pos_ned()
+            self.hold_pos = (pos[0], pos[1], self.takeoff_alt_d)
+            self.goto = None
+            return c.MAV_RESULT_ACCEPTED
+        if command == c.MAV_CMD_DO_REPOSITION:
+            if not is_int:
+                return c.MAV_RESULT_UNSUPPORTED
+            change = math.isfinite(params[1]) and (int(params[1]) & 1)
+            if self.mode != 4 and not change:
+                return c.MAV_RESULT_DENIED
+            if not self.pos_ok:
+                return c.MAV_RESULT_FAILED
+            tgt = self._int_target(params, frame)
+            if tgt is None:
+                return c.MAV_RESULT_DENIED
+            if self.mode != 4 and self.try_set_mode(4) != c.MAV_RESULT_ACCEPTED:
+                return c.MAV_RESULT_FAILED
+            if not self.armed or self.landed:
+                return c.MAV_RESULT_FAILED
+            self._set_goto(tgt)
+            if math.isfinite(params[0]) and params[0] > 0:
+                self.params["WPNAV_SPEED"] = params[0] * 100
+            return c.MAV_RESULT_ACCEPTED
+        if command == c.MAV_CMD_NAV_LAND:
+            return self.try_set_mode(9)
+        if command == c.MAV_CMD_DO_PARACHUTE:
+            if int(params[0]) in (0, 1):
+                return c.MAV_RESULT_ACCEPTED
+            if int(params[0]) == 2:
+                if not int(self.p("CHUTE_ENABLED")):
+                    self.statustext(M.MAV_SEVERITY_WARNING, "Parachute: not enabled")
+                    return c.MAV_RESULT_FAILED
+                if self.landed or self.agl_m() < self.p("CHUTE_ALT_MIN"):
+                    self.statustext(M.MAV_SEVERITY_WARNING, "Parachute: Too low")
+                    return c.MAV_RESULT_FAILED
+                self.chute = True
+                self.armed = False
+                self.statustext(M.MAV_SEVERITY_INFO, "Parachute: Released")
+                return c.MAV_RESULT_ACCEPTED
+            return c.MAV_RESULT_DENIED
+        return c.MAV_RESULT_UNSUPPORTED
+
+    def _int_target(self, params: list[float], frame: int | None) -> tuple[float, float, float] | None:
+        x, y, z = params[4], params[5], params[6]
+        cur = self.est_pos_ned()
+        if x == 0 and y == 0:
+            n, e = cur[0], cur[1]
+        else:
+            lat, lon = x / 1e7, y / 1e7
+            if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+                return None
+            n, e, _ = self.geo_to_ned(lat, lon, 0.0)
+        if not math.isfinite(z):
+            d = cur[2]
+        elif frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
+            d = self.sim.frame.alt0 - z
+        elif frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            d = self.home_ned[2] - z
+        elif frame in (M.MAV_FRAME_GLOBAL_TERRAIN_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):
+            d = self.sim.ground_d_m(n, e) - z
+        else:
+            return None
+        return (n, e, d)
+
+    def _set_goto(self, tgt: tuple[float, float, float]) -> None:
+        self.goto = tgt
+        self.vel_target = None
+        self.takeoff_alt_d = None
+        self.target_geo_echo = self.ned_to_geo(*tgt)
+
+    def on_msg_SET_POSITION_TARGET_GLOBAL_INT(self, msg: Any) -> None:
+        if not self._addressed_to_me(msg) or self.mode != 4 or not self.armed:
+            return
+        mask = msg.type_mask
+        if not mask & 0x7:  # position used
+            params = [0, 0, 0, 0, float(msg.lat_int), float(msg.lon_int), float(msg.alt)]
+            tgt = self._int_target(params, msg.coordinate_frame)
+            if tgt is not None and not self.landed:
+                self._set_goto(tgt)
+        elif not mask & 0x38:  # velocity only
+            self.vel_target = (msg.vx, msg.vy, msg.vz)
+            self.vel_target_t = self.t
+            self.goto = None
+
+    def on_msg_SET_POSITION_TARGET_LOCAL_NED(self, msg: Any) -> None:
+        if not self._addressed_to_me(msg) or self.mode != 4 or not self.armed or self.landed:
+            return
+        mask = msg.type_mask
+        if msg.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
+            return
+        if not mask & 0x7:
+            self._set_goto((msg.x, msg.y, msg.z))
+        elif not mask & 0x38:
+            self.vel_target = (msg.vx, msg.vy, msg.vz)
+            self.vel_target_t = self.t
+            self.goto = None
+
+    # ------------------------------------------------------------ failsafes
+
+    def check_ekf(self) -> None:
+        if self.pos_ok or not self.ekf_ready:
+            self._pos_bad_t = None
+            return
+        if self._pos_bad_t is None:
+            self._pos_bad_t = self.t
+        if not self.ekf_failsafe and self.t - self._pos_bad_t >= 0.8 and self.armed:
+            self.ekf_failsafe = True
+            self.statustext(M.MAV_SEVERITY_CRITICAL, "EKF variance")
+            self._recompute_critical()
+            if not self.landed and self.mode in COPTER_NEEDS_POS:
+                self.enter_mode(9)
+                self.land_pause_until = self.t + 4.0
+                self.statustext(M.MAV_SEVERITY_CRITICAL, "EKF Failsafe: changed to LAND Mode")
+
+    def check_thrust_loss(self, dt: float) -> None:
+        c = self.sim.copter
+        if c is None or not self.armed or self.landed or self._thrust_boost:
+            self._thrust_counter = 0.0
+            return
+        s = c.s
+        ok = (s.target_tilt_rad < math.radians(15.0) and s.throttle >= 0.9 and
+              s.vel_ned_mps[2] > 0.0 and math.degrees(s.att_error_rad) < 30.0)
+        if not ok:
+            self._thrust_counter = 0.0
+            return
+        self._thrust_counter += dt
+        if self._thrust_counter >= 1.0:
+            self._thrust_counter = 0.0
+            outs = s.motor_out
+            lost = max(range(4), key=lambda i: outs[i])
+            self.statustext(M.MAV_SEVERITY_EMERGENCY, f"Potential Thrust Loss ({lost + 1})")
+            self._thrust_boost = True  # motors' thrust boost on: no repeat until a ground hit
+            self.health_clear |= M.MAV_SYS_STATUS_SENSOR_PROPULSION
+            self._prop_unhealthy_until = self.t + 4.5
+
+    # ------------------------------------------------------------ guidance
+
+    def landed_state(self) -> int:
+        if self.landed:
+            return M.MAV_LANDED_STATE_ON_GROUND
+        if self.takeoff_alt_d is not None:
+            return M.MAV_LANDED_STATE_TAKEOFF
+        if self.mode == 9 or (self.mode in (6, 21) and self.rtl_stage == "land"):
+            return M.MAV_LANDED_STATE_LANDING
+        return M.MAV_LANDED_STATE_IN_AIR
+
+    def _land_speed(self, d: float) -> float:
+        agl = self.sim.ground_d_m(*self.truth_pos()[:2]) - d
+        if agl > self.p("LAND_ALT_LOW") / 100.0:
+            hs = self.p("LAND_SPEED_HIGH")
+            return (hs if hs > 0 else self.p("WPNAV_SPEED_DN")) / 100.0
+        return self.p("LAND_SPEED") / 100.0
+
+    def vehicle_update(self, dt: float) -> None:
+        if self.t >= self._prop_unhealthy_until:
+            self.health_clear &= ~M.MAV_SYS_STATUS_SENSOR_PROPULSION
+        pos = self.est_pos_ned()
+        vmax = self.p("WPNAV_SPEED") / 100.0
+        up = self.p("WPNAV_SPEED_UP") / 100.0
+        dn = self.p("WPNAV_SPEED_DN") / 100.0
+        acc = 0.8 * self.p("WPNAV_ACCEL") / 100.0  # S-curve (jerk-limited) paths: effective
+        hold = self.hold_pos or pos
+        sp = CopterSetpoint("pos", hold, max_speed_h_mps=vmax, max_climb_mps=up,
+                            max_descent_mps=dn, accel_h_mps2=acc)
+        m = self.mode
+        if not self.armed:
+            sp = CopterSetpoint()
+        elif self.landed and self.takeoff_alt_d is None:
+            # on the ground armed: motors at spin-min, nothing lifts off
+            sp = CopterSetpoint("land", (pos[0], pos[1], pos[2]), descent_mps=0.5)
+        elif m == 4:
+            if self.takeoff_alt_d is not None:
+                if self.t < self.spool_until:
+                    sp = CopterSetpoint("land", (pos[0], pos[1], pos[2]), descent_mps=0.3)
+                else:
+                    sp.pos_ned_m = hold
+                    if pos[2] - self.takeoff_alt_d < 0.1:
+                        self.takeoff_alt_d = None
+                        self.hold_pos = (hold[0], hold[1], hold[2])
+            elif self.vel_target is not None:
+                if self.t - self.vel_target_t > 3.0:
+                    self.vel_target = None
+                    self.hold_pos = pos
+                else:
+                    sp = CopterSetpoint("vel", None, self.vel_target, vmax, up, dn, acc)
+            elif self.goto is not None:
+                sp.pos_ned_m = self.goto
+        elif m in (5, 16, 17, 7, 2, 0, 1, 13, 11):
+            # pilot modes: sticks from RC (centred = hold); throttle drives climb
+            thr = self.rc_value(2)
+            sp.accel_h_mps2 = self.LOITER_BRAKE_MPS2
+            if m in (0, 1, 11, 13) and thr <= 1100:
+                sp = CopterSetpoint("land", (hold[0], hold[1], pos[2]), descent_mps=2.5)
+            else:
+                climb = 0.0
+                if abs(thr - 1500) > 50:
+                    climb = (thr - 1500) / 450.0 * (self.p("PILOT_SPEED_UP") / 100.0)
+                tgt_d = hold[2] - climb * dt
+                if climb:
+                    self.hold_pos = (hold[0], hold[1], tgt_d)
+                sp.pos_ned_m = (hold[0], hold[1], tgt_d)
+        elif m == 9 and self.t < self.land_pause_until:
+            sp.pos_ned_m = (hold[0], hold[1], hold[2]) if self.pos_ok else None
+            if sp.pos_ned_m is None:
+                sp = CopterSetpoint("vel", None, (0.0, 0.0, 0.0), vmax, up, dn, acc)
+        elif m == 9:
+            sp = CopterSetpoint("land", (hold[0], hold[1], pos[2]) if self.pos_ok else None,
+                                descent_mps=self._land_speed(pos[2]), accel_h_mps2=acc)
+        elif m in (6, 21):
+            sp = self._rtl(pos, sp)
+        elif m == 3:
+            res = self.mission_setpoint(pos, sp, self._land_speed)
+            if res == "RTL":
+                self.enter_mode(6)
+            elif isinstance(res, CopterSetpoint):
+                sp = res
+        self.sp = sp
+
+    def _rtl(self, pos: tuple[float, float, float], sp: CopterSetpoint) -> CopterSetpoint:
+        rtl_d = min(self.home_ned[2] - self.p("RTL_ALT") / 100.0, pos[2])
+        home = self.home_ned
+        if self.rtl_stage == "climb":  # (already above RTL_ALT: a short start stage)
+            self.rtl_alt_d = rtl_d
+            self.rtl_stage = "start"
+            self.rtl_t = self.t
+        alt_d = getattr(self, "rtl_alt_d", rtl_d)
+        if self.rtl_stage == "start":
+            sp.pos_ned_m = (self.hold_pos or pos)[:2] + (alt_d,)
+            if self.t - self.rtl_t >= 2.0:  # recorded: motion starts ~2 s after the switch
+                self.rtl_stage = "return"
+        elif self.rtl_stage == "return":
+            sp.pos_ned_m = (home[0], home[1], alt_d)
+            v = self.truth_vel()
+            if math.hypot(pos[0] - home[0], pos[1] - home[1]) < 0.5 and abs(pos[2] - alt_d) < 1 \
+                    and math.hypot(v[0], v[1]) < 0.3:
+                self.rtl_stage = "loiter"
+                self.rtl_t = self.t
+        elif self.rtl_stage == "loiter":
+            sp.pos_ned_m = (home[0], home[1], alt_d)
+            if self.t - self.rtl_t >= self.p("RTL_LOIT_TIME") / 1000.0:
+                self.rtl_stage = "land"
+        else:
+            sp = CopterSetpoint("land", (home[0], home[1], pos[2]),
+                                descent_mps=self._land_speed(pos[2]))
+        return sp
+
+    def after_physics(self, dt: float) -> None:
+        c = self.sim.copter
+        assert c is not None
+        s = c.s
+        if self.chute and not s.on_ground:
+            s.vel_ned_mps[2] = min(s.vel_ned_mps[2], 4.5)
+            s.vel_ned_mps[0] *= 0.98
+            s.vel_ned_mps[1] *= 0.98
+        if s.impacts > self._hit_reported:
+            self._hit_reported = s.impacts
+            self.statustext(M.MAV_SEVERITY_INFO, f"SIM Hit ground at {s.last_impact_mps:f} m/s")
+            self._thrust_boost = False
+        self.check_thrust_loss(dt)
+        # land detector: ground contact with the controller not trying to climb, for 1.5 s
+        wants_down = self.sp.kind == "land" or self.sp.kind == "idle" or (
+            self.sp.pos_ned_m is not None and self.sp.pos_ned_m[2] >= s.pos_ned_m[2] - 0.05)
+        # ... and the motors not saturated (a quad that lost thrust never "lands")
+        if s.on_ground and (wants_down or not self.armed) and self.takeoff_alt_d is None and \
+                (s.throttle < 0.9 or not self.armed):
+            if self._ground_t is None:
+                self._ground_t = self.t
+            if not self.landed and self.t - self._ground_t >= 1.5:
+                self.landed = True
+                self._landed_t = self.t
+        else:
+            self._ground_t = None
+            if self.landed and not s.on_ground:
+                self.landed = False
+        if self.armed and self.landed and self._landed_t is not None:
+            delay = 0.4 if self.mode in (9, 6, 21, 3) else self.p("DISARM_DELAY")
+            if delay > 0 and self.t - self._landed_t >= delay:
+                self.do_disarm()
+                self.goto = None
+
+
+class ArduPlane(ArduPilotBase):
+    MAV_TYPE = M.MAV_TYPE_FIXED_WING
+    MODES = PLANE_MODES
+    NEEDS_POS = {1, 10, 11, 12, 13, 15}
+    GUIDED_LIKE = {10, 11, 12, 13, 15}
+    RTL_MODE = 11
+    BANNER = ("ArduPlane V4.7.0-dev (90700977)", "7d1219c7c4c5404aaa1f6d2a48adfda4")
+
+    def __init__(self, sim: Any) -> None:
+        super().__init__(sim)
+        self.target_ne = (0.0, 0.0)
+        self.target_d = -100.0
+        self.took_off = False
+        self._hit_reported = 0
+        self._land_slope: float | None = None
+
+    AUTO_MODE = 10
+
+    def mode_allowed(self, num: int) -> bool:
+        return num != 10 or len(self.mission) > 1
+
+    def enter_mode(self, num: int) -> None:
+        super().enter_mode(num)
+        p = self.sim.plane
+        assert p is not None
+        if num in (12, 1):
+            self.target_ne = (p.pos_ned_m[0], p.pos_ned_m[1])
+            self.target_d = p.pos_ned_m[2]
+        elif num == 11:
+            self.target_ne = (self.home_ned[0], self.home_ned[1])
+            self.target_d = min(p.pos_ned_m[2], -100.0)
+
+    def _auto_plane(self, p: Any) -> float:
+        """ArduPlane AUTO: waypoints, then a NAV_LAND flown as a straight glide at the point
+        (THR_MAX 0 for a dead engine); returns the loiter radius to use."""
+        while 0 < self.mission_current < len(self.mission) or self.mission_current == 0:
+            if self.mission_current == 0:
+                self.mission_current = 1
+                continue
+            it = self.mission[self.mission_current]
+            n, e, d = self.item_ned(it)
+            if it.command == M.MAV_CMD_NAV_WAYPOINT:
+                if math.hypot(p.pos_ned_m[0] - n, p.pos_ned_m[1] - e) < 30.0:
+                    self.mission_current += 1
+                    continue
+                self.target_ne, self.target_d = (n, e), d
+                return 1.0
+            if it.command == M.MAV_CMD_NAV_LAND:
+                # glide slope from where the approach started (the real one reports it:
+                # 112 m at 800 m -> 8 deg); the height target follows the slope to the point
+                ground = self.sim.ground_d_m(n, e)
+                dist = math.hypot(p.pos_ned_m[0] - n, p.pos_ned_m[1] - e)
+                if self._land_slope is None:
+                    self._land_slope = max(0.02, (ground - p.pos_ned_m[2]) / max(dist, 1.0))
+                self.target_ne = (n, e)
+                self.target_d = ground - dist * self._land_slope
+                return 1.0
+            self.mission_current += 1
+        return self.p("WP_LOITER_RAD")
+
+    def vehicle_command(self, command: int, params: list[float], msg: Any, is_int: bool,
+                        frame: int | None) -> int | None:
+        c = M
+        if command == c.MAV_CMD_NAV_LAND:
+            return c.MAV_RESULT_UNSUPPORTED
+        if command == c.MAV_CMD_DO_REPOSITION:
+            if not is_int:
+                return c.MAV_RESULT_UNSUPPORTED
+            change = math.isfinite(params[1]) and (int(params[1]) & 1)
+            if self.mode != 15 and not change:
+                return c.MAV_RESULT_DENIED
+            if not self.pos_ok:
+                return c.MAV_RESULT_FAILED
+            lat, lon = params[4] / 1e7, params[5] / 1e7
+            n, e, _ = self.geo_to_ned(lat, lon, 0.0)
+            z = params[6]
+            if frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
+                d = self.sim.frame.alt0 - z
+            else:
+                d = self.home_ned[2] - z
+            if self.mode != 15:
+                self.enter_mode(15)
+            self.target_ne, self.target_d = (n, e), d
+            return c.MAV_RESULT_ACCEPTED
+        if command == c.MAV_CMD_NAV_TAKEOFF:
+            return c.MAV_RESULT_FAILED
+        return c.MAV_RESULT_UNSUPPORTED
+
+    def do_arm(self) -> None:
+        self.armed = True
+        self.statustext(M.MAV_SEVERITY_INFO, "Throttle armed")
+
+    def landed_state(self) -> int:
+        if self.landed:
+            return M.MAV_LANDED_STATE_ON_GROUND
+        if self.mode == 13:
+            return M.MAV_LANDED_STATE_TAKEOFF
+        return M.MAV_LANDED_STATE_IN_AIR
+
+    def update_plane(self, dt: float) -> None:
+        p = self.sim.plane
+        assert p is not None
+        if self.armed and self.mode == 13 and p.on_ground and not self.took_off:
+            self.took_off = True
+            p.launch(-0.5, p.p.cruise_airspeed_mps * 0.8)
+            self.landed = False
+            hd = p.heading_rad
+            self.target_ne = (p.pos_ned_m[0] + 2000 * math.cos(hd), p.pos_ned_m[1] +
+                              2000 * math.sin(hd))
+            self.target_d = self.home_ned[2] - self.p("TKOFF_ALT")
+        if self.mode == 13 and not p.on_ground and p.pos_ned_m[2] - self.target_d < 2.0:
+            self.enter_mode(12)
+        spd = self.p("AIRSPEED_CRUISE")
+        kind = "fly" if self.armed and not p.on_ground else "idle"
+        radius = self.p("WP_LOITER_RAD") * (1.9 if self.mode == 15 else 1.0)
+        if self.mode == 10:
+            radius = self._auto_plane(p)
+        sp = PlaneSetpoint(kind, self.target_ne, self.target_d, radius, spd)
+        thr_max = self.p("THR_MAX") / 100.0
+        p.step(dt, sp, self.sim.wind.ned_mps)
+        p.throttle = min(p.throttle, thr_max) if kind == "fly" else 0.0
+        if p.engine_mul < 1.0 and kind == "fly" and p.pos_ned_m[2] > self.target_d - 5:
+            p.throttle = min(1.0, thr_max)  # autopilot keeps commanding full throttle
+        p.ground_d_m = self.sim.ground_d_m(p.pos_ned_m[0], p.pos_ned_m[1])
+        if p.impacts > self._hit_reported:
+            self._hit_reported = p.impacts
+            self.statustext(M.MAV_SEVERITY_INFO, f"SIM Hit ground at {p.last_impact_mps:f} m/s")
+        if p.on_ground and self.took_off:
+            self.landed = True
+        self.sim.battery.step(dt, 15.0 * p.throttle if self.armed else 0.0)

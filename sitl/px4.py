@@ -1,0 +1,856 @@
+"""PX4 v1.16 flavour (SIH quadrotor on the Onboard link) as observed in the real recordings
+(``../shared/data/sitl/px4/README.md``, ``BEHAVIOUR.md``): custom_mode main mode in bits
+16-23 and sub mode in bits 24-31, ~30 messages streamed by default at the firmware rates,
+DO_SET_MODE answered with two ACKs, DO_REPOSITION z taken as AMSL whatever the frame and
+flown in AUTO.LOITER (param2 = 0: UNSUPPORTED yet flown), NAV_TAKEOFF param7 AMSL,
+SET_POSITION_TARGET_* only in OFFBOARD with COM_OF_LOSS_T, MAV_CMD_INJECT_FAILURE
+(DENIED when SYS_FAILURE_EN = 0), the battery failsafe sequence with its texts and delays,
+"Disarmed by landing" after COM_DISARM_LAND, HOME_POSITION moved to the landing spot.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from typing import Any
+
+from sitl.autopilot import Firmware, M
+from sitl.vehicle import CopterSetpoint
+
+MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6,
+        "STABILIZED": 7}
+AUTO_SUB = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6,
+            "FOLLOW_TARGET": 8, "PRECLAND": 9}
+STANDARD_MODE = {"AUTO.LOITER": 0, "AUTO.TAKEOFF": 8, "AUTO.LAND": 7, "POSCTL": 1,
+                 "AUTO.RTL": 2, "OFFBOARD": 0, "AUTO.MISSION": 6}
+
+
+def custom_mode(name: str) -> int:
+    if name.startswith("AUTO."):
+        return (MAIN["AUTO"] << 16) | (AUTO_SUB[name[5:]] << 24)
+    return MAIN[name] << 16
+
+
+def mode_from_custom(main: int, sub: int) -> str | None:
+    for k, v in MAIN.items():
+        if v == main:
+            if k == "AUTO":
+                for sk, sv in AUTO_SUB.items():
+                    if sv == sub:
+                        return "AUTO." + sk
+                return None
+            return k
+    return None
+
+
+# Onboard-mode default streams of PX4 v1.16 (Hz), measured on a fresh boot
+DEFAULT_STREAMS = {
+    "ATTITUDE": 100.0, "ATTITUDE_QUATERNION": 50.0, "GLOBAL_POSITION_INT": 50.0,
+    "HIGHRES_IMU": 50.0, "LOCAL_POSITION_NED": 30.0, "ODOMETRY": 30.0, "ALTITUDE": 10.0,
+    "ATTITUDE_TARGET": 10.0, "POSITION_TARGET_LOCAL_NED": 10.0, "PING": 1.0,
+    "DISTANCE_SENSOR": 10.0, "SERVO_OUTPUT_RAW": 10.0, "TIMESYNC": 10.0, "VFR_HUD": 10.0,
+    "GPS_RAW_INT": 8.0, "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 5.0, "ESTIMATOR_STATUS": 1.0,
+    "MISSION_CURRENT": 1.0, "SCALED_PRESSURE": 1.0, "SYSTEM_TIME": 1.0, "BATTERY_STATUS": 0.5,
+    "CURRENT_MODE": 0.5, "HOME_POSITION": 0.5, "VIBRATION": 0.5,
+    "POSITION_TARGET_GLOBAL_INT": 10.0,
+}
+_SYS_PRESENT = 50348079
+_SYS_ENABLED = 50413615
+_SYS_HEALTH = 320915519
+
+
+class PX4(Firmware):
+    MAV_AUTOPILOT = M.MAV_AUTOPILOT_PX4
+    MAV_TYPE = M.MAV_TYPE_QUADROTOR
+    GPS_FIX_OK = 3
+
+    def __init__(self, sim: Any) -> None:
+        super().__init__(sim)
+        self.mode_name = "AUTO.LOITER"
+        self.intended = "AUTO.LOITER"
+        self._pending_mode: tuple[float, str] | None = None
+        self.failsafe_active = False
+        self.had_failsafe = False
+        self._hb_next = 0.0
+        self.goto: tuple[float, float, float] | None = None
+        self.goto_yaw: float | None = None
+        self.offboard_sp: tuple[str, tuple[float, float, float]] | None = None
+        self.offboard_sp_t: float | None = None
+        self.manual_t: float | None = None
+        self.takeoff_d: float | None = None
+        self._takeoff_reported = False
+        self._ground_t: float | None = None
+        self._landed_t: float | None = None
+        self._landing_reported = False
+        self.target_geo: tuple[float, float, float] | None = None
+        # battery failsafe state
+        self._batt_fail_t: float | None = None
+        self._batt_level = 0  # 0 ok, 1 low, 2 critical, 3 emergency
+        self._batt_est = 1.0
+        self._timeline: list[tuple[float, str, Any]] = []
+        self._fs_hold_end: float | None = None
+        self._fs_user_override = False
+        self._fs_action_active = False
+        self._of_loss_fs = False
+        self._dl_fs = False
+        self._pos_fs = False
+        defaults: dict[str, tuple[float, bool]] = {
+            "SYS_FAILURE_EN": (1, True), "COM_LOW_BAT_ACT": (3, True),
+            "COM_FAIL_ACT_T": (5.0, False), "BAT_LOW_THR": (0.15, False),
+            "BAT_CRIT_THR": (0.07, False), "BAT_EMERGEN_THR": (0.05, False),
+            "COM_OF_LOSS_T": (1.0, False), "COM_OBL_RC_ACT": (0, True),
+            "NAV_DLL_ACT": (0, True), "COM_DL_LOSS_T": (10, True), "COM_RC_IN_MODE": (1, True),
+            "NAV_RCL_ACT": (2, True), "COM_RC_LOSS_T": (0.5, False),
+            "COM_POSCTL_NAVL": (0, True), "COM_DISARM_LAND": (2.0, False),
+            "COM_ARM_BAT_MIN": (-1.0, False), "MIS_TAKEOFF_ALT": (2.5, False),
+            "MPC_XY_CRUISE": (5.0, False), "MPC_XY_VEL_MAX": (12.0, False),
+            "MPC_LAND_SPEED": (0.7, False), "MPC_LAND_ALT1": (10.0, False),
+            "MPC_LAND_ALT2": (5.0, False), "MPC_Z_V_AUTO_UP": (3.0, False),
+            "MPC_Z_V_AUTO_DN": (1.3, False), "MPC_TKO_SPEED": (1.5, False),
+            "MPC_ACC_HOR": (3.0, False), "NAV_ACC_RAD": (2.0, False), "MAV_SYS_ID": (1, True),
+            "BAT1_N_CELLS": (4, True), "BAT1_V_CHARGED": (4.05, False),
+            "BAT1_V_EMPTY": (3.6, False), "SIM_BAT_DRAIN": (60.0, False),
+            "SIM_BAT_MIN_PCT": (50.0, False), "RTL_RETURN_ALT": (60.0, False),
+            "RTL_DESCEND_ALT": (30.0, False), "MPC_XY_VEL_MAX_OFF": (8.0, False),
+        }
+        for k, (v, is_int) in defaults.items():
+            self.set_param_default(k, v, is_int)
+        if sim.config.px4_default_streams:
+            for name, hz in DEFAULT_STREAMS.items():
+                self.set_interval(name, 1.0 / hz)
+
+    # ------------------------------------------------------------ identity
+
+    def base_mode(self) -> int:
+        bm = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        name = self.mode_name
+        if name.startswith("AUTO."):
+            bm |= M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED | \
+                M.MAV_MODE_FLAG_AUTO_ENABLED
+        elif name == "OFFBOARD":
+            bm |= M.MAV_MODE_FLAG_STABILIZE_ENABLED
+        elif name in ("POSCTL", "ALTCTL", "STABILIZED"):
+            bm |= M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        else:
+            bm |= M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        if self.armed:
+            bm |= M.MAV_MODE_FLAG_SAFETY_ARMED
+        return bm
+
+    def system_status(self) -> int:
+        if not self.armed:
+            return M.MAV_STATE_UNINIT if self.had_failsafe else M.MAV_STATE_STANDBY
+        if self.failsafe_active:
+            return M.MAV_STATE_CRITICAL
+        return M.MAV_STATE_ACTIVE
+
+    def build_HEARTBEAT(self) -> Any:
+        return self.mav.heartbeat_encode(self.MAV_TYPE, self.MAV_AUTOPILOT, self.base_mode(),
+                                         custom_mode(self.mode_name), self.system_status(), 3)
+
+    def statustext(self, severity: int, text: str) -> None:
+        # PX4 v1.16 sends its event-derived texts with a trailing tab (as recorded)
+        super().statustext(severity, text + "\t")
+
+    # ------------------------------------------------------------ params (bytewise ints)
+
+    def encode_param(self, name: str) -> tuple[float, int]:
+        v = self.params[name]
+        if name in self.param_int:
+            f = struct.unpack("<f", struct.pack("<i", int(v)))[0]
+            return f, M.MAV_PARAM_TYPE_INT32
+        return v, M.MAV_PARAM_TYPE_REAL32
+
+    def decode_param_value(self, name: str, raw: float, ptype: int) -> float:
+        if ptype in (M.MAV_PARAM_TYPE_INT32, M.MAV_PARAM_TYPE_UINT32, M.MAV_PARAM_TYPE_INT8,
+                     M.MAV_PARAM_TYPE_UINT8, M.MAV_PARAM_TYPE_INT16, M.MAV_PARAM_TYPE_UINT16):
+            return float(struct.unpack("<i", struct.pack("<f", raw))[0])
+        return float(raw)
+
+    # ------------------------------------------------------------ mode handling
+
+    def set_mode_now(self, name: str, user: bool = True) -> None:
+        if name == "AUTO.TAKEOFF" and self.mode_name != name:
+            self._tko_climb_t = self.t + 3.3
+            self._say_later(0.8, M.MAV_SEVERITY_INFO, "Takeoff detected")
+            self._takeoff_reported = True
+        self.mode_name = name
+        if user:
+            self.intended = name
+        pos = self.est_pos_ned()
+        if name in ("AUTO.LOITER", "POSCTL"):
+            v = self.truth_vel()
+            a = 0.8 * self.POSCTL_ACCEL_MPS2 if name == "POSCTL" else self.AUTO_ACCEL_MPS2
+            spd = math.hypot(v[0], v[1])
+            stop = spd * spd / (2 * a) if spd > 0.1 else 0.0
+            self.hold_pos = (pos[0] + (v[0] / spd * stop if spd > 0.1 else 0.0),
+                             pos[1] + (v[1] / spd * stop if spd > 0.1 else 0.0), pos[2])
+            if not self._keep_goto:
+                self.goto = None
+        elif name == "AUTO.LAND":
+            self.hold_pos = pos
+            self.goto = None
+        elif name == "AUTO.RTL":
+            self.goto = None
+            self.rtl_stage = "climb"
+
+    def schedule_mode(self, name: str, delay_s: float, user: bool = True) -> None:
+        self._pending_mode = (self.t + delay_s, name)
+        if user:
+            self.intended = name
+
+    def mode_available(self, name: str) -> bool:
+        if name == "POSCTL" or name == "ALTCTL":
+            return self.manual_t is not None and self.t - self.manual_t < 1.0 and self.pos_ok
+        if name == "OFFBOARD":
+            return self.offboard_sp_t is not None and self.t - self.offboard_sp_t < 0.5
+        if name == "AUTO.MISSION":
+            return self.pos_ok and len(self.mission) > 0
+        if name.startswith("AUTO.") and name != "AUTO.LAND":
+            return self.pos_ok
+        return True
+
+    def user_takes_over(self) -> None:
+        """A user command during a failsafe action ends that action (PX4 user override)."""
+        if self._fs_action_active:
+            self._fs_action_active = False
+            self._fs_user_override = True
+            self.failsafe_active = False
+        if self._of_loss_fs:
+            self._of_loss_fs = False
+            self.failsafe_active = False
+
+    # ------------------------------------------------------------ input
+
+    pilot_rc = False  # a pilot's sticks are live (rc_mode failure): manual input present
+
+    def rc_mode_switch(self, mode: str) -> None:
+        """The pilot takes over with the sticks centred and selects ``mode`` (PX4 names, or
+        ArduPilot-style LOITER/LAND/RTL/HOLD mapped to POSCTL/AUTO.LAND/AUTO.RTL/AUTO.LOITER)."""
+        name = {"LOITER": "POSCTL", "POSITION": "POSCTL", "POSHOLD": "POSCTL", "LAND": "AUTO.LAND",
+                "RTL": "AUTO.RTL", "HOLD": "AUTO.LOITER", "ALT_HOLD": "ALTCTL",
+                "ALTITUDE": "ALTCTL"}.get(mode, mode)
+        if name not in MAIN and not (name.startswith("AUTO.") and name[5:] in AUTO_SUB):
+            return
+        self.pilot_rc = True
+        self.manual_t = self.t
+        self.user_takes_over()
+        if name == "AUTO.LAND":
+            self._start_land()
+        else:
+            self.schedule_mode(name, 0.1)
+
+    def on_msg_MANUAL_CONTROL(self, msg: Any) -> None:
+        if msg.target in (0, self.sim.config.sysid):
+            self.manual_t = self.t
+
+    def on_msg_SET_MODE(self, msg: Any) -> None:
+        if msg.target_system not in (0, self.sim.config.sysid):
+            return
+        cm = int(msg.custom_mode)
+        self._do_set_mode((cm >> 16) & 0xFF, (cm >> 24) & 0xFF, msg, command=M.MAV_CMD_DO_SET_MODE)
+
+    def _do_set_mode(self, main: int, sub: int, msg: Any, command: int) -> None:
+        self.ack(command, M.MAV_RESULT_ACCEPTED, msg)
+        name = mode_from_custom(main, sub)
+        if name is None:
+            self.ack(command, M.MAV_RESULT_UNSUPPORTED, msg)
+            return
+        if not self.mode_available(name):
+            human = {"POSCTL": "Position", "ALTCTL": "Altitude", "OFFBOARD": "Offboard"}.get(
+                name, name.split(".")[-1].title())
+            self.statustext(M.MAV_SEVERITY_CRITICAL,
+                            f"Switching to {human} is currently not available")
+            self.ack(command, M.MAV_RESULT_TEMPORARILY_REJECTED, msg)
+            return
+        self.ack(command, M.MAV_RESULT_ACCEPTED, msg)
+        self.user_takes_over()
+        if name == "AUTO.TAKEOFF":
+            self._start_takeoff(self.home_ned[2] - self.p("MIS_TAKEOFF_ALT"))
+            return
+        if name == "AUTO.LAND":
+            self._start_land()
+            return
+        if name == self.mode_name and self._pending_mode is None:
+            self.intended = name
+            return
+        self.schedule_mode(name, {"OFFBOARD": 1.0, "POSCTL": 0.6}.get(name, 0.2))
+
+    def on_msg_SET_POSITION_TARGET_GLOBAL_INT(self, msg: Any) -> None:
+        if not self._addressed_to_me(msg):
+            return
+        mask = msg.type_mask
+        if not mask & 0x7:
+            lat, lon = msg.lat_int / 1e7, msg.lon_int / 1e7
+            n, e, _ = self.geo_to_ned(lat, lon, 0.0)
+            if msg.coordinate_frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
+                d = self.sim.frame.alt0 - msg.alt
+            elif msg.coordinate_frame in (M.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+                                          M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):
+                d = self.sim.ground_d_m(n, e) - msg.alt
+            else:
+                d = self.home_ned[2] - msg.alt
+            self.offboard_sp = ("pos", (n, e, d))
+        elif not mask & 0x38:
+            self.offboard_sp = ("vel", (msg.vx, msg.vy, msg.vz))
+        else:
+            return
+        self.offboard_sp_t = self.t
+
+    def on_msg_SET_POSITION_TARGET_LOCAL_NED(self, msg: Any) -> None:
+        if not self._addressed_to_me(msg) or msg.coordinate_frame != M.MAV_FRAME_LOCAL_NED:
+            return
+        mask = msg.type_mask
+        if not mask & 0x7:
+            self.offboard_sp = ("pos", (msg.x, msg.y, msg.z))
+        elif not mask & 0x38:
+            self.offboard_sp = ("vel", (msg.vx, msg.vy, msg.vz))
+        else:
+            return
+        self.offboard_sp_t = self.t
+
+    def on_gcs_heartbeat(self, msg: Any) -> None:
+        self.last_gcs_hb_t = self.t
+        if self._dl_fs:
+            self._dl_fs = False
+
+    # ------------------------------------------------------------ commands
+
+    def handle_command(self, command: int, params: list[float], msg: Any, is_int: bool,
+                       frame: int | None) -> None:
+        c = M
+        if command == c.MAV_CMD_DO_SET_MODE:
+            self._do_set_mode(int(params[1]) if math.isfinite(params[1]) else 0,
+                              int(params[2]) if math.isfinite(params[2]) else 0, msg, command)
+            return
+        result = self._command(command, params, msg, is_int, frame)
+        if result is not None:
+            self.ack(command, result, msg)
+
+    def _msg_name(self, msg_id: int) -> str | None:
+        cls = M.mavlink_map.get(msg_id)
+        return None if cls is None else str(cls.msgname)
+
+    def _command(self, command: int, params: list[float], msg: Any, is_int: bool,
+                 frame: int | None) -> int | None:
+        c = M
+        if command == c.MAV_CMD_SET_MESSAGE_INTERVAL:
+            name = self._msg_name(int(params[0])) if math.isfinite(params[0]) else None
+            if name is None:
+                return c.MAV_RESULT_DENIED
+            iv = params[1]
+            if iv == 0:
+                hz = DEFAULT_STREAMS.get(name)
+                self.set_interval(name, None if hz is None else 1.0 / hz)
+            else:
+                self.set_interval(name, None if iv < 0 else iv / 1e6)
+            return c.MAV_RESULT_ACCEPTED
+        if command in (c.MAV_CMD_REQUEST_MESSAGE, c.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+                       c.MAV_CMD_GET_HOME_POSITION):
+            if command == c.MAV_CMD_REQUEST_MESSAGE:
+                name = self._msg_name(int(params[0])) if math.isfinite(params[0]) else None
+            elif command == c.MAV_CMD_GET_HOME_POSITION:
+                name = "HOME_POSITION"
+            else:
+                name = "AUTOPILOT_VERSION"
+            if name is None or not hasattr(self, "build_" + name):
+                return c.MAV_RESULT_UNSUPPORTED
+            self.ack(command, c.MAV_RESULT_ACCEPTED, msg)
+            self.emit_once(name)
+            return None
+        if command == c.MAV_CMD_COMPONENT_ARM_DISARM:
+            return self._cmd_arm(params)
+        if command == c.MAV_CMD_NAV_TAKEOFF:
+            if not self.armed:
+                return c.MAV_RESULT_TEMPORARILY_REJECTED
+            alt = params[6]
+            if not math.isfinite(alt):
+                d = self.home_ned[2] - self.p("MIS_TAKEOFF_ALT")
+            else:
+                d = self.sim.frame.alt0 - alt
+            self._start_takeoff(d)
+            return c.MAV_RESULT_ACCEPTED
+        if command == c.MAV_CMD_DO_REPOSITION:
+            return self._cmd_reposition(params, is_int)
+        if command == c.MAV_CMD_NAV_LAND:
+            if self.intended not in ("AUTO.LAND", "AUTO.TAKEOFF"):
+                self._mode_before_land = self.intended
+            self.user_takes_over()
+            self.statustext(M.MAV_SEVERITY_INFO, "Landing at current position")
+            self._start_land(delay_s=0.5)
+            return c.MAV_RESULT_ACCEPTED
+        if command == c.MAV_CMD_DO_SET_MISSION_CURRENT:
+            return self.set_mission_current(params[0])
+        if command == c.MAV_CMD_MISSION_START:
+            if not self.mode_available("AUTO.MISSION") or not self.armed:
+                return c.MAV_RESULT_DENIED
+            self.user_takes_over()
+            self.schedule_mode("AUTO.MISSION", 0.2)
+            return c.MAV_RESULT_ACCEPTED
+        if command == c.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            self.user_takes_over()
+            self.schedule_mode("AUTO.RTL", 0.2)
+            return c.MAV_RESULT_ACCEPTED
+        if command == c.MAV_CMD_INJECT_FAILURE:
+            if int(self.p("SYS_FAILURE_EN")) == 0:
+                return c.MAV_RESULT_DENIED
+            unit, ftype = int(params[0]), int(params[1])
+            if unit == c.FAILURE_UNIT_SYSTEM_BATTERY and ftype == c.FAILURE_TYPE_OFF:
+                self.battery_off()
+            elif unit == c.FAILURE_UNIT_SENSOR_GPS and ftype == c.FAILURE_TYPE_OFF:
+                self.gps_enabled = False
+                self.gps_lost_t = self.t
+            elif unit == c.FAILURE_UNIT_SENSOR_GPS and ftype == c.FAILURE_TYPE_OK:
+                self.gps_enabled = True
+                self.gps_lost_t = None
+            return c.MAV_RESULT_ACCEPTED
+        return c.MAV_RESULT_UNSUPPORTED
+
+    def _cmd_arm(self, params: list[float]) -> int:
+        if params[0] == 1.0:
+            if self.armed:
+                return M.MAV_RESULT_ACCEPTED
+            if not self.ekf_ready or self.gps_fix < 3 or self._batt_level >= 2:
+                self.statustext(M.MAV_SEVERITY_CRITICAL,
+                                "Arming denied: Resolve system health failures first")
+                return M.MAV_RESULT_TEMPORARILY_REJECTED
+            self.armed = True
+            self.had_failsafe = False
+            self.statustext(M.MAV_SEVERITY_INFO, "Armed by external command")
+            self.hold_pos = self.est_pos_ned()
+            self._takeoff_reported = False
+            return M.MAV_RESULT_ACCEPTED
+        if params[0] == 0.0:
+            if not self.armed:
+                return M.MAV_RESULT_ACCEPTED
+            if not self.landed and int(params[1]) != 21196:
+                return M.MAV_RESULT_TEMPORARILY_REJECTED
+            self._disarm("Disarmed by external command")
+            return M.MAV_RESULT_ACCEPTED
+        return M.MAV_RESULT_DENIED
+
+    def _disarm(self, text: str) -> None:
+        self.armed = False
+        self.statustext(M.MAV_SEVERITY_INFO, text)
+        self.takeoff_d = None
+        self.goto = None
+        # after the disarm PX4 shows the mode the user had before landing (as recorded)
+        back = self._mode_before_land or self.intended
+        if back in ("AUTO.LAND", "AUTO.TAKEOFF", "AUTO.RTL"):
+            back = "AUTO.LOITER"
+        self.mode_name = self.intended = back
+        self._mode_before_land = None
+        self.failsafe_active = False
+        self._fs_action_active = False
+        self._of_loss_fs = False
+        # PX4 moves home to where it disarmed
+        pos = self.est_pos_ned()
+        self.home_ned = pos
+        self.home_geo = self.ned_to_geo(*pos)
+
+    def _start_takeoff(self, target_d: float) -> None:
+        self.takeoff_d = target_d
+        self.schedule_mode("AUTO.TAKEOFF", 1.0)
+
+    def _start_land(self, delay_s: float = 0.0) -> None:
+        if delay_s > 0:
+            self.schedule_mode("AUTO.LAND", delay_s)
+        else:
+            self.set_mode_now("AUTO.LAND")
+
+    def _cmd_reposition(self, params: list[float], is_int: bool) -> int:
+        if not self.pos_ok:
+            return M.MAV_RESULT_FAILED
+        cur = self.est_pos_ned()
+        if is_int:
+            lat, lon = params[4] / 1e7, params[5] / 1e7
+            valid = not (params[4] == 0 and params[5] == 0)
+        else:
+            lat, lon = params[4], params[5]
+            valid = math.isfinite(lat) and math.isfinite(lon)
+        if valid:
+            if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+                return M.MAV_RESULT_DENIED
+            n, e, _ = self.geo_to_ned(lat, lon, 0.0)
+        else:
+            n, e = cur[0], cur[1]
+        z = params[6]
+        d = self.sim.frame.alt0 - z if math.isfinite(z) else cur[2]  # z is AMSL, any frame
+        flags = int(params[1]) if math.isfinite(params[1]) else 0
+        if self.armed and not self.landed:
+            self.user_takes_over()
+            if self.mode_name != "AUTO.LOITER":
+                self._keep_goto = True
+                self.schedule_mode("AUTO.LOITER", 1.0 if self.mode_name == "AUTO.LAND" else 0.2)
+            self.goto = (n, e, d)
+            self.goto_yaw = params[3] if math.isfinite(params[3]) else None
+            self.target_geo = self.ned_to_geo(n, e, d)
+        return M.MAV_RESULT_ACCEPTED if flags & 1 else M.MAV_RESULT_UNSUPPORTED
+
+    # ------------------------------------------------------------ battery failsafe
+
+    def battery_off(self) -> None:
+        b = self.sim.battery
+        b.forced_voltage_v = b.params.cells * b.params.v_empty_cell
+        self._batt_fail_t = self.t
+
+    def battery_remaining(self) -> float:
+        """PX4's filtered state-of-charge estimate (falls fast after a battery failure)."""
+        r = self.sim.battery.remaining_frac
+        if self._batt_fail_t is not None:
+            age = self.t - self._batt_fail_t
+            if age < 1.31:
+                r = min(r, math.exp(-age / 0.68))
+            else:
+                r = min(r, 0.146 * math.exp(-(age - 1.31) / 1.3))
+        return r
+
+    def _say_later(self, delay_s: float, severity: int, text: str) -> None:
+        self._timeline.append((self.t + delay_s, "text", (severity, text)))
+
+    def check_battery(self) -> None:
+        r = self.battery_remaining()
+        self._batt_est = r
+        level = 0
+        if r < self.p("BAT_EMERGEN_THR"):
+            level = 3
+        elif r < self.p("BAT_CRIT_THR"):
+            level = 2
+        elif r < self.p("BAT_LOW_THR"):
+            level = 1
+        if level <= self._batt_level:
+            return
+        prev, self._batt_level = self._batt_level, level
+        act = int(self.p("COM_LOW_BAT_ACT"))
+        if prev == 0:
+            self.statustext(M.MAV_SEVERITY_EMERGENCY, "Low battery")
+            if self.armed and not self.landed and act:
+                self._say_later(0.05, M.MAV_SEVERITY_CRITICAL, "Failsafe activated")
+                hold_t = self.p("COM_FAIL_ACT_T")
+                self._timeline.append((self.t + 0.79, "hold", hold_t))
+        if level >= 2 and self.armed and act:
+            self.failsafe_active = True
+            self.had_failsafe = True
+        if level == 3 and prev < 3:
+            self._say_later(0.0, M.MAV_SEVERITY_CRITICAL, "System does not support shutdown")
+            self._say_later(1.75, M.MAV_SEVERITY_EMERGENCY, "Emergency battery level")
+
+    def _run_timeline(self) -> None:
+        due = [ev for ev in self._timeline if ev[0] <= self.t]
+        if not due:
+            return
+        self._timeline = [ev for ev in self._timeline if ev[0] > self.t]
+        for _, kind, arg in due:
+            if kind == "text":
+                self.statustext(*arg)
+            elif kind == "hold":
+                self.statustext(M.MAV_SEVERITY_CRITICAL,
+                                f"Failsafe activated: entering Hold for {arg:g} seconds")
+                if self.mode_name not in ("AUTO.LOITER",):
+                    self.set_mode_now("AUTO.LOITER", user=False)
+                self._fs_hold_end = self.t + arg + 0.08
+
+    def _failsafe_action(self) -> None:
+        if self._fs_hold_end is None or self.t < self._fs_hold_end:
+            return
+        self._fs_hold_end = None
+        if not self.armed or self.landed:
+            return
+        act = int(self.p("COM_LOW_BAT_ACT"))
+        self.statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe activated")
+        self.failsafe_active = True
+        self.had_failsafe = True
+        self._fs_action_active = True
+        if self._batt_level >= 3 or act == 2:
+            self.schedule_mode("AUTO.LAND", 0.07, user=False)
+        elif act in (1, 3):
+            self.schedule_mode("AUTO.RTL", 0.07, user=False)
+
+    def check_offboard(self) -> None:
+        if self.mode_name != "OFFBOARD" or not self.armed or self._of_loss_fs:
+            return
+        if self.offboard_sp_t is not None and self.t - self.offboard_sp_t <= self.p("COM_OF_LOSS_T"):
+            return
+        if self.offboard_sp_t is not None and self.t - self.offboard_sp_t < \
+                self.p("COM_OF_LOSS_T") + 0.09:
+            return
+        self._of_loss_fs = True
+        self.failsafe_active = True
+        self.had_failsafe = True
+        self.statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe activated")
+        act = int(self.p("COM_OBL_RC_ACT"))
+        target = {0: "POSCTL", 1: "ALTCTL", 2: "MANUAL", 3: "AUTO.RTL", 4: "AUTO.LAND",
+                  5: "AUTO.LOITER"}.get(act, "POSCTL")
+        self.schedule_mode(target, 0.68, user=False)
+
+    def check_datalink(self) -> None:
+        act = int(self.p("NAV_DLL_ACT"))
+        if not act or self._dl_fs or self.last_gcs_hb_t is None or not self.armed or self.landed:
+            return
+        if self.t - self.last_gcs_hb_t > self.p("COM_DL_LOSS_T"):
+            self._dl_fs = True
+            self.failsafe_active = True
+            self.had_failsafe = True
+            self.statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe activated")
+            target = {1: "AUTO.LOITER", 2: "AUTO.RTL", 3: "AUTO.LAND"}.get(act, "AUTO.LOITER")
+            self.schedule_mode(target, 0.1, user=False)
+
+    def check_position(self) -> None:
+        if self.pos_ok or not self.armed or self.landed or self._pos_fs:
+            return
+        if self.gps_lost_t is not None and self.t - self.gps_lost_t < 8.0:
+            return
+        self._pos_fs = True
+        self.failsafe_active = True
+        self.had_failsafe = True
+        self.statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe activated")
+        self.schedule_mode("AUTO.LAND", 0.1, user=False)
+
+    # ------------------------------------------------------------ update
+
+    def update_firmware(self, dt: float) -> None:
+        if self.t >= self._hb_next:
+            self._hb_next = self.t + 1.0
+            self.emit_once("HEARTBEAT")
+        if self.pilot_rc:
+            self.manual_t = self.t
+        if self._pending_mode is not None and self.t >= self._pending_mode[0]:
+            name = self._pending_mode[1]
+            self._pending_mode = None
+            self.set_mode_now(name, user=(name == self.intended))
+            self._keep_goto = False
+        self._run_timeline()
+        self.check_battery()
+        self._failsafe_action()
+        self.check_offboard()
+        self.check_datalink()
+        self.check_position()
+        self.vehicle_update(dt)
+
+    _keep_goto = False
+    # effective horizontal acceleration of PX4's jerk-limited auto trajectories, from the
+    # recordings (40 m in 12.7 s); POSCTL brakes at ~2 m/s^2
+    AUTO_ACCEL_MPS2 = 1.6
+    POSCTL_ACCEL_MPS2 = 2.6  # brakes 4.5 m/s in ~5 m (px4_pilot_override.tlog)
+    CRUISE_FACTOR = 0.82  # recorded repositions average ~4.1 m/s with MPC_XY_CRUISE 5
+    _tko_climb_t = 0.0
+    _mode_before_land: str | None = None
+
+    def landed_state(self) -> int:
+        if self.landed:
+            return M.MAV_LANDED_STATE_ON_GROUND
+        if self.mode_name == "AUTO.TAKEOFF":
+            return M.MAV_LANDED_STATE_TAKEOFF
+        if self.mode_name == "AUTO.LAND" or (self.mode_name == "AUTO.RTL" and
+                                             getattr(self, "rtl_stage", "") == "land"):
+            return M.MAV_LANDED_STATE_LANDING
+        return M.MAV_LANDED_STATE_IN_AIR
+
+    def _land_speed(self, d: float) -> float:
+        agl = self.sim.ground_d_m(*self.truth_pos()[:2]) - d
+        a1, a2 = self.p("MPC_LAND_ALT1"), self.p("MPC_LAND_ALT2")
+        vfast, vslow = self.p("MPC_Z_V_AUTO_DN"), self.p("MPC_LAND_SPEED")
+        if agl > a1:
+            return vfast
+        if agl < a2:
+            return vslow
+        frac = (agl - a2) / max(a1 - a2, 0.1)
+        return vslow + (vfast - vslow) * frac * frac  # recorded: most of the slowing by 7 m
+
+    def vehicle_update(self, dt: float) -> None:
+        pos = self.est_pos_ned()
+        cruise = self.CRUISE_FACTOR * self.p("MPC_XY_CRUISE")
+        up, dn = self.p("MPC_Z_V_AUTO_UP"), self.p("MPC_Z_V_AUTO_DN")
+        acc = self.AUTO_ACCEL_MPS2
+        hold = self.hold_pos or pos
+        sp = CopterSetpoint("pos", hold, max_speed_h_mps=cruise, max_climb_mps=up,
+                            max_descent_mps=dn, accel_h_mps2=acc)
+        name = self.mode_name
+        if not self.armed:
+            sp = CopterSetpoint()
+        elif name == "AUTO.TAKEOFF" and self.takeoff_d is not None:
+            if self.t < self._tko_climb_t:  # spool-up and ramp (recorded: climb 3.3 s later)
+                sp = CopterSetpoint("land", pos, descent_mps=0.3)
+            else:
+                sp = CopterSetpoint("pos", (hold[0], hold[1], self.takeoff_d),
+                                    max_climb_mps=self.p("MPC_TKO_SPEED"), max_descent_mps=dn,
+                                    accel_h_mps2=acc, accel_v_mps2=0.4)
+            if pos[2] - self.takeoff_d < 0.5:
+                self.takeoff_d = None
+                self.set_mode_now("AUTO.LOITER")
+        elif self.landed and self.takeoff_d is None:
+            sp = CopterSetpoint("land", pos, descent_mps=0.5)
+        elif name == "AUTO.LOITER":
+            if self.goto is not None:
+                sp.pos_ned_m = self.goto
+                sp.yaw_rad = self.goto_yaw
+        elif name == "AUTO.LAND":
+            sp = CopterSetpoint("land", (hold[0], hold[1], pos[2]) if self.pos_ok else None,
+                                descent_mps=self._land_speed(pos[2]), accel_h_mps2=acc)
+        elif name == "OFFBOARD":
+            if self.offboard_sp is not None:
+                kind, v = self.offboard_sp
+                off_max = self.p("MPC_XY_VEL_MAX_OFF")
+                if kind == "pos":
+                    sp = CopterSetpoint("pos", v, max_speed_h_mps=off_max, max_climb_mps=up,
+                                        max_descent_mps=dn, accel_h_mps2=4.0)
+                else:
+                    sp = CopterSetpoint("vel", None, v, off_max, up, dn, 4.0)
+        elif name in ("POSCTL", "ALTCTL"):
+            sp.accel_h_mps2 = self.POSCTL_ACCEL_MPS2
+            if self.manual_t is None or self.t - self.manual_t > 0.5:
+                # no manual control input: PX4 SIH sinks slowly in this state
+                sp = CopterSetpoint("vel", None, (0.0, 0.0, 0.75), cruise, up, dn, acc)
+        elif name == "AUTO.RTL":
+            sp = self._rtl(pos, sp)
+        elif name == "AUTO.MISSION":
+            res = self.mission_setpoint(pos, sp, self._land_speed)
+            if res == "RTL":
+                self.set_mode_now("AUTO.RTL", user=False)
+            elif res == "DONE":
+                self.set_mode_now("AUTO.LOITER", user=False)
+            elif isinstance(res, CopterSetpoint):
+                sp = res
+        self.sp = sp
+
+    def _rtl(self, pos: tuple[float, float, float], sp: CopterSetpoint) -> CopterSetpoint:
+        home = self.home_ned
+        stage = getattr(self, "rtl_stage", "climb")
+        ret_d = min(home[2] - self.p("RTL_RETURN_ALT"), pos[2])
+        if stage == "climb":
+            self.rtl_alt_d = ret_d
+            self.rtl_stage = stage = "return"
+        alt_d = getattr(self, "rtl_alt_d", ret_d)
+        if stage == "return":
+            sp.pos_ned_m = (home[0], home[1], alt_d)
+            sp.max_speed_h_mps = self.p("MPC_XY_CRUISE")
+            if math.hypot(pos[0] - home[0], pos[1] - home[1]) < 1.0:
+                self.rtl_stage = "land"
+            return sp
+        return CopterSetpoint("land", (home[0], home[1], pos[2]),
+                              descent_mps=self._land_speed(pos[2]))
+
+    def after_physics(self, dt: float) -> None:
+        c = self.sim.copter
+        assert c is not None
+        s = c.s
+        if self.armed and not s.on_ground and not self._takeoff_reported:
+            self._takeoff_reported = True
+            self.statustext(M.MAV_SEVERITY_INFO, "Takeoff detected")
+        wants_down = self.sp.kind in ("land", "idle") or (
+            self.sp.pos_ned_m is not None and self.sp.pos_ned_m[2] >= s.pos_ned_m[2] - 0.05)
+        if s.on_ground and wants_down and self.takeoff_d is None:
+            if self._ground_t is None:
+                self._ground_t = self.t
+            if not self.landed and self.t - self._ground_t >= 4.8:  # SIH land detector
+                self.landed = True
+                self._landed_t = self.t
+                if self.armed:
+                    self.statustext(M.MAV_SEVERITY_INFO, "Landing detected")
+        else:
+            self._ground_t = None
+            if self.landed and not s.on_ground:
+                self.landed = False
+        if self.armed and self.landed and self._landed_t is not None and \
+                self.t - self._landed_t >= self.p("COM_DISARM_LAND") > 0:
+            self._disarm("Disarmed by landing")
+
+    # ------------------------------------------------------------ builders
+
+    def build_AUTOPILOT_VERSION(self) -> Any:
+        cv = [0, 0, 0, 108, 10, 99, 40, 121]
+        return self.mav.autopilot_version_encode(59647, 17825792, 17825792, 101854463, 1, cv,
+                                                 cv, [0] * 8, 0, 0, 5283920058631409231,
+                                                 [0] * 18)
+
+    def home_q(self) -> list[float]:
+        return [1.0, 0.0, 0.0, 0.0]
+
+    def build_SYS_STATUS(self) -> Any:
+        b = self.sim.battery
+        health = _SYS_HEALTH
+        if not self.ekf_ready or self.gps_fix < 3 or self._batt_level >= 2:
+            health &= ~M.MAV_SYS_STATUS_PREARM_CHECK
+        if not self.gps_enabled:
+            health &= ~M.MAV_SYS_STATUS_SENSOR_GPS
+        if self._batt_level:
+            health &= ~M.MAV_SYS_STATUS_SENSOR_BATTERY
+        return self.mav.sys_status_encode(
+            _SYS_PRESENT, _SYS_ENABLED, health, 137, int(b.voltage_v * 1000), -100,
+            int(round(self._batt_est * 100)), 0, 0, 0, 0, 0, 0, 0, 0, 1)
+
+    def build_BATTERY_STATUS(self) -> Any:
+        b = self.sim.battery
+        cs = (M.MAV_BATTERY_CHARGE_STATE_OK, M.MAV_BATTERY_CHARGE_STATE_LOW,
+              M.MAV_BATTERY_CHARGE_STATE_CRITICAL, M.MAV_BATTERY_CHARGE_STATE_EMERGENCY)[
+            self._batt_level]
+        volts = [int(b.voltage_v * 1000)] + [65535] * 9
+        return self.mav.battery_status_encode(0, 1, 1, 32767, volts, -100, 0, -1,
+                                              int(round(self._batt_est * 100)), 0, cs,
+                                              [0, 0, 0, 0], 0, 0)
+
+    def build_ESTIMATOR_STATUS(self) -> Any:
+        flags = 1023 if self.pos_ok else (1023 & ~(0x8 | 0x10 | 0x200))
+        if not self.ekf_ready:
+            flags = 0
+        return self.mav.estimator_status_encode(self.time_usec, flags, 0.02, 0.036, 0.016, 0.14,
+                                                0.001, float("nan"), 0.29, 0.31)
+
+    def build_VFR_HUD(self) -> Any:
+        v = self.truth_vel()
+        alt = self.ned_to_geo(*self.est_pos_ned())[2]
+        return self.mav.vfr_hud_encode(0.0, math.hypot(v[0], v[1]), int(self.heading_deg()),
+                                       int(round(self.throttle() * 100)), alt, -v[2])
+
+    def build_CURRENT_MODE(self) -> Any:
+        return self.mav.current_mode_encode(STANDARD_MODE.get(self.mode_name, 0),
+                                            custom_mode(self.mode_name),
+                                            custom_mode(self.intended))
+
+    def build_VIBRATION(self) -> Any:
+        return self.mav.vibration_encode(self.time_usec, 0.01, 0.01, 0.01, 0, 0, 0)
+
+    def build_ODOMETRY(self) -> Any:
+        n, e, d = self.est_pos_ned()
+        v = self.truth_vel()
+        q = self.quaternion()
+        nan = float("nan")
+        cov = [nan] + [0.0] * 20
+        return self.mav.odometry_encode(self.time_usec, M.MAV_FRAME_LOCAL_NED,
+                                        M.MAV_FRAME_BODY_FRD, n, e, d, q, v[0], v[1], v[2],
+                                        0.0, 0.0, 0.0, cov, cov, 0, 0, 0)
+
+    def build_ALTITUDE(self) -> Any:
+        n, e, d = self.est_pos_ned()
+        amsl = self.sim.frame.alt0 - d
+        return self.mav.altitude_encode(self.time_usec, amsl, amsl, self.home_ned[2] - d,
+                                        -d, self.agl_m(), self.agl_m())
+
+    def build_ATTITUDE_TARGET(self) -> Any:
+        thr = self.throttle()
+        return self.mav.attitude_target_encode(self.time_boot_ms, 0, self.quaternion(), 0.0, 0.0,
+                                               0.0, thr)
+
+    def build_POSITION_TARGET_LOCAL_NED(self) -> Any:
+        sp = self.sp
+        if not self.armed or sp.pos_ned_m is None:
+            return None
+        n, e, d = sp.pos_ned_m
+        return self.mav.position_target_local_ned_encode(
+            self.time_boot_ms, M.MAV_FRAME_LOCAL_NED, 0x0DF8, n, e, d, 0, 0, 0, 0, 0, 0, 0, 0)
+
+    def build_PING(self) -> Any:
+        self._ping_seq = (getattr(self, "_ping_seq", -1) + 1) & 0xFFFFFFFF
+        return self.mav.ping_encode(self.time_usec, self._ping_seq, 0, 0)
+
+    def build_POSITION_TARGET_GLOBAL_INT(self) -> Any:
+        tgt = None
+        if self.mode_name == "AUTO.LOITER" and self.goto is not None:
+            tgt = self.target_geo
+        elif self.mode_name == "OFFBOARD" and self.offboard_sp and self.offboard_sp[0] == "pos":
+            tgt = self.ned_to_geo(*self.offboard_sp[1])
+        if tgt is None:
+            return None
+        return self.mav.position_target_global_int_encode(
+            self.time_boot_ms, M.MAV_FRAME_GLOBAL_INT, 0x0DF8, int(round(tgt[0] * 1e7)),
+            int(round(tgt[1] * 1e7)), tgt[2], 0, 0, 0, 0, 0, 0, 0, 0)

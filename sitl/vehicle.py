@@ -1,0 +1,558 @@
+"""Vehicle physics for the simulator: multicopter, fixed-wing glider, battery, wind.
+
+Pure, deterministic stepping on plain floats (no I/O, no clocks): every model is advanced
+with ``step(dt_s, ...)`` and a seeded :class:`random.Random` drives the gusts. Frames: local
+NED metres from home (``pos_ned_m``), velocities NED m/s, Euler angles ZYX (roll, pitch, yaw)
+in radians as in :mod:`flight.camera`.
+
+The multicopter carries its own inner flight controller (position -> velocity with a
+square-root controller, velocity -> acceleration with limits, acceleration -> thrust vector
+and tilt), because both firmware flavours fly the same airframe; the flavours only choose the
+set-points and the limits (ArduPilot WPNAV_*, PX4 MPC_*).
+"""
+
+from __future__ import annotations
+
+import math
+import random
+from dataclasses import dataclass, field
+
+G_MPS2 = 9.80665
+
+
+def _clamp(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x
+
+
+def _check(name: str, value: float, lo: float, hi: float) -> None:
+    if not (lo <= value <= hi) or value != value:
+        raise ValueError(f"{name}={value!r} out of range [{lo}, {hi}]")
+
+
+# --------------------------------------------------------------------------- wind
+
+
+@dataclass(frozen=True, slots=True)
+class WindParams:
+    """Mean wind plus first-order Gauss-Markov gusts (Dryden-like, one time constant).
+
+    mean_ned_mps: mean wind velocity (direction the air moves), each component in [-40, 40].
+    gust_std_mps: standard deviation of each horizontal gust component, [0, 15].
+    gust_tau_s: gust correlation time, [0.1, 60].
+    """
+
+    mean_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_std_mps: float = 0.0
+    gust_tau_s: float = 3.0
+
+    def __post_init__(self) -> None:
+        for i, c in enumerate(self.mean_ned_mps):
+            _check(f"WindParams.mean_ned_mps[{i}]", c, -40.0, 40.0)
+        _check("WindParams.gust_std_mps", self.gust_std_mps, 0.0, 15.0)
+        _check("WindParams.gust_tau_s", self.gust_tau_s, 0.1, 60.0)
+
+
+class Wind:
+    """Wind at the vehicle: ``mean + gust``; gusts evolve as an Ornstein-Uhlenbeck process."""
+
+    def __init__(self, params: WindParams, rng: random.Random) -> None:
+        self.params = params
+        self._rng = rng
+        self._gust = [0.0, 0.0, 0.0]
+
+    @property
+    def ned_mps(self) -> tuple[float, float, float]:
+        m = self.params.mean_ned_mps
+        g = self._gust
+        return (m[0] + g[0], m[1] + g[1], m[2] + 0.3 * g[2])
+
+    def step(self, dt_s: float) -> None:
+        p = self.params
+        if p.gust_std_mps <= 0.0:
+            return
+        a = math.exp(-dt_s / p.gust_tau_s)
+        s = p.gust_std_mps * math.sqrt(1.0 - a * a)
+        for i in range(3):
+            self._gust[i] = a * self._gust[i] + s * self._rng.gauss(0.0, 1.0)
+
+
+# --------------------------------------------------------------------------- battery
+
+
+@dataclass(frozen=True, slots=True)
+class BatteryParams:
+    """Lithium pack.
+
+    cells: series cells, [1, 14]. capacity_mah: [100, 100000].
+    v_full_cell / v_empty_cell: open-circuit volts per cell at 100 % / 0 %, [2.5, 4.5].
+    r_internal_ohm: pack internal resistance (sag = I * R), [0, 1].
+    idle_current_a: draw when armed at zero throttle, [0, 50].
+    hover_current_a: draw at hover throttle, [0, 500].
+    """
+
+    cells: int = 3
+    capacity_mah: float = 3300.0
+    v_full_cell: float = 4.2
+    v_empty_cell: float = 3.3
+    r_internal_ohm: float = 0.0
+    idle_current_a: float = 0.5
+    hover_current_a: float = 28.0
+
+    def __post_init__(self) -> None:
+        _check("BatteryParams.cells", self.cells, 1, 14)
+        _check("BatteryParams.capacity_mah", self.capacity_mah, 100.0, 100000.0)
+        _check("BatteryParams.v_full_cell", self.v_full_cell, 2.5, 4.5)
+        _check("BatteryParams.v_empty_cell", self.v_empty_cell, 2.5, self.v_full_cell)
+        _check("BatteryParams.r_internal_ohm", self.r_internal_ohm, 0.0, 1.0)
+        _check("BatteryParams.idle_current_a", self.idle_current_a, 0.0, 50.0)
+        _check("BatteryParams.hover_current_a", self.hover_current_a, 0.0, 500.0)
+
+
+class Battery:
+    """Coulomb counting, linear open-circuit voltage vs charge, sag ``I * R``.
+
+    Failure hooks: ``forced_voltage_v`` pins the terminal voltage (like ArduPilot's
+    SIM_BATT_VOLTAGE), ``drain_rate_pct_s`` removes extra charge per second, ``step_drop``
+    removes a fraction of charge at once.
+    """
+
+    def __init__(self, params: BatteryParams) -> None:
+        self.params = params
+        self.consumed_mah = 0.0
+        self.extra_used_frac = 0.0
+        self.current_a = 0.0
+        self.forced_voltage_v: float | None = None
+        self.drain_rate_pct_s = 0.0
+
+    @property
+    def remaining_frac(self) -> float:
+        used = self.consumed_mah / self.params.capacity_mah + self.extra_used_frac
+        return _clamp(1.0 - used, 0.0, 1.0)
+
+    @property
+    def ocv_v(self) -> float:
+        p = self.params
+        return p.cells * (p.v_empty_cell + (p.v_full_cell - p.v_empty_cell) * self.remaining_frac)
+
+    @property
+    def voltage_v(self) -> float:
+        if self.forced_voltage_v is not None:
+            return self.forced_voltage_v
+        return max(0.0, self.ocv_v - self.current_a * self.params.r_internal_ohm)
+
+    @property
+    def cell_voltage_v(self) -> float:
+        return self.voltage_v / self.params.cells
+
+    def step_drop(self, frac: float) -> None:
+        self.extra_used_frac = _clamp(self.extra_used_frac + frac, 0.0, 1.0)
+
+    def step(self, dt_s: float, current_a: float) -> None:
+        self.current_a = max(0.0, current_a)
+        self.consumed_mah += self.current_a * dt_s / 3.6
+        if self.drain_rate_pct_s > 0.0:
+            self.step_drop(self.drain_rate_pct_s / 100.0 * dt_s)
+
+
+# --------------------------------------------------------------------------- multicopter
+
+
+@dataclass(frozen=True, slots=True)
+class CopterParams:
+    """Quadcopter ('+' frame, motors 1 right, 2 left, 3 front, 4 back as ArduPilot).
+
+    hover_throttle: throttle fraction to hover with all motors healthy, [0.1, 0.9].
+    max_tilt_rad: [0.1, 1.2]. max_accel_h_mps2: horizontal acceleration limit, [0.5, 20].
+    max_accel_v_mps2: vertical acceleration limit, [0.5, 20].
+    drag_per_s: linear air drag coefficient (accel = -k * v_air), [0, 2].
+    thrust_expo: thrust ~ command^expo for a scaled motor command, [1, 3].
+    yaw_rate_max_rad_s: [0.1, 10]. pos_gain_per_s: position-loop gain, [0.1, 5].
+    vel_gain_per_s: velocity-loop gain, [0.2, 10].
+    """
+
+    hover_throttle: float = 0.36
+    max_tilt_rad: float = math.radians(35.0)
+    max_accel_h_mps2: float = 5.0
+    max_accel_v_mps2: float = 5.0
+    drag_per_s: float = 0.25
+    thrust_expo: float = 2.0
+    yaw_rate_max_rad_s: float = math.radians(90.0)
+    pos_gain_per_s: float = 1.0
+    vel_gain_per_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        _check("CopterParams.hover_throttle", self.hover_throttle, 0.1, 0.9)
+        _check("CopterParams.max_tilt_rad", self.max_tilt_rad, 0.1, 1.2)
+        _check("CopterParams.max_accel_h_mps2", self.max_accel_h_mps2, 0.5, 20.0)
+        _check("CopterParams.max_accel_v_mps2", self.max_accel_v_mps2, 0.5, 20.0)
+        _check("CopterParams.drag_per_s", self.drag_per_s, 0.0, 2.0)
+        _check("CopterParams.thrust_expo", self.thrust_expo, 1.0, 3.0)
+        _check("CopterParams.yaw_rate_max_rad_s", self.yaw_rate_max_rad_s, 0.1, 10.0)
+        _check("CopterParams.pos_gain_per_s", self.pos_gain_per_s, 0.1, 5.0)
+        _check("CopterParams.vel_gain_per_s", self.vel_gain_per_s, 0.2, 10.0)
+
+
+@dataclass(slots=True)
+class CopterSetpoint:
+    """What the autopilot asks of the airframe this step.
+
+    kind: "idle" (motors stopped / disarmed), "pos" (fly to ``pos_ned_m`` within the speed
+    limits), "vel" (hold ``vel_ned_mps``), "land" (hold horizontal ``pos_ned_m`` or, if None,
+    brake; descend at ``descent_mps``).
+    """
+
+    kind: str = "idle"
+    pos_ned_m: tuple[float, float, float] | None = None
+    vel_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    max_speed_h_mps: float = 10.0
+    max_climb_mps: float = 2.5
+    max_descent_mps: float = 1.5
+    accel_h_mps2: float = 2.5
+    descent_mps: float = 0.5
+    yaw_rad: float | None = None
+    accel_v_mps2: float = 2.5  # vertical approach deceleration toward a target altitude
+
+
+@dataclass(slots=True)
+class CopterState:
+    pos_ned_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    vel_ned_mps: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    acc_ned_mps2: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    roll_rad: float = 0.0
+    pitch_rad: float = 0.0
+    yaw_rad: float = 0.0
+    yaw_rate_rad_s: float = 0.0
+    on_ground: bool = True
+    throttle: float = 0.0  # collective 0..1
+    motor_out: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 0.0])
+    att_error_rad: float = 0.0  # attitude-control error (disturbance after motor failure)
+    target_tilt_rad: float = 0.0
+    last_impact_mps: float = 0.0
+    impacts: int = 0
+
+
+class Multicopter:
+    """Quadcopter with motor failures, tilt/acceleration/climb limits, wind and ground."""
+
+    def __init__(self, params: CopterParams, yaw0_rad: float = 0.0) -> None:
+        self.p = params
+        self.s = CopterState(yaw_rad=yaw0_rad)
+        self.motor_mul = [1.0, 1.0, 1.0, 1.0]
+        self._fail_t_s = 0.0
+        self._fail_severity = 0.0
+        self._t_s = 0.0
+        self.ground_d_m = 0.0  # ground height as NED down coordinate under the vehicle
+
+    # --- motors ---------------------------------------------------------------------------
+
+    def set_motor_mul(self, index0: int, mul: float) -> None:
+        """Scale motor ``index0`` (0-based) command by ``mul`` in [0, 1] (1 = healthy)."""
+        if not 0 <= index0 < 4:
+            raise ValueError(f"motor index {index0 + 1} out of range [1, 4]")
+        _check("motor mul", mul, 0.0, 1.0)
+        self.motor_mul[index0] = mul
+        self._fail_t_s = self._t_s
+        self._fail_severity = self._imbalance()
+
+    def _capacity(self) -> list[float]:
+        e = self.p.thrust_expo
+        return [m**e for m in self.motor_mul]
+
+    def _imbalance(self) -> float:
+        c = self._capacity()
+        pa, pb = 2.0 * min(c[0], c[1]), 2.0 * min(c[2], c[3])
+        pair_err = max(abs(c[0] - c[1]), abs(c[2] - c[3]))
+        return _clamp(max(pair_err, abs(pa - pb) / 2.0), 0.0, 1.0)
+
+    def thrust_capacity(self) -> float:
+        """Usable collective thrust as a fraction of the healthy maximum, with roll/pitch
+        balance held (each opposing pair limited by its weaker motor) and a little yaw
+        authority sacrificed (unbalanced pairs leak thrust into a yaw spin)."""
+        c = self._capacity()
+        pa, pb = 2.0 * min(c[0], c[1]), 2.0 * min(c[2], c[3])
+        return (2.0 * min(pa, pb) + 0.05 * abs(pa - pb)) / 4.0
+
+    # --- stepping -------------------------------------------------------------------------
+
+    def step(self, dt_s: float, sp: CopterSetpoint, wind_ned_mps: tuple[float, float, float],
+             wind_mean_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        p, s = self.p, self.s
+        self._t_s += dt_s
+        pos, vel = s.pos_ned_m, s.vel_ned_mps
+        twr = 1.0 / p.hover_throttle
+        cap = self.thrust_capacity()
+
+        if sp.kind == "idle":
+            thrust_n = thrust_e = 0.0
+            thrust_up = 0.0
+            s.throttle = 0.0
+            s.target_tilt_rad = 0.0
+        else:
+            # velocity set-point
+            if sp.kind == "vel":
+                vsp = list(sp.vel_ned_mps)
+            else:
+                vsp = [0.0, 0.0, 0.0]
+                if sp.pos_ned_m is not None:
+                    dn = sp.pos_ned_m[0] - pos[0]
+                    de = sp.pos_ned_m[1] - pos[1]
+                    dist = math.hypot(dn, de)
+                    if dist > 1e-6:
+                        # square-root controller: linear near the target, sqrt(2 a d) far
+                        kp = p.pos_gain_per_s
+                        a = 0.8 * sp.accel_h_mps2  # braking margin: the loop lags
+                        lin = a / (kp * kp)
+                        if dist < 2 * lin:
+                            sp_speed = kp * dist
+                        else:
+                            sp_speed = math.sqrt(2.0 * a * (dist - lin))
+                        sp_speed = min(sp_speed, sp.max_speed_h_mps)
+                        vsp[0] = sp_speed * dn / dist
+                        vsp[1] = sp_speed * de / dist
+                if sp.kind == "land":
+                    vsp[2] = sp.descent_mps
+                elif sp.pos_ned_m is not None:
+                    dd = sp.pos_ned_m[2] - pos[2]
+                    av = sp.accel_v_mps2
+                    vz = 1.0 * dd
+                    if abs(dd) > 2.0 * av:
+                        vz = math.copysign(math.sqrt(2.0 * av * (abs(dd) - av)), dd)
+                    vsp[2] = vz
+            vsp[2] = _clamp(vsp[2], -sp.max_climb_mps, sp.max_descent_mps)
+            # acceleration set-point (with drag feed-forward on the mean wind)
+            kv = p.vel_gain_per_s
+            an = _clamp(kv * (vsp[0] - vel[0]), -1e3, 1e3)
+            ae = _clamp(kv * (vsp[1] - vel[1]), -1e3, 1e3)
+            ah = math.hypot(an, ae)
+            amax = min(p.max_accel_h_mps2, sp.accel_h_mps2)
+            if ah > amax:
+                an, ae = an * amax / ah, ae * amax / ah
+            ad = _clamp(kv * (vsp[2] - vel[2]), -p.max_accel_v_mps2, p.max_accel_v_mps2)
+            k = p.drag_per_s
+            fn = an + k * (vel[0] - wind_mean_ned_mps[0])
+            fe = ae + k * (vel[1] - wind_mean_ned_mps[1])
+            fup = G_MPS2 - ad - k * (vel[2] - wind_mean_ned_mps[2])  # specific force up
+            fup = max(fup, 0.0)
+            # tilt limit
+            fh = math.hypot(fn, fe)
+            max_h = fup * math.tan(p.max_tilt_rad)
+            if fh > max_h and fh > 1e-9:
+                fn, fe = fn * max_h / fh, fe * max_h / fh
+                fh = max_h
+            s.target_tilt_rad = math.atan2(fh, max(fup, 1e-6))
+            # thrust limit: vertical first
+            tmax = twr * G_MPS2 * cap
+            thrust_up = min(fup, tmax)
+            hmax = math.sqrt(max(tmax * tmax - thrust_up * thrust_up, 0.0))
+            if fh > hmax and fh > 1e-9:
+                fn, fe = fn * hmax / fh, fe * hmax / fh
+            thrust_n, thrust_e = fn, fe
+            total = math.sqrt(thrust_up * thrust_up + thrust_n * thrust_n + thrust_e * thrust_e)
+            s.throttle = _clamp(total / (twr * G_MPS2 * max(cap, 1e-6)), 0.0, 1.0)
+            # grounded and not enough lift: stays put
+        # dynamics
+        wn, we, wd = wind_ned_mps
+        k = p.drag_per_s
+        acc = [
+            thrust_n - k * (vel[0] - wn),
+            thrust_e - k * (vel[1] - we),
+            G_MPS2 - thrust_up - k * (vel[2] - wd),
+        ]
+        if s.on_ground:
+            if acc[2] >= 0.0:
+                acc = [0.0, 0.0, 0.0]
+                vel[0] = vel[1] = vel[2] = 0.0
+            else:
+                s.on_ground = False
+        for i in range(3):
+            vel[i] += acc[i] * dt_s
+            pos[i] += vel[i] * dt_s
+        s.acc_ned_mps2 = acc
+        if not s.on_ground and pos[2] >= self.ground_d_m:
+            s.last_impact_mps = max(0.0, vel[2])
+            s.impacts += 1
+            pos[2] = self.ground_d_m
+            vel[0] = vel[1] = vel[2] = 0.0
+            s.on_ground = True
+        # attitude from the thrust vector (+ disturbance after a motor failure)
+        cy, sy = math.cos(s.yaw_rad), math.sin(s.yaw_rad)
+        fwd = thrust_n * cy + thrust_e * sy
+        right = -thrust_n * sy + thrust_e * cy
+        up = max(thrust_up, 1e-3)
+        pitch = -math.atan2(fwd, up)
+        roll = math.atan2(right, math.hypot(up, fwd))
+        dist = 0.0
+        if self._fail_severity > 0.0 and sp.kind != "idle" and not s.on_ground:
+            age = self._t_s - self._fail_t_s
+            env = math.radians(64.0) * self._fail_severity * (1.0 - math.exp(-age / 0.15))
+            env *= math.exp(-age / 4.0)
+            s.att_error_rad = env
+            dist = env * (0.7 + 0.3 * math.sin(2.0 * math.pi * 0.6 * age))
+        else:
+            s.att_error_rad = 0.0
+        s.roll_rad = roll + dist
+        s.pitch_rad = pitch + 0.3 * dist
+        # yaw
+        yaw_rate = 0.0
+        if sp.kind != "idle" and not s.on_ground:
+            if sp.yaw_rad is not None:
+                err = (sp.yaw_rad - s.yaw_rad + math.pi) % (2 * math.pi) - math.pi
+                yaw_rate = _clamp(2.0 * err, -p.yaw_rate_max_rad_s, p.yaw_rate_max_rad_s)
+            c = self._capacity()
+            spin = (min(c[0], c[1]) - min(c[2], c[3])) * 1.5
+            yaw_rate += spin
+        s.yaw_rate_rad_s = yaw_rate
+        s.yaw_rad = (s.yaw_rad + yaw_rate * dt_s) % (2 * math.pi)
+        # motor outputs (fraction 0..1, what a firmware would command)
+        if sp.kind == "idle":
+            s.motor_out = [0.0, 0.0, 0.0, 0.0]
+        else:
+            base = s.throttle if cap >= 1.0 else min(1.0, s.throttle * cap)
+            outs = [base] * 4
+            for i, m in enumerate(self.motor_mul):
+                if m < 0.999:
+                    outs[i] = 1.0  # the controller asks the weak motor for everything
+                    j = {0: 1, 1: 0, 2: 3, 3: 2}[i]
+                    outs[j] = min(outs[j], max(0.0, base * (0.5 + 0.5 * m)))
+            if cap < 0.999 and s.throttle >= 0.99:
+                outs = [min(1.0, o if o < 1.0 else 1.0) for o in outs]
+            s.motor_out = outs
+
+
+# --------------------------------------------------------------------------- glider / plane
+
+
+@dataclass(frozen=True, slots=True)
+class PlaneParams:
+    """Fixed-wing point-mass model.
+
+    cruise_airspeed_mps: [8, 60]. stall_airspeed_mps: [4, cruise]. best_glide_ld: glide ratio
+    L/D at best-glide speed, [3, 40]. best_glide_airspeed_mps: [stall, cruise].
+    max_bank_rad: [0.1, 1.2]. max_thrust_accel_mps2: [1, 20].
+    min_airspeed_mps: the autopilot's minimum airspeed (ArduPlane AIRSPEED_MIN): without
+    enough thrust it holds height until the airspeed has decayed to this, [stall, cruise].
+    """
+
+    cruise_airspeed_mps: float = 22.0
+    stall_airspeed_mps: float = 9.0
+    best_glide_ld: float = 8.0
+    best_glide_airspeed_mps: float = 12.0
+    max_bank_rad: float = math.radians(45.0)
+    max_thrust_accel_mps2: float = 6.0
+    min_airspeed_mps: float = 9.5
+
+    def __post_init__(self) -> None:
+        _check("PlaneParams.cruise_airspeed_mps", self.cruise_airspeed_mps, 8.0, 60.0)
+        _check("PlaneParams.stall_airspeed_mps", self.stall_airspeed_mps, 4.0,
+               self.cruise_airspeed_mps)
+        _check("PlaneParams.best_glide_ld", self.best_glide_ld, 3.0, 40.0)
+        _check("PlaneParams.best_glide_airspeed_mps", self.best_glide_airspeed_mps,
+               self.stall_airspeed_mps, self.cruise_airspeed_mps)
+        _check("PlaneParams.max_bank_rad", self.max_bank_rad, 0.1, 1.2)
+        _check("PlaneParams.max_thrust_accel_mps2", self.max_thrust_accel_mps2, 1.0, 20.0)
+        _check("PlaneParams.min_airspeed_mps", self.min_airspeed_mps, self.stall_airspeed_mps,
+               self.cruise_airspeed_mps)
+
+
+@dataclass(slots=True)
+class PlaneSetpoint:
+    """Track ``target_ne_m`` (loiter around it at ``loiter_radius_m``) at ``alt_d_m``."""
+
+    kind: str = "idle"  # "idle" | "fly"
+    target_ne_m: tuple[float, float] = (0.0, 0.0)
+    alt_d_m: float = -100.0
+    loiter_radius_m: float = 80.0
+    airspeed_mps: float = 22.0
+
+
+class Glider:
+    """Fixed wing with throttle (engine may fail) flying bank-limited turns; with no thrust
+    it glides at the L/D of its airspeed and the autopilot trades height for speed."""
+
+    def __init__(self, params: PlaneParams, yaw0_rad: float = 0.0) -> None:
+        self.p = params
+        self.pos_ned_m = [0.0, 0.0, 0.0]
+        self.airspeed_mps = 0.0
+        self.heading_rad = yaw0_rad
+        self.gamma_rad = 0.0  # flight-path angle (up positive) relative to the air
+        self.bank_rad = 0.0
+        self.throttle = 0.0
+        self.engine_mul = 1.0
+        self.on_ground = True
+        self.vel_ned_mps = [0.0, 0.0, 0.0]
+        self.last_impact_mps = 0.0
+        self.impacts = 0
+        self.ground_d_m = 0.0
+
+    @property
+    def roll_rad(self) -> float:
+        return self.bank_rad
+
+    @property
+    def pitch_rad(self) -> float:
+        return self.gamma_rad + math.radians(2.0)
+
+    def launch(self, alt_d_m: float, airspeed_mps: float) -> None:
+        """Put the aircraft in the air (a catapult/takeoff is not modelled in detail)."""
+        self.pos_ned_m[2] = alt_d_m
+        self.airspeed_mps = airspeed_mps
+        self.on_ground = False
+
+    def step(self, dt_s: float, sp: PlaneSetpoint, wind_ned_mps: tuple[float, float, float]) -> None:
+        p = self.p
+        if self.on_ground:
+            self.vel_ned_mps = [0.0, 0.0, 0.0]
+            self.throttle = 0.0
+            return
+        # lateral guidance: aim at a circle around the target
+        dn = sp.target_ne_m[0] - self.pos_ned_m[0]
+        de = sp.target_ne_m[1] - self.pos_ned_m[1]
+        dist = math.hypot(dn, de)
+        bearing = math.atan2(de, dn)
+        if dist > sp.loiter_radius_m * 1.05:
+            desired = bearing
+        else:
+            desired = bearing - math.pi / 2.0 * min(1.0, dist / max(sp.loiter_radius_m, 1.0))
+        err = (desired - self.heading_rad + math.pi) % (2 * math.pi) - math.pi
+        bank_cmd = _clamp(1.5 * err, -p.max_bank_rad, p.max_bank_rad)
+        self.bank_rad += _clamp(bank_cmd - self.bank_rad, -0.6 * dt_s, 0.6 * dt_s)
+        v = max(self.airspeed_mps, 1.0)
+        self.heading_rad = (self.heading_rad + G_MPS2 * math.tan(self.bank_rad) / v * dt_s) % (
+            2 * math.pi)
+        # energy: drag from L/D (parabolic polar around best glide), bank increases load
+        load = 1.0 / max(math.cos(self.bank_rad), 0.2)
+        vr = v / p.best_glide_airspeed_mps
+        ld = p.best_glide_ld * 2.0 / (vr * vr + 1.0 / (vr * vr))
+        drag_acc = G_MPS2 * load / ld
+        # throttle/pitch: TECS-like. Height error -> flight path; speed error -> throttle.
+        alt_err = self.pos_ned_m[2] - sp.alt_d_m  # positive: too low
+        gamma_cmd = _clamp(0.02 * alt_err, -0.25, 0.25)
+        spd_err = sp.airspeed_mps - v
+        thr_cmd = _clamp(0.5 + 0.15 * spd_err + 1.5 * gamma_cmd, 0.0, 1.0)
+        self.throttle = thr_cmd if sp.kind == "fly" else 0.0
+        thrust = p.max_thrust_accel_mps2 * self.throttle * self.engine_mul
+        # with insufficient energy the autopilot must pitch down to hold airspeed
+        climb_capable = (thrust - drag_acc) / G_MPS2
+        # TECS-like: height first until the airspeed has decayed to its minimum
+        gamma = min(gamma_cmd, climb_capable + 0.01 * (v - p.min_airspeed_mps))
+        if v < p.stall_airspeed_mps:
+            gamma = min(gamma, -0.1)
+        self.gamma_rad += _clamp(gamma - self.gamma_rad, -0.3 * dt_s, 0.3 * dt_s)
+        dv = thrust - drag_acc - G_MPS2 * math.sin(self.gamma_rad)
+        self.airspeed_mps = max(p.stall_airspeed_mps * 0.8, v + dv * dt_s)
+        va = self.airspeed_mps
+        ch = math.cos(self.gamma_rad)
+        vn = va * ch * math.cos(self.heading_rad) + wind_ned_mps[0]
+        ve = va * ch * math.sin(self.heading_rad) + wind_ned_mps[1]
+        vd = -va * math.sin(self.gamma_rad) + wind_ned_mps[2]
+        self.vel_ned_mps = [vn, ve, vd]
+        self.pos_ned_m[0] += vn * dt_s
+        self.pos_ned_m[1] += ve * dt_s
+        self.pos_ned_m[2] += vd * dt_s
+        if self.pos_ned_m[2] >= self.ground_d_m:
+            self.last_impact_mps = max(0.0, vd)
+            self.impacts += 1
+            self.pos_ned_m[2] = self.ground_d_m
+            self.on_ground = True
+            self.airspeed_mps = 0.0
+            self.vel_ned_mps = [0.0, 0.0, 0.0]

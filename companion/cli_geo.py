@@ -33,7 +33,7 @@ def register(sub: Any) -> None:
     """Add this area's subcommands to ``sub`` (an argparse subparsers object)."""
     p = sub.add_parser(
         "geolocate",
-        help="pixel -> lat/lon on flat ground with GSD and 95 % error ellipse",
+        help="pixel -> lat/lon on flat ground with GSD and 95 %% error ellipse",
         description="Ground point of a pixel for a given pose. The pose is the body (FRD) "
         "attitude in NED as ZYX Euler angles (degrees); --mount is the camera mount relative "
         "to nadir (image top toward the nose), ZYX degrees.",

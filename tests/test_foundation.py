@@ -68,6 +68,15 @@ def test_errors_say_what_was_wanted_and_what_came_back() -> None:
     assert isinstance(t, TimeoutError) and "1.50 s" in str(t)
 
 
-def test_cli_builds() -> None:
+def test_cli_help_renders_for_every_subcommand() -> None:
     parser = build_parser()
     assert parser.prog == "forcedland"
+    assert "demo" in parser.format_help()
+    sub_action = next(a for a in parser._actions if a.dest == "command")
+    names = sorted(sub_action.choices)  # type: ignore[arg-type]
+    for required in ("sim", "check", "state", "select", "eval-sites", "geolocate", "terrain",
+                     "run", "demo", "replay", "report", "config"):
+        assert required in names
+    for name in names:
+        text = sub_action.choices[name].format_help()  # type: ignore[index]
+        assert text.startswith(f"usage: forcedland {name}")

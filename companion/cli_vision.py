@@ -50,6 +50,12 @@ def register(sub: Any) -> None:
     p.add_argument("--per-class", type=int, default=80, help="patches per class per image")
     p.add_argument("--mine", action="store_true",
                    help="add cascade-aware samples (squares of geometric candidates)")
+    p.add_argument("--synthetic", type=int, default=0, metavar="N",
+                   help="also train on N procedural simulator worlds (sitl.world.generate_world"
+                        ", seeds 1000..1000+N-1) seen by the synthetic camera (1280x720 nadir, "
+                        "8-30 m AGL); every 4th world is held out")
+    p.add_argument("--synthetic-frames", type=int, default=8,
+                   help="frames rendered per synthetic world")
     p.set_defaults(func=_cmd_train)
 
 
@@ -221,8 +227,62 @@ def _load_labelled(data: Path) -> list[Any]:
 
 
 def heldout_split(image_ids: list[str]) -> list[bool]:
-    """Held-out images (split by image): Dubai parts 003 and 007 of every tile, detectree _19."""
-    return [i.endswith(("part_003", "part_007", "_19")) for i in image_ids]
+    """Held-out images (split by image): Dubai parts 003 and 007 of every tile, detectree _19,
+    synthetic world seeds 1003, 1007, ... (every 4th world: ``synth_s<seed>_f<frame>``)."""
+    out = []
+    for i in image_ids:
+        if i.startswith("synth_s"):
+            out.append(int(i[len("synth_s"):].split("_")[0]) % 4 == 3)
+        else:
+            out.append(i.endswith(("part_003", "part_007", "_19")))
+    return out
+
+
+SYNTH_SEED0 = 1000
+"""First world seed of the synthetic training set (tests use seeds below it)."""
+
+
+def render_synthetic_frames(
+    seed: int, n_frames: int, agl_m: tuple[float, float] = (8.0, 30.0),
+    size_wh: tuple[int, int] = (1280, 720), hfov_deg: float = 80.0,
+) -> list[tuple[Any, Any, float, str]]:
+    """Frames of the procedural world ``seed`` (sitl.world.generate_world, flat) through the
+    synthetic camera: nadir (tilt <= 3 deg), random yaw, AGL uniform in ``agl_m``, centre
+    within 110 m of the world centre. Returns [(image_bgr, labels_gt, gsd_m, frame_id)]."""
+    import math
+
+    import numpy as np
+
+    from flight.camera import CameraIntrinsics, Mount
+    from sitl.camera import SyntheticCamera
+    from sitl.world import generate_world
+
+    world = generate_world(seed=seed, with_elevation=False)
+    intr = CameraIntrinsics.from_fov(size_wh[0], size_wh[1], hfov_deg)
+    cam = SyntheticCamera(world, intr, Mount(), seed=seed)
+    rng = np.random.default_rng(seed + 7919)
+    out = []
+    for i in range(n_frames):
+        n_m, e_m = rng.uniform(-110.0, 110.0, 2)
+        agl = float(rng.uniform(*agl_m))
+        roll, pitch = np.radians(rng.uniform(-3.0, 3.0, 2))
+        yaw = float(rng.uniform(-math.pi, math.pi))
+        lat, lon = (float(v) for v in world.ned_to_latlon(n_m, e_m))
+        fr = cam.render(0.0, lat, lon, world.ground_alt_amsl_m + agl, float(roll), float(pitch),
+                        yaw)
+        out.append((fr.image_bgr, fr.labels_gt, agl / intr.fx_px, f"synth_s{seed}_f{i}"))
+    return out
+
+
+def _load_synthetic(n_worlds: int, n_frames: int) -> list[Any]:
+    from vision.train import LabelledImage, synthetic_side_range_px, synthetic_sub_labels
+
+    items = []
+    for w in range(n_worlds):
+        for img, lab, gsd, fid in render_synthetic_frames(SYNTH_SEED0 + w, n_frames):
+            items.append(LabelledImage(img, synthetic_sub_labels(lab), fid,
+                                       synthetic_side_range_px(gsd), "synthetic"))
+    return items
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -236,6 +296,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if not items:
         print(f"no labelled images under {args.data}", file=sys.stderr)
         return 2
+    if args.synthetic > 0:
+        items += _load_synthetic(args.synthetic, args.synthetic_frames)
     held = heldout_split([it.image_id for it in items])
     t0 = time.perf_counter()
     rep = train_classifier(
@@ -258,6 +320,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
     sc = rep.scores
     print(f"held-out accuracy {100 * sc['accuracy']:.2f} %, severity-weighted error "
           f"{sc['severity_weighted_error']:.4f} (score {100 * sc['severity_weighted_score']:.2f} %)")
+    for dom, conf in rep.confusion_by_domain.items():
+        print(f"held-out confusion, {dom} images only:")
+        print(" " * 10 + " ".join(f"{c:>9s}" for c in short))
+        for name, row in zip(short, conf, strict=True):
+            print(f"{name:>10s}" + " ".join(f"{v:9d}" for v in row))
+        print(f"  {dom}: accuracy {100 * np.trace(conf) / max(1, conf.sum()):.2f} % "
+              f"({int(conf.sum())} patches)")
     per = rep.confusion.diagonal() / np.maximum(1, rep.confusion.sum(axis=1))
     print("per-class recall: " + ", ".join(f"{c} {100 * r:.1f}%" for c, r in zip(CLASS_NAMES, per, strict=True)))
     print(f"model (all images, sigma {rep.model.sigma}) -> {out} ({out.stat().st_size} bytes); "

@@ -1,0 +1,984 @@
+"""The companion app: asyncio orchestration of link, state, triggers, camera, vision,
+geolocation, the state machine and the adapter commands.
+
+Tasks (all guarded: an exception is logged, journalled, told to the GCS and the task restarts —
+the app never dies mid-flight):
+
+- the link owner (:class:`flight.link.MavLink`, started by the caller) and the
+  :class:`flight.state.StateTracker` decoding into :class:`VehicleState`;
+- ``control``: every ``1/control_hz`` s runs the trigger monitor over the latest state and ticks
+  the state machine; in between it handles events at once (vision results, command outcomes,
+  mode changes — a pilot mode change is handled the moment its HEARTBEAT is decoded);
+- ``modes``: mode changes from the tracker, classified ours / autopilot failsafe / pilot;
+- ``gcs`` and ``operator``: GCS heartbeat age, MAV_CMD_USER_1 to our component;
+- one vision worker (frames at capture-time pose → sites → geolocation → reachability);
+- one command task at a time (a new motion command cancels the one in flight).
+
+The state machine (:mod:`companion.statemachine`) decides; this module only executes its
+actions and feeds it events. Every decision goes to the journal and to the GCS as STATUSTEXT.
+
+On virtual time (:func:`sitl.vtime.run`, ``vtime=True``) the vision CPU time is charged to the
+simulated clock (the vehicle keeps flying while the companion thinks); on a real loop the vision
+runs in a worker thread.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import functools
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Awaitable, Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from companion import statemachine as sm
+from companion.camera_source import Frame, FrameSource
+from companion.config import AppConfig
+from companion.controllability import ControllabilityParams, ResponseCheck, assess
+from companion.journal import Journal
+from companion.sites import FinderResult, PoseAtCapture, SiteFinder
+from companion.triggers import (
+    _PILOT_MODES,
+    Cause,
+    ModeWatch,
+    Severity,
+    TriggerEvent,
+    TriggerInputs,
+    TriggerMonitor,
+)
+from flight.camera import CameraIntrinsics, Mount
+from flight.telemetry import Autopilot, FlightMode, LandedState, VehicleState
+
+log = logging.getLogger(__name__)
+
+MAV_CMD_USER_1 = 31010
+MAV_TYPE_GCS = 6
+_MAV_STATE_CRITICAL = (5, 6)
+_FAILSAFE_WORDS = ("failsafe", "fail-safe", "ekf variance")
+
+
+def camera_from_config(cfg: AppConfig) -> tuple[CameraIntrinsics, Mount]:
+    """Intrinsics (OpenCV calibration file, or the FOV model) and mount from the configuration.
+    An unreadable calibration file is refused (:class:`companion.config.ConfigError`)."""
+    from companion.config import ConfigError
+    from flight.camera import load_calibration
+
+    c = cfg.camera
+    if c.calibration_file:
+        try:
+            intr = load_calibration(c.calibration_file)
+        except Exception as e:  # noqa: BLE001 - any failure is a bad config value
+            raise ConfigError("camera.calibration_file", c.calibration_file,
+                              f"a readable OpenCV calibration file ({e})") from e
+    else:
+        intr = CameraIntrinsics.from_fov(c.width_px, c.height_px, c.hfov_deg)
+    mount = Mount(math.radians(c.mount_roll_deg), math.radians(c.mount_pitch_deg),
+                  math.radians(c.mount_yaw_deg))
+    return intr, mount
+
+
+@dataclass
+class AppStats:
+    """What happened, for the scenario scoring and the demo summary."""
+
+    task_errors: int = 0
+    errors: list[str] = field(default_factory=list)
+    trigger: TriggerEvent | None = None
+    trigger_t_s: float | None = None
+    first_command_t_s: float | None = None
+    first_command: str = ""
+    first_reposition_t_s: float | None = None
+    # wall-clock CPU time of the chain trigger → first command (on virtual time the vision
+    # is charged as a nominal duration; this is what it really took on this machine)
+    trigger_wall_s: float | None = None
+    first_command_wall_s: float | None = None
+    charged_at_trigger_s: float = 0.0
+    charged_at_command_s: float = 0.0
+    yield_t_s: float | None = None
+    pilot_change_t_s: float | None = None
+    commands_after_yield: int = 0
+    touchdown: dict[str, Any] | None = None
+    chosen_site: sm.CandidateSite | None = None
+    states: list[tuple[float, str]] = field(default_factory=list)
+    selections: int = 0
+    vision_wall_s: list[float] = field(default_factory=list)
+
+
+class ForcedLandingApp:
+    """The orchestrator. ``await app.run()`` until ``app.stop()`` (or ``duration_s``)."""
+
+    def __init__(self, cfg: AppConfig, link: Any, adapter: Any, camera: FrameSource | None,
+                 journal: Journal, *, intrinsics: CameraIntrinsics | None = None,
+                 mount: Mount | None = None, finder: SiteFinder | None = None,
+                 vtime: bool = False, vtime_compute_s: float | None = 0.05,
+                 truth_fn: Callable[[], dict[str, Any]] | None = None) -> None:
+        self.cfg = cfg
+        self.link = link
+        self.adapter = adapter
+        self.tracker = adapter.tracker
+        self.camera = camera
+        self.journal = journal
+        intr, mnt = camera_from_config(cfg)
+        self.intrinsics = intrinsics or (camera.intrinsics if camera and camera.intrinsics
+                                         else intr)
+        self.mount = mount or mnt
+        self.finder = finder or SiteFinder(cfg, self.intrinsics, self.mount,
+                                           overlays=cfg.log.overlays)
+        self.params = sm.MachineParams.from_config(cfg)
+        self.monitor = TriggerMonitor(cfg.triggers, cfg.vehicle.motor_count,
+                                      cfg.vehicle.battery_cells)
+        self.ctl_params = ControllabilityParams(link_timeout_s=cfg.triggers.link_timeout_s)
+        self.machine = sm.Machine()
+        self.vtime = vtime
+        # on virtual time: the vision CPU time charged to the simulated clock — a fixed nominal
+        # value keeps runs deterministic (None = the measured wall time)
+        self.vtime_compute_s = vtime_compute_s
+        self._preselect: tuple[float, FinderResult] | None = None
+        self._charged_s = 0.0  # nominal compute time charged to the virtual clock so far
+        self._last_preselect_t = -math.inf
+        self.truth_fn = truth_fn
+        self.stats = AppStats()
+        self.camera_ok = True
+        self.done = asyncio.Event()
+        self._events: asyncio.Queue[Any] | None = None
+        self._stop = asyncio.Event()
+        self._cmd_task: asyncio.Task[None] | None = None
+        self._vision_task: asyncio.Task[None] | None = None
+        self._vision_pending: sm.RequestSelection | None = None
+        self._gcs_t_s: float | None = None
+        self._operator: str | None = None
+        self._expected: frozenset[FlightMode] = frozenset()
+        self._last_track_t = -math.inf
+        self._last_recheck_t = -math.inf
+        self._recheck_fails = 0
+        self._response: ResponseCheck | None = None
+        self._link_ok = True
+        self._fs_text_t = -math.inf
+        self._silenced = False
+        self._tasks: list[asyncio.Task[Any]] = []
+
+    # ------------------------------------------------------------------ lifecycle
+    def now(self) -> float:
+        return asyncio.get_running_loop().time()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    async def run(self, duration_s: float | None = None) -> None:
+        self._events = asyncio.Queue(maxsize=512)
+        self.journal.write("start", self.now(), config_vehicle=self.cfg.vehicle,
+                           autopilot=self.tracker.state.autopilot,
+                           table=sm.describe_table())
+        specs: list[tuple[str, Callable[[], Awaitable[None]]]] = [
+            ("control", self._control), ("modes", self._modes), ("gcs", self._gcs),
+            ("operator", self._operator_cmds)]
+        self._tasks = [asyncio.create_task(self._guarded(n, f), name=f"fl-{n}") for n, f in specs]
+        try:
+            if duration_s is None:
+                await self._stop.wait()
+            else:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._stop.wait(), duration_s)
+        finally:
+            for t in self._tasks + [x for x in (self._cmd_task, self._vision_task) if x]:
+                t.cancel()
+            for t in self._tasks:
+                with contextlib.suppress(BaseException):
+                    await t
+            self.journal.write("end", self.now(), state=self.machine.state,
+                               task_errors=self.stats.task_errors)
+            self.journal.flush()
+
+    async def _guarded(self, name: str, fn: Callable[[], Awaitable[None]]) -> None:
+        backoff = 0.1
+        while not self._stop.is_set():
+            try:
+                await fn()
+                return
+            except asyncio.CancelledError:
+                raise
+            except Exception as e:  # noqa: BLE001 - never crash mid-flight
+                self._error(name, e)
+                await asyncio.sleep(backoff)
+                backoff = min(2.0, backoff * 2)
+
+    def _error(self, where: str, e: BaseException) -> None:
+        self.stats.task_errors += 1
+        msg = f"{where}: {type(e).__name__}: {e}"
+        self.stats.errors.append(msg)
+        log.error("internal error in %s", where, exc_info=e)
+        with contextlib.suppress(Exception):
+            self.journal.write("error", self.now(), where=where, error=msg)
+            text = f"FL: internal error ({where}) — continuing"[:50]
+            self.journal.write("status", self.now(), text=text, severity=3)
+            self.link.send_statustext(text, 3)
+
+    def post(self, ev: Any) -> None:
+        if self._events is None:
+            return
+        try:
+            self._events.put_nowait(ev)
+        except asyncio.QueueFull:
+            log.warning("event queue full: dropped %s", type(ev).__name__)
+
+    # ------------------------------------------------------------------ tasks
+    async def _control(self) -> None:
+        assert self._events is not None
+        period = 1.0 / self.cfg.autopilot.control_hz
+        next_tick = self.now()
+        while True:
+            timeout = max(0.0, next_tick - self.now())
+            ev = None
+            with contextlib.suppress(TimeoutError):
+                ev = await asyncio.wait_for(self._events.get(), timeout)
+            if ev is not None:
+                self._safe_dispatch(ev)
+            if self.now() >= next_tick - 1e-9:
+                next_tick = self.now() + period
+                try:
+                    self._tick()
+                except Exception as e:  # noqa: BLE001
+                    self._error("tick", e)
+
+    async def _modes(self) -> None:
+        sub = self.tracker.subscribe_mode_changes(maxsize=32)
+        try:
+            while True:
+                ch = await sub.get()
+                self._on_mode_change(ch)
+        finally:
+            sub.close()
+
+    async def _gcs(self) -> None:
+        sub = self.link.subscribe("HEARTBEAT", maxsize=16)
+        try:
+            while True:
+                msg = await sub.get()
+                if getattr(msg, "type", None) == MAV_TYPE_GCS:
+                    self._gcs_t_s = self.now()
+        finally:
+            sub.close()
+
+    async def _operator_cmds(self) -> None:
+        sub = self.link.subscribe_commands_to_me({MAV_CMD_USER_1})
+        try:
+            while True:
+                msg = await sub.get()
+                with contextlib.suppress(Exception):
+                    self.link.commands.ack(msg, 0)  # MAV_RESULT_ACCEPTED
+                src = f"{msg.get_srcSystem()}/{msg.get_srcComponent()}"
+                self.request_operator(f"MAV_CMD_USER_1 from {src}")
+        finally:
+            sub.close()
+
+    def request_operator(self, reason: str) -> None:
+        """An operator asked for a forced landing (MAVLink or the local socket)."""
+        self._operator = reason or "operator request"
+        self.journal.write("operator", self.now(), reason=self._operator)
+
+    # ------------------------------------------------------------------ context
+    def _ground_alt(self, st: VehicleState) -> float | None:
+        if st.home is not None:
+            return st.home.alt_amsl_m
+        if st.position is not None:
+            return st.position.alt_amsl_m - st.position.alt_rel_m
+        return None
+
+    def _vehicle(self, st: VehicleState) -> sm.Vehicle | None:
+        p = st.position
+        if p is None:
+            return None
+        g = self._ground_alt(st)
+        agl = p.alt_amsl_m - g if g is not None else p.alt_rel_m
+        gs = st.groundspeed_mps
+        if gs is None or not math.isfinite(gs):
+            gs = math.hypot(p.vel_ned_mps[0], p.vel_ned_mps[1])
+        return sm.Vehicle(p.lat_deg, p.lon_deg, p.alt_amsl_m, agl, gs, st.mode, st.armed,
+                          st.landed_state == LandedState.ON_GROUND, self._position_ok(st))
+
+    def _position_ok(self, st: VehicleState) -> bool:
+        if st.position is None:
+            return False
+        if st.gps is not None and st.gps.fix_type < self.cfg.triggers.gps_min_fix:
+            return False
+        return not (st.estimator is not None and not st.estimator.pos_horiz_ok)
+
+    def _time_left(self, now: float) -> float:
+        tr = self.machine.trigger
+        if tr is not None and tr.cause == Cause.BATTERY:
+            return self.cfg.vehicle.critical_flight_time_s - (now - tr.t_s)
+        return math.inf
+
+    def _ctx(self) -> sm.Context:
+        st = self.tracker.state
+        now = self.now()
+        hb_ok = st.heartbeat_t_s is not None and now - st.heartbeat_t_s <= \
+            self.cfg.triggers.link_timeout_s and not st.link_lost
+        return sm.Context(now, self.params, self._vehicle(st), hb_ok, self.camera_ok,
+                          self._time_left(now))
+
+    def _reach(self, dist_m: float, agl_m: float) -> bool:
+        v, s = self.cfg.vehicle, self.cfg.selection
+        tr = self.machine.trigger
+        if tr is not None and tr.cause == Cause.THRUST_LOSS:
+            t_air = max(0.0, agl_m) / v.motor_failure_sink_mps
+            return dist_m <= v.motor_failure_speed_mps * t_air
+        need = dist_m / v.cruise_speed_mps + max(0.0, agl_m) / v.max_descent_rate_mps
+        return need + s.time_margin_s <= self._time_left(self.now())
+
+    # ------------------------------------------------------------------ dispatch
+    def _safe_dispatch(self, ev: Any) -> None:
+        try:
+            self._dispatch(ev)
+        except Exception as e:  # noqa: BLE001
+            self._error(f"dispatch {type(ev).__name__}", e)
+
+    def _dispatch(self, ev: Any) -> None:
+        pending: deque[Any] = deque([ev])
+        while pending:
+            e = pending.popleft()
+            old = self.machine
+            ctx = self._ctx()
+            new, actions = sm.step(old, ctx, e)
+            self.machine = new
+            if not isinstance(e, sm.Tick) or actions or new.state != old.state:
+                self.journal.write("event", ctx.t_s, event=type(e).__name__,
+                                   data=e if not isinstance(e, sm.Sites) else {
+                                       "n_sites": len(e.sites), "reason": e.reason})
+            if new.state != old.state:
+                self._on_state(old.state, new.state, ctx.t_s)
+            for a in actions:
+                follow = self._execute(a, ctx)
+                if follow is not None:
+                    pending.append(follow)
+
+    def _on_state(self, old: sm.State, new: sm.State, t: float) -> None:
+        log.info("state %s -> %s", old.value, new.value)
+        self.stats.states.append((t, new.value))
+        self.journal.write("state", t, old=old, new=new, note=self.machine.note)
+        if new == sm.State.TRIGGERED:
+            self._expected = frozenset({self.tracker.state.mode})
+            self._silenced = False
+            self._response = None
+        if new == sm.State.LANDED:
+            self._touchdown(t)
+        if new in (sm.State.LANDED,) or (new == sm.State.YIELDED):
+            self.done.set()
+        if new == sm.State.MONITORING:
+            self._silenced = False
+            self.done.clear()
+
+    def _touchdown(self, t: float) -> None:
+        st = self.tracker.state
+        p = st.position
+        if p is None:
+            return
+        site = self.machine.site
+        data: dict[str, Any] = {"via": self.stats.states[-2][1] if len(self.stats.states) > 1
+                                else ""}
+        if site is not None:
+            data["site_rank"] = site.rank
+            data["site_class"] = site.class_name
+            data["distance_to_site_m"] = sm.horizontal_m(p.lat_deg, p.lon_deg, site.lat_deg,
+                                                         site.lon_deg)
+        if self.truth_fn is not None:
+            with contextlib.suppress(Exception):
+                data["truth"] = self.truth_fn()
+        self.stats.touchdown = {"t_s": t, "lat_deg": p.lat_deg, "lon_deg": p.lon_deg, **data}
+        self.journal.touchdown(t, p.lat_deg, p.lon_deg, **data)
+
+    # ------------------------------------------------------------------ actions
+    def _execute(self, a: Any, ctx: sm.Context) -> Any:
+        """Run one action; returns a follow-up event to dispatch at once (or None)."""
+        if isinstance(a, sm.SendStatus):
+            self.journal.write("status", ctx.t_s, text=a.text, severity=a.severity)
+            try:
+                self.link.send_statustext(a.text, a.severity)
+            except Exception as e:  # noqa: BLE001
+                log.warning("STATUSTEXT not sent: %s", e)
+            return None
+        if isinstance(a, sm.CheckControllability):
+            v = assess(self.tracker.state, ctx.t_s, self.ctl_params)
+            self.journal.write("controllability", ctx.t_s, ok=v.ok, detail=v.detail)
+            return sm.Controllability(v.ok, v.detail)
+        if isinstance(a, sm.RequestSelection):
+            self._request_vision(a)
+            return None
+        if isinstance(a, sm.StopCommanding):
+            # a pilot took over: nothing more is sent until the next flight; otherwise (the
+            # autopilot's own LAND flies) only the command in flight is dropped
+            if self.machine.state == sm.State.YIELDED:
+                self._silenced = True
+                self.stats.yield_t_s = ctx.t_s
+            for t in (self._cmd_task, self._vision_task):
+                if t is not None and not t.done():
+                    t.cancel()
+            self._vision_pending = None
+            self.journal.write("yield", ctx.t_s, reason=a.reason)
+            return None
+        if isinstance(a, (sm.Reposition, sm.LandHere, sm.DeployParachute)):
+            if self._silenced:
+                self.stats.commands_after_yield += 1
+                self.journal.write("suppressed", ctx.t_s, action=sm.action_to_dict(a))
+                return None
+            self._command(a, ctx.t_s)
+            return None
+        log.warning("unknown action %r", a)
+        return None
+
+    def _modes_for(self, a: Any) -> frozenset[FlightMode]:
+        px4 = self.tracker.state.autopilot == Autopilot.PX4
+        if isinstance(a, sm.Reposition):
+            return frozenset({FlightMode.HOLD}) if px4 else frozenset({FlightMode.GUIDED})
+        if isinstance(a, sm.LandHere):
+            return frozenset({FlightMode.LAND})
+        return frozenset(FlightMode)
+
+    def _command(self, a: Any, t: float) -> None:
+        if self._cmd_task is not None and not self._cmd_task.done():
+            self._cmd_task.cancel()
+        self._expected = self._expected | self._modes_for(a)
+        kind = {sm.Reposition: "reposition", sm.LandHere: "land",
+                sm.DeployParachute: "parachute"}[type(a)]
+        if self.stats.first_command_t_s is None:
+            self.stats.first_command_t_s = t
+            self.stats.first_command = kind
+        if kind == "reposition" and self.stats.first_reposition_t_s is None:
+            self.stats.first_reposition_t_s = t
+            self.stats.first_command_wall_s = time.perf_counter()
+            self.stats.charged_at_command_s = self._charged_s
+        if kind == "reposition" and self.machine.site is not None:
+            self.stats.chosen_site = self.machine.site
+        self.journal.write("command", t, cmd=kind, action=sm.action_to_dict(a),
+                           state=self.machine.state)
+        if kind == "reposition" and self._response is None and not self._urgent():
+            # (after a thrust loss the vehicle is sluggish by nature: no response check)
+            self._response = ResponseCheck(self.ctl_params)
+            v = self._vehicle(self.tracker.state)
+            if v is not None:
+                self._response.start(t, sm.horizontal_m(v.lat_deg, v.lon_deg, a.lat_deg,
+                                                        a.lon_deg))
+        self._cmd_task = asyncio.create_task(self._run_command(kind, a), name=f"fl-cmd-{kind}")
+
+    async def _run_command(self, kind: str, a: Any) -> None:
+        from flight.errors import CommandRejected, LinkTimeout, NotSupported
+
+        ap = self.cfg.autopilot
+        timeout = ap.command_timeout_s * (ap.command_retries + 1) + 3.5
+        t0 = self.now()
+        ok, result, detail = True, "ACCEPTED", ""
+        try:
+            if kind == "reposition":
+                coro = self.adapter.reposition(a.lat_deg, a.lon_deg, a.alt_amsl_m)
+            elif kind == "land":
+                coro = self.adapter.land_here()
+            else:
+                coro = self.adapter.deploy_parachute()
+            await asyncio.wait_for(coro, timeout)
+        except asyncio.CancelledError:
+            self.journal.write("ack", self.now(), cmd=kind, result="CANCELLED")
+            raise
+        except CommandRejected as e:
+            ok, result, detail = False, e.result, (e.detail or str(e))
+        except (LinkTimeout, TimeoutError) as e:
+            ok, result, detail = False, "TIMEOUT", str(e)
+        except NotSupported as e:
+            ok, result, detail = False, "UNSUPPORTED", str(e)
+        except Exception as e:  # noqa: BLE001 - reported as a failed command, not a crash
+            ok, result, detail = False, "ERROR", f"{type(e).__name__}: {e}"
+        self.journal.write("ack", self.now(), cmd=kind, result=result, detail=detail,
+                           latency_s=self.now() - t0)
+        self.post(sm.CommandDone(kind, ok, result, detail))
+
+    # ------------------------------------------------------------------ mode changes
+    def _on_mode_change(self, ch: Any) -> None:
+        t = self.now()
+        self.journal.write("mode", t, old=ch.old, new=ch.new, name=ch.new_name,
+                           system_status=ch.system_status)
+        if self.machine.state not in sm.ACTIVE or not ch.armed:
+            return
+        if ch.new in self._expected:
+            return
+        texts = [s for s in self.tracker.state.statustexts if t - s.t_s <= 2.0]
+        fs_text = any(any(w in s.text.lower() for w in _FAILSAFE_WORDS) for s in texts)
+        if ch.new in _PILOT_MODES:
+            who = "failsafe" if fs_text else "pilot"
+        else:
+            who = "failsafe" if (fs_text or ch.system_status in _MAV_STATE_CRITICAL) else "pilot"
+        if who == "pilot":
+            self.stats.pilot_change_t_s = t
+        self.post(sm.ModeChange(who, ch.new))
+
+    # ------------------------------------------------------------------ the tick
+    def _tick(self) -> None:
+        st = self.tracker.state
+        now = self.now()
+        op, self._operator = self._operator, None
+        events = self.monitor.update(TriggerInputs(now, st, self._gcs_t_s, op))
+        for e in events:
+            self.journal.write("trigger", now, cause=e.cause, severity=e.severity,
+                               detail=e.detail)
+            if e.severity >= Severity.CRITICAL and self.stats.trigger is None and \
+                    self.machine.state == sm.State.MONITORING:
+                self.stats.trigger, self.stats.trigger_t_s = e, now
+                self.stats.trigger_wall_s = time.perf_counter()
+                self.stats.charged_at_trigger_s = self._charged_s
+            self._dispatch(sm.Trigger(e))
+        link_ok = self._ctx().link_ok
+        if link_ok != self._link_ok:
+            self._link_ok = link_ok
+            self.journal.write("link", now, ok=link_ok)
+            if link_ok and self.machine.state in sm.ACTIVE:
+                self._resend_after_link()
+        if now - self._last_track_t >= 1.0:
+            self._last_track_t = now
+            self._track(st, now)
+        self._watch_response(st, now)
+        self._maybe_recheck(now)
+        self._maybe_preselect(now)
+        self._dispatch(sm.Tick())
+
+    def _track(self, st: VehicleState, now: float) -> None:
+        p = st.position
+        if p is None:
+            return
+        data: dict[str, Any] = {"lat_deg": p.lat_deg, "lon_deg": p.lon_deg,
+                                "alt_rel_m": p.alt_rel_m, "mode": st.mode,
+                                "state": self.machine.state}
+        if st.battery is not None:
+            data["battery_v"] = st.battery.voltage_v
+        if self.truth_fn is not None:
+            with contextlib.suppress(Exception):
+                data["truth"] = self.truth_fn()
+        self.journal.write("track", now, **data)
+
+    def _resend_after_link(self) -> None:
+        m = self.machine
+        if self._silenced:
+            return
+        self.journal.write("note", self.now(), text="link back: re-sending the last command")
+        if m.target is not None and m.state in sm.COMMANDING:
+            self._command(m.target, self.now())
+        elif m.state in (sm.State.LANDING_IN_PLACE, sm.State.DESCENDING) and \
+                self.tracker.state.mode != FlightMode.LAND and m.awaiting == "command":
+            self._command(sm.LandHere("link back"), self.now())
+
+    def _watch_response(self, st: VehicleState, now: float) -> None:
+        r = self._response
+        m = self.machine
+        if r is None or r.done or m.target is None or m.state not in sm.COMMANDING:
+            return
+        v = self._vehicle(st)
+        if v is None or st.position is None:
+            return
+        tg = m.target
+        d = sm.horizontal_m(v.lat_deg, v.lon_deg, tg.lat_deg, tg.lon_deg)
+        import pymap3d
+
+        n, e, _ = pymap3d.geodetic2ned(tg.lat_deg, tg.lon_deg, 0, v.lat_deg, v.lon_deg, 0)
+        vn, ve, _vd = st.position.vel_ned_mps
+        closing = (vn * n + ve * e) / max(1e-6, math.hypot(n, e))
+        if not self._ctx().link_ok:
+            return
+        res = r.update(now, d, closing)
+        if res is False:
+            self.journal.write("controllability", now, ok=False,
+                               detail="no response to the first command")
+            self._dispatch(sm.Controllability(False, "no response to first command"))
+
+    # ------------------------------------------------------------------ vision
+    def _maybe_recheck(self, now: float) -> None:
+        m = self.machine
+        if m.state != sm.State.REPOSITIONING or m.site is None or not self.camera_ok:
+            return
+        if self._vision_task is not None and not self._vision_task.done():
+            return
+        if now - self._last_recheck_t < 2.0:
+            return
+        self._last_recheck_t = now
+        self._request_vision(sm.RequestSelection("recheck", m.site))
+
+    def _request_vision(self, req: sm.RequestSelection) -> None:
+        if req.purpose == "select" and self._use_preselect():
+            return
+        if self._vision_task is not None and not self._vision_task.done():
+            if self._vision_task.get_name() == "fl-vision-preselect":
+                self._vision_task.cancel()
+                self._vision_task = None
+                self._vision_task = asyncio.create_task(self._vision(req),
+                                                        name=f"fl-vision-{req.purpose}")
+                return
+            if req.purpose == "recheck":
+                return
+            self._vision_pending = req
+            return
+        self._vision_task = asyncio.create_task(self._vision(req), name=f"fl-vision-{req.purpose}")
+
+    def _use_preselect(self) -> bool:
+        """At a trigger: the monitoring selection, if fresh, answers at once (re-evaluated from
+        where the vehicle is now); a fresh frame confirms the site on the way."""
+        pre = self._preselect
+        now = self.now()
+        if pre is None or now - pre[0] > self.cfg.selection.preselect_max_age_s:
+            return False
+        if self._urgent():
+            return False  # ranked for reachability in seconds: a fresh, centre-first selection
+        v = self._vehicle(self.tracker.state)
+        if v is None or not v.position_ok:
+            return False
+        res = self.finder.reevaluate(pre[1], v.lat_deg, v.lon_deg, v.agl_m, self._reach)
+        if not res.sites:
+            return False
+        self._preselect = None
+        self._record_selection(res, "select", preselected_age_s=now - pre[0])
+        reason = "" if any(s.site.reachable for s in res.sites) else "no reachable site"
+        self.post(sm.Sites(res.candidates(), reason))
+        return True
+
+    def _urgent(self) -> bool:
+        tr = self.machine.trigger
+        return tr is not None and tr.cause == Cause.THRUST_LOSS
+
+    def _maybe_preselect(self, now: float) -> None:
+        hz = self.cfg.selection.preselect_hz
+        if hz <= 0 or self.machine.state != sm.State.MONITORING or self.camera is None:
+            return
+        st = self.tracker.state
+        if not st.armed or st.landed_state == LandedState.ON_GROUND:
+            return
+        if self._vision_task is not None and not self._vision_task.done():
+            return
+        if now - self._last_preselect_t < 1.0 / hz:
+            return
+        v = self._vehicle(st)
+        if v is None or v.agl_m < self.cfg.selection.min_agl_m + 2.0:
+            return
+        self._last_preselect_t = now
+        self._vision_task = asyncio.create_task(self._vision(sm.RequestSelection("preselect")),
+                                                name="fl-vision-preselect")
+
+    def _pose_at(self, t_s: float) -> PoseAtCapture | None:
+        st = self.tracker.state
+        p, att = st.position, st.attitude
+        g = self._ground_alt(st)
+        if p is None or att is None or g is None:
+            return None
+        dt = max(-0.5, min(0.5, t_s - p.t_s))
+        import pymap3d
+
+        vn, ve, vd = p.vel_ned_mps
+        lat, lon, alt = pymap3d.ned2geodetic(vn * dt, ve * dt, vd * dt, p.lat_deg, p.lon_deg,
+                                             p.alt_amsl_m)
+        eph = st.gps.eph_m if st.gps is not None and st.gps.eph_m else 1.0
+        return PoseAtCapture(t_s, float(lat), float(lon), float(alt), att.roll_rad,
+                             att.pitch_rad, att.yaw_rad, g, pos_sigma_m=min(5.0, max(0.3, eph)),
+                             vel_ned_mps=p.vel_ned_mps)
+
+    async def _vision(self, req: sm.RequestSelection) -> None:
+        try:
+            await self._vision_once(req)
+        except asyncio.CancelledError:
+            raise
+        except Exception as e:  # noqa: BLE001 - a vision fault must not stop the landing
+            self._error(f"vision {req.purpose}", e)
+            if req.purpose == "select":
+                self.post(sm.Sites((), f"vision error: {type(e).__name__}"))
+            elif req.purpose == "verify":
+                self.post(sm.Verify(True, "vision error — unverified"))
+        finally:
+            nxt, self._vision_pending = self._vision_pending, None
+            if nxt is not None and not self._stop.is_set():
+                self._vision_task = asyncio.create_task(self._vision(nxt),
+                                                        name=f"fl-vision-{nxt.purpose}")
+
+    async def _frame(self) -> Frame | None:
+        if self.camera is None:
+            self.camera_ok = False
+            return None
+        f = await self.camera.capture(self.now(), self.cfg.camera.dead_after_s)
+        ok = f is not None
+        if ok != self.camera_ok:
+            self.camera_ok = ok
+            self.journal.write("camera", self.now(), ok=ok)
+            if not ok:
+                self._execute(sm.SendStatus("FL: camera dead", sm.MAV_SEVERITY_CRITICAL),
+                              self._ctx())
+        return f
+
+    async def _compute(self, fn: Callable[[], Any]) -> Any:
+        """Run CPU work: in a thread on a real loop; inline + charged to the clock on vtime."""
+        if self.vtime:
+            t0 = time.perf_counter()
+            out = fn()
+            wall = time.perf_counter() - t0
+            charge = wall if self.vtime_compute_s is None else self.vtime_compute_s
+            self._charged_s += charge
+            await asyncio.sleep(charge)
+            return out
+        return await asyncio.get_running_loop().run_in_executor(None, fn)
+
+    async def _vision_once(self, req: sm.RequestSelection) -> None:
+        tries = 2 if req.purpose == "verify" else 1
+        for attempt in range(tries):
+            frame = await self._frame()
+            if frame is None:
+                if req.purpose == "select":
+                    self.post(sm.Sites((), "camera dead"))
+                elif req.purpose == "verify":
+                    self.post(sm.Verify(True, "camera dead — unverified"))
+                return
+            pose = self._pose_at(frame.t_s)
+            if pose is None:
+                if req.purpose == "select":
+                    self.post(sm.Sites((), "no pose for the frame"))
+                elif req.purpose == "verify":
+                    self.post(sm.Verify(True, "no pose — unverified"))
+                return
+            if pose.agl_m < self.cfg.selection.min_agl_m and req.purpose != "select":
+                self.post(sm.Verify(True, f"below {self.cfg.selection.min_agl_m:g} m — no check"))
+                return
+            if req.purpose == "preselect":
+                img = frame.image_bgr
+                res = await self._compute(functools.partial(
+                    self.finder.find, img, pose, self._reach, overlay=False))
+                self.stats.vision_wall_s.append(res.wall_s)
+                del self.stats.vision_wall_s[:-1000]
+                if res.usable:
+                    self._preselect = (frame.t_s, res)
+                return
+            if req.purpose == "select":
+                img = frame.image_bgr
+                urgent = self._urgent()
+                res = await self._compute(functools.partial(
+                    self.finder.find, img, pose, self._reach, urgent=urgent))
+                self._record_selection(res, "select")
+                reason = res.reason if not res.sites else ""
+                if res.sites and not any(s.site.reachable for s in res.sites):
+                    reason = "no reachable site"
+                self.post(sm.Sites(res.candidates(), reason))
+                return
+            assert req.site is not None
+            site = req.site
+            img = frame.image_bgr
+            out = await self._compute(functools.partial(self.finder.verify, img, pose, site))
+            ok, detail, res, refined = out
+            if res.sites or res.overlay_bgr is not None:
+                self._record_selection(res, req.purpose, site_rank=site.rank, ok=ok,
+                                       detail=detail)
+            self.journal.write("verify", self.now(), purpose=req.purpose, ok=ok, detail=detail,
+                               site_rank=site.rank, agl_m=pose.agl_m)
+            if req.purpose == "recheck":
+                if ok is None:
+                    return
+                if ok:
+                    self._recheck_fails = 0
+                    close = pose.agl_m <= self.params.reverify_agl_m[0] + 1.0 or \
+                        sm.horizontal_m(pose.lat_deg, pose.lon_deg, site.lat_deg,
+                                        site.lon_deg) < 10.0
+                    r = refined if close and refined else (None, None)
+                    self.post(sm.Verify(True, detail, r[0], r[1]))
+                    return
+                self._recheck_fails += 1
+                if self._recheck_fails >= 2:
+                    self._recheck_fails = 0
+                    self.post(sm.Verify(False, detail))
+                return
+            # verify at a re-check height: pass at the first success, fail after two failures
+            if ok is True:
+                self.post(sm.Verify(True, detail, refined[0] if refined else None,
+                                    refined[1] if refined else None))
+                return
+            if ok is None and attempt == tries - 1:
+                self.post(sm.Verify(True, f"{detail} — unverified"))
+                return
+            if ok is False and attempt == tries - 1:
+                self.post(sm.Verify(False, detail))
+                return
+            await asyncio.sleep(0.3)
+
+    def _record_selection(self, res: FinderResult, purpose: str, **extra: Any) -> None:
+        self.stats.selections += 1
+        self.stats.vision_wall_s.append(res.wall_s)
+        sites = [{"rank": g.site.rank, "lat_deg": g.site.lat_deg, "lon_deg": g.site.lon_deg,
+                  "class_name": g.site.class_name, "suitability": g.site.suitability,
+                  "risk": g.site.risk, "distance_m": g.site.distance_m,
+                  "bearing_deg": g.site.bearing_deg, "ellipse_95_m": g.site.ellipse_95_m,
+                  "reachable": g.site.reachable, "relaxed": g.site.relaxed,
+                  "polygon_latlon": [list(x) for x in g.polygon_latlon],
+                  "purpose": purpose} for g in res.sites]
+        t = self.now()
+        overlay = None
+        if res.overlay_bgr is not None:
+            overlay = self.journal.save_overlay(t, res.overlay_bgr, purpose)
+        self.journal.add_sites(t, sites, frame=overlay or "")
+        self.journal.write("selection", t, purpose=purpose, usable=res.usable,
+                           reason=res.reason, gsd_m=res.gsd_m, wall_ms=res.wall_s * 1e3,
+                           n_sites=len(sites), overlay=overlay, **extra)
+
+
+# ---------------------------------------------------------------------- operator socket
+def send_operator_trigger(path: str, reason: str, timeout_s: float = 3.0) -> str:
+    """Client side of ``forcedland trigger``: one line to the app's Unix socket, one reply."""
+    import socket
+
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.settimeout(timeout_s)
+        s.connect(path)
+        s.sendall(("TRIGGER " + reason.replace("\n", " ") + "\n").encode())
+        return s.recv(256).decode(errors="replace").strip()
+
+
+async def serve_operator_socket(app: ForcedLandingApp, path: str) -> Any:
+    """Unix socket server for ``forcedland trigger`` (removed on exit by the caller)."""
+    p = Path(path)
+    with contextlib.suppress(FileNotFoundError):
+        p.unlink()
+
+    async def handle(r: asyncio.StreamReader, w: asyncio.StreamWriter) -> None:
+        try:
+            line = (await asyncio.wait_for(r.readline(), 2.0)).decode(errors="replace").strip()
+            if line.startswith("TRIGGER"):
+                app.request_operator(line[len("TRIGGER"):].strip() or "forcedland trigger")
+                w.write(f"OK state={app.machine.state.value}\n".encode())
+            else:
+                w.write(b"ERR expected: TRIGGER <reason>\n")
+            await w.drain()
+        except Exception as e:  # noqa: BLE001
+            log.warning("operator socket: %s", e)
+        finally:
+            w.close()
+
+    return await asyncio.start_unix_server(handle, path=str(p))
+
+
+# ---------------------------------------------------------------------- forcedland run
+async def run_app(cfg: AppConfig, duration_s: float | None = None) -> int:
+    """``forcedland run``: real link + camera on the normal asyncio loop."""
+    from companion.camera_source import open_source
+    from companion.config import ConfigError
+    from flight.adapters import make_adapter
+    from flight.link import LinkConfig, MavLink
+
+    if cfg.vehicle.kind != "multicopter":
+        raise ConfigError("vehicle.kind", cfg.vehicle.kind,
+                          "'multicopter' (fixed-wing glide landings are not implemented yet)")
+    intr, mount = camera_from_config(cfg)  # a bad calibration file is refused before flying
+    log_dir = Path(cfg.log.log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    key = bytes.fromhex(cfg.autopilot.signing_key) if cfg.autopilot.signing_key else None
+    link = MavLink(cfg.autopilot.connect, LinkConfig(signing_key=key,
+                                                     tlog_path=str(log_dir / "link.tlog"),
+                                                     link_loss_timeout_s=cfg.triggers.link_timeout_s))
+    await link.start()
+    journal = Journal(log_dir, cfg.log.max_overlays)
+    try:
+        kind = None if cfg.autopilot.kind == "auto" else cfg.autopilot.kind
+        adapter = await make_adapter(link, kind, timeout_s=30.0)
+        holder: dict[str, ForcedLandingApp] = {}
+
+        def pose_fn(_t: float) -> tuple[float, float, float, float, float, float] | None:
+            st = adapter.state
+            if st.position is None or st.attitude is None:
+                return None
+            p, a = st.position, st.attitude
+            return (p.lat_deg, p.lon_deg, p.alt_amsl_m, a.roll_rad, a.pitch_rad, a.yaw_rad)
+
+        camera = open_source(cfg.camera.source, intr, mount, pose_fn, cfg.camera.latency_s)
+        app = ForcedLandingApp(cfg, link, adapter, camera, journal, intrinsics=intr, mount=mount)
+        holder["app"] = app
+        server = None
+        try:
+            server = await serve_operator_socket(app, cfg.triggers.operator_socket)
+        except OSError as e:
+            log.warning("operator socket %s not available: %s", cfg.triggers.operator_socket, e)
+        link.send_statustext("FL: companion monitoring", 6)
+        try:
+            await app.run(duration_s)
+        finally:
+            if server is not None:
+                server.close()
+                with contextlib.suppress(FileNotFoundError):
+                    Path(cfg.triggers.operator_socket).unlink()
+            if camera is not None:
+                camera.close()
+    finally:
+        journal.close()
+        await link.close()
+    return 0
+
+
+# ---------------------------------------------------------------------- forcedland replay
+def replay_tlog_open_loop(path: str | Path, cfg: AppConfig) -> Iterator[dict[str, Any]]:
+    """Open loop over a recording: the real decoder, trigger monitor and state machine. There
+    is no camera: a selection is answered "no camera in replay", so what follows is the
+    fallback the app would fly. Yields dicts (kind trigger / state / action / mode)."""
+    from flight.state import replay_tlog
+    from flight.tlog import iter_tlog
+
+    t0 = next(iter(iter_tlog(path))).t_s
+    mon = TriggerMonitor(cfg.triggers, cfg.vehicle.motor_count, cfg.vehicle.battery_cells)
+    params = sm.MachineParams.from_config(cfg)
+    m = sm.Machine()
+    watch = ModeWatch()
+    gcs_t: float | None = None
+    last_tick = -math.inf
+    period = 1.0 / cfg.autopilot.control_hz
+
+    def vehicle(st: VehicleState) -> sm.Vehicle | None:
+        p = st.position
+        if p is None:
+            return None
+        g = st.home.alt_amsl_m if st.home else p.alt_amsl_m - p.alt_rel_m
+        ok = p is not None and not (st.gps is not None and st.gps.fix_type < 3) and not (
+            st.estimator is not None and not st.estimator.pos_horiz_ok)
+        gs = st.groundspeed_mps if st.groundspeed_mps is not None else 0.0
+        return sm.Vehicle(p.lat_deg, p.lon_deg, p.alt_amsl_m, p.alt_amsl_m - g, gs, st.mode,
+                          st.armed, st.landed_state == LandedState.ON_GROUND, ok)
+
+    for t, msg, st in replay_tlog(path):
+        if msg.get_type() == "HEARTBEAT" and getattr(msg, "type", None) == MAV_TYPE_GCS:
+            gcs_t = t
+        if t - last_tick < period:
+            continue
+        last_tick = t
+        ctx = sm.Context(t, params, vehicle(st))
+        evs: list[Any] = [sm.Trigger(e) for e in mon.update(TriggerInputs(t, st, gcs_t))]
+        who = watch.update(st, t)
+        if who is not None and m.state in sm.ACTIVE:
+            evs.append(sm.ModeChange(who, st.mode))
+            yield {"t_s": t, "t_rel_s": round(t - t0, 2), "kind": "mode", "who": who,
+                   "mode": st.mode.value}
+        evs.append(sm.Tick())
+        queue = deque(evs)
+        while queue:
+            ev = queue.popleft()
+            if isinstance(ev, sm.Trigger):
+                e = ev.event
+                yield {"t_s": t, "t_rel_s": round(t - t0, 2), "kind": "trigger",
+                       "cause": e.cause.value, "severity": e.severity.name, "detail": e.detail}
+            old = m.state
+            m, actions = sm.step(m, ctx, ev)
+            if m.state != old:
+                yield {"t_s": t, "t_rel_s": round(t - t0, 2), "kind": "state",
+                       "from": old.value, "to": m.state.value}
+            for a in actions:
+                if isinstance(a, sm.CheckControllability):
+                    from companion.controllability import assess as _assess
+
+                    v = _assess(st, t)
+                    queue.append(sm.Controllability(v.ok, v.detail))
+                    continue
+                if isinstance(a, sm.RequestSelection):
+                    queue.append(sm.Sites((), "no camera in replay") if a.purpose == "select"
+                                 else sm.Verify(True, "no camera in replay"))
+                if isinstance(a, sm.Reposition):
+                    watch.expected = watch.expected | {FlightMode.GUIDED, FlightMode.HOLD}
+                if isinstance(a, sm.LandHere):
+                    watch.expected = watch.expected | {FlightMode.LAND}
+                d = sm.action_to_dict(a)
+                yield {"t_s": t, "t_rel_s": round(t - t0, 2), "kind": "action", **d}

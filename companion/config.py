@@ -1,0 +1,324 @@
+"""Application configuration: TOML (``tomllib``) into frozen dataclasses.
+
+Every field declares its unit and allowed range in ``metadata`` (``range=(lo, hi)`` or
+``choices=(...)``); :func:`_check` runs in ``__post_init__`` of each section, so a bad value is
+refused at start with the key, the value and the allowed range (:class:`ConfigError`). Unknown
+keys are refused too (a typo must not silently fall back to a default).
+
+Defaults are for a small quadcopter (≈1.5 kg, 3S/4S LiPo, nadir camera). ``defaults_toml()``
+prints a TOML document that :func:`load_config` reads back to the same :class:`AppConfig`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+
+class ConfigError(ValueError):
+    """A configuration value outside what is allowed. ``key`` is dotted (``vehicle.kind``)."""
+
+    def __init__(self, key: str, value: object, allowed: str) -> None:
+        self.key = key
+        self.value = value
+        self.allowed = allowed
+        super().__init__(f"config {key} = {value!r} is not allowed: expected {allowed}")
+
+
+def _f(default: Any, lo: float | None = None, hi: float | None = None, unit: str = "",
+       doc: str = "", choices: tuple[Any, ...] | None = None) -> Any:
+    md: dict[str, Any] = {"unit": unit, "doc": doc}
+    if lo is not None or hi is not None:
+        md["range"] = (lo, hi)
+    if choices is not None:
+        md["choices"] = choices
+    if isinstance(default, (list, tuple)):
+        return field(default=tuple(default), metadata=md)
+    return field(default=default, metadata=md)
+
+
+def _allowed(md: Any, ftype: str) -> str:
+    if "choices" in md:
+        what = "a list of" if ftype.startswith("tuple") else "one of"
+        return f"{what} " + ", ".join(repr(c) for c in md["choices"])
+    if ftype == "bool":
+        return "true or false"
+    if "range" in md:
+        lo, hi = md["range"]
+        unit = f" {md['unit']}" if md.get("unit") else ""
+        if ftype.startswith("tuple"):
+            return f"a list of numbers in [{lo}, {hi}]{unit}"
+        kind = "an integer" if ftype == "int" else "a number"
+        return f"{kind} in [{lo}, {hi}]{unit}"
+    return ftype
+
+
+def _check(obj: Any, section: str) -> None:
+    """Validate every field of the section dataclass ``obj`` against its metadata."""
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        key = f"{section}.{f.name}"
+        md = f.metadata
+        ftype = str(f.type)
+        if ftype == "bool":
+            if not isinstance(v, bool):
+                raise ConfigError(key, v, "true or false")
+            continue
+        if ftype == "str" and not isinstance(v, str):
+            raise ConfigError(key, v, "a string")
+        if "choices" in md:
+            vals_c = v if isinstance(v, tuple) else (v,)
+            if any(x not in md["choices"] for x in vals_c):
+                raise ConfigError(key, v, _allowed(md, ftype))
+        if "range" in md:
+            lo, hi = md["range"]
+            vals = v if isinstance(v, tuple) else (v,)
+            if isinstance(v, tuple) and not v and ftype.startswith("tuple"):
+                continue
+            for x in vals:
+                if isinstance(x, bool) or not isinstance(x, (int, float)):
+                    raise ConfigError(key, v, _allowed(md, ftype))
+                if ftype == "int" and not isinstance(x, int):
+                    raise ConfigError(key, v, _allowed(md, ftype))
+                if not math.isfinite(float(x)) or (lo is not None and x < lo) or (
+                    hi is not None and x > hi
+                ):
+                    raise ConfigError(key, v, _allowed(md, ftype))
+
+
+class _Section:
+    """Base of the config sections: validates every field after ``__init__``."""
+
+    __slots__ = ()
+
+    def __post_init__(self) -> None:
+        _check(self, _SECTION_OF[type(self).__name__])
+
+
+_SECTION_OF = {
+    "VehicleConfig": "vehicle",
+    "CameraConfig": "camera",
+    "TriggerConfig": "triggers",
+    "SelectionConfig": "selection",
+    "AutopilotConfig": "autopilot",
+    "LogConfig": "log",
+}
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleConfig(_Section):
+    """The airframe."""
+
+    kind: str = _f("multicopter", choices=("multicopter", "fixed_wing"), doc="airframe")
+    footprint_length_m: float = _f(2.0, 0.2, 100.0, "m", "landing footprint length")
+    footprint_width_m: float = _f(2.0, 0.2, 100.0, "m", "landing footprint width")
+    cruise_speed_mps: float = _f(5.0, 0.5, 40.0, "m/s", "ground speed used for reach times")
+    max_descent_rate_mps: float = _f(2.0, 0.2, 10.0, "m/s", "descent rate used for reach times")
+    glide_ratio: float = _f(8.0, 1.0, 40.0, "", "L/D (fixed-wing only)")
+    parachute: bool = _f(False, doc="a parachute is fitted (DO_PARACHUTE)")
+    motor_count: int = _f(4, 1, 12, "", "motor outputs SERVO1..N")
+    battery_cells: int = _f(0, 0, 14, "", "series cells, 0 = infer from the first voltage")
+    critical_flight_time_s: float = _f(90.0, 5.0, 1800.0, "s",
+                                       "flight time assumed left after a battery-critical trigger")
+    motor_failure_sink_mps: float = _f(3.0, 0.2, 20.0, "m/s",
+                                       "sink rate assumed after a motor/thrust failure")
+    motor_failure_speed_mps: float = _f(1.0, 0.0, 20.0, "m/s",
+                                        "horizontal speed still possible after a motor failure "
+                                        "(ArduPilot SITL drifted ≈5 m while sinking 30 m)")
+
+
+@dataclass(frozen=True, slots=True)
+class CameraConfig(_Section):
+    """The downward camera."""
+
+    source: str = _f("", doc="V4L2 device, URL, image folder or world:PATH ('' = none)")
+    calibration_file: str = _f("", doc="OpenCV calibration YAML/JSON ('' = from hfov_deg)")
+    width_px: int = _f(1280, 16, 8192, "px", "frame width")
+    height_px: int = _f(720, 16, 8192, "px", "frame height")
+    hfov_deg: float = _f(80.0, 10.0, 170.0, "deg", "horizontal field of view")
+    mount_roll_deg: float = _f(0.0, -180.0, 180.0, "deg", "mount roll from nadir (0 = nadir)")
+    mount_pitch_deg: float = _f(0.0, -180.0, 180.0, "deg", "mount pitch from nadir")
+    mount_yaw_deg: float = _f(0.0, -180.0, 180.0, "deg", "mount yaw (0 = image top to nose)")
+    latency_s: float = _f(0.03, 0.0, 2.0, "s", "capture-to-timestamp latency")
+    fps: float = _f(10.0, 0.5, 60.0, "Hz", "frames processed per second")
+    dead_after_s: float = _f(2.0, 0.2, 30.0, "s", "no frame for this long = camera dead")
+
+
+@dataclass(frozen=True, slots=True)
+class TriggerConfig(_Section):
+    """Trigger thresholds and debounce times."""
+
+    cell_low_v: float = _f(3.6, 2.5, 4.3, "V/cell", "per-cell voltage: low (warning)")
+    cell_critical_v: float = _f(3.45, 2.5, 4.3, "V/cell", "per-cell voltage: critical")
+    remaining_critical_pct: float = _f(12.0, 0.0, 100.0, "%", "remaining capacity: critical")
+    battery_debounce_s: float = _f(2.0, 0.0, 60.0, "s", "battery condition must hold this long")
+    thrust_saturation_pwm_us: int = _f(1900, 1000, 2200, "us", "motor output counted saturated")
+    thrust_descent_mps: float = _f(0.5, 0.05, 10.0, "m/s", "sink rate with saturated output")
+    thrust_debounce_s: float = _f(0.4, 0.0, 10.0, "s", "saturation + sink must hold this long")
+    gps_min_fix: int = _f(3, 2, 6, "", "GPS fix type below this = GPS lost")
+    gps_debounce_s: float = _f(1.0, 0.0, 30.0, "s", "GPS/EKF condition must hold this long")
+    gcs_timeout_s: float = _f(5.0, 0.5, 120.0, "s", "GCS heartbeat age = GCS link lost")
+    gcs_loss_forced_landing: bool = _f(False, doc="GCS loss starts a forced landing")
+    link_timeout_s: float = _f(2.0, 0.5, 60.0, "s", "autopilot heartbeat age = link lost")
+    fence_radius_m: float = _f(0.0, 0.0, 100000.0, "m", "max distance from home, 0 = off")
+    fence_max_alt_m: float = _f(0.0, 0.0, 10000.0, "m", "max altitude above home, 0 = off")
+    operator_socket: str = _f("/tmp/forcedland.sock", doc="`forcedland trigger` socket path")
+
+
+@dataclass(frozen=True, slots=True)
+class SelectionConfig(_Section):
+    """Site selection and the landing procedure."""
+
+    buffer_m: float = _f(1.0, 0.0, 50.0, "m", "safety buffer around obstacles")
+    max_sites: int = _f(5, 1, 20, "", "sites kept per selection")
+    min_suitability: float = _f(0.2, 0.0, 1.0, "", "sites below are ignored")
+    allow_relaxed: bool = _f(True, doc="accept sites found with relaxed edge thresholds")
+    exclude_classes: tuple[str, ...] = _f(
+        ("building", "road"), doc="never land on sites classified as these (people first)",
+        choices=("grass", "trees", "water", "road", "building", "bare_soil", "vegetation",
+                 "other", "unclassified"))
+    reverify_agl_m: tuple[float, ...] = _f((15.0, 8.0), 1.0, 200.0, "m",
+                                           "heights above ground to re-check the site")
+    arrival_radius_m: float = _f(1.0, 0.1, 20.0, "m", "horizontal distance counted as arrived")
+    arrival_speed_mps: float = _f(0.6, 0.05, 5.0, "m/s", "ground speed counted as stopped")
+    progress_timeout_s: float = _f(8.0, 1.0, 120.0, "s", "no progress for this long = stalled")
+    search_step_m: float = _f(6.0, 0.5, 50.0, "m", "fallback search: move to a neighbour point")
+    search_climb_m: float = _f(2.0, 0.0, 20.0, "m", "fallback search: climb per try")
+    search_max_agl_m: float = _f(25.0, 2.0, 500.0, "m", "fallback search: altitude ceiling")
+    search_max_tries: int = _f(6, 0, 100, "", "fallback search tries before landing in place")
+    time_margin_s: float = _f(10.0, 0.0, 600.0, "s", "reserve kept when judging reachability")
+    min_agl_m: float = _f(4.0, 0.5, 100.0, "m", "below this AGL vision is not used")
+    preselect_hz: float = _f(1.0, 0.0, 30.0, "Hz",
+                             "site selection while monitoring (0 = only after a trigger)")
+    preselect_max_age_s: float = _f(2.0, 0.1, 30.0, "s",
+                                    "a monitoring selection this fresh is used at a trigger")
+
+
+@dataclass(frozen=True, slots=True)
+class AutopilotConfig(_Section):
+    """The autopilot and the link to it."""
+
+    kind: str = _f("auto", choices=("auto", "px4", "ardupilot"), doc="firmware adapter")
+    connect: str = _f("tcpout://127.0.0.1:5760", doc="connection URL")
+    signing_key: str = _f("", doc="MAVLink 2 signing key (hex, 64 chars) or ''")
+    command_timeout_s: float = _f(1.5, 0.1, 30.0, "s", "wait for a COMMAND_ACK")
+    command_retries: int = _f(3, 0, 10, "", "resend count when no ACK arrives")
+    take_over_failsafe: bool = _f(True, doc="take over the autopilot's own LAND/RTL failsafe")
+    control_hz: float = _f(10.0, 1.0, 50.0, "Hz", "state-machine tick rate")
+
+
+@dataclass(frozen=True, slots=True)
+class LogConfig(_Section):
+    """Where the decision journal, overlays and the link's .tlog go."""
+
+    log_dir: str = _f("forcedland-logs", doc="directory (created)")
+    overlays: bool = _f(True, doc="write an overlay PNG per selection")
+    max_overlays: int = _f(200, 0, 100000, "", "overlay PNG count limit")
+
+
+@dataclass(frozen=True, slots=True)
+class AppConfig:
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    triggers: TriggerConfig = field(default_factory=TriggerConfig)
+    selection: SelectionConfig = field(default_factory=SelectionConfig)
+    autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+
+    def __post_init__(self) -> None:
+        t = self.triggers
+        if t.cell_critical_v >= t.cell_low_v:
+            raise ConfigError("triggers.cell_critical_v", t.cell_critical_v,
+                              f"below triggers.cell_low_v ({t.cell_low_v})")
+        s = self.selection
+        if any(h > s.search_max_agl_m * 10 for h in s.reverify_agl_m):
+            raise ConfigError("selection.reverify_agl_m", s.reverify_agl_m,
+                              "heights not above 10 × search_max_agl_m")
+        key = self.autopilot.signing_key
+        if key and (len(key) != 64 or any(c not in "0123456789abcdefABCDEF" for c in key)):
+            raise ConfigError("autopilot.signing_key", "<hidden>", "'' or 64 hex characters")
+
+
+_SECTIONS: dict[str, type] = {
+    "vehicle": VehicleConfig,
+    "camera": CameraConfig,
+    "triggers": TriggerConfig,
+    "selection": SelectionConfig,
+    "autopilot": AutopilotConfig,
+    "log": LogConfig,
+}
+
+
+
+def config_from_dict(data: dict[str, Any]) -> AppConfig:
+    """Build an :class:`AppConfig` from parsed TOML; unknown sections/keys are refused."""
+    sections: dict[str, Any] = {}
+    for name, body in data.items():
+        if name not in _SECTIONS:
+            raise ConfigError(name, body, "a section among " + ", ".join(_SECTIONS))
+        if not isinstance(body, dict):
+            raise ConfigError(name, body, "a table")
+        cls = _SECTIONS[name]
+        known = {f.name: f for f in dataclasses.fields(cls)}
+        kwargs: dict[str, Any] = {}
+        for k, v in body.items():
+            if k not in known:
+                raise ConfigError(f"{name}.{k}", v, "a key among " + ", ".join(known))
+            if isinstance(v, list):
+                v = tuple(v)
+            if str(known[k].type) == "float" and isinstance(v, int) and not isinstance(v, bool):
+                v = float(v)
+            kwargs[k] = v
+        sections[name] = cls(**kwargs)
+    return AppConfig(**sections)
+
+
+def load_config(path: str | Path | None) -> AppConfig:
+    """Read a TOML file (``None`` → defaults). Raises :class:`ConfigError` on a bad value."""
+    if path is None:
+        return AppConfig()
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(str(p), "<file>", f"valid TOML ({e})") from e
+    except OSError as e:
+        raise ConfigError(str(p), "<file>", f"a readable file ({e})") from e
+    return config_from_dict(data)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} as TOML")
+
+
+def to_toml(cfg: AppConfig) -> str:
+    """The configuration as a commented TOML document (reads back with :func:`load_config`)."""
+    lines = ["# forcedland configuration (units and allowed ranges in the comments)", ""]
+    for name in _SECTIONS:
+        sec = getattr(cfg, name)
+        lines.append(f"[{name}]")
+        for f in dataclasses.fields(sec):
+            md = f.metadata
+            comment = md.get("doc", "")
+            allowed = _allowed(md, str(f.type))
+            lines.append(f"# {comment} — {allowed}" if comment else f"# {allowed}")
+            lines.append(f"{f.name} = {_toml_value(getattr(sec, f.name))}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def defaults_toml() -> str:
+    return to_toml(AppConfig())

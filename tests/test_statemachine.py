@@ -1,0 +1,277 @@
+"""companion.statemachine: the table and pure step() over hand-built contexts."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+
+from companion.statemachine import (
+    ACTIVE,
+    TABLE,
+    CandidateSite,
+    CheckControllability,
+    CommandDone,
+    Context,
+    Controllability,
+    LandHere,
+    Machine,
+    MachineParams,
+    ModeChange,
+    Reposition,
+    RequestSelection,
+    SendStatus,
+    Sites,
+    State,
+    StopCommanding,
+    Tick,
+    Trigger,
+    Vehicle,
+    Verify,
+    compass,
+    describe_table,
+    horizontal_m,
+    offset_latlon,
+    step,
+)
+from companion.triggers import Cause, Severity, TriggerEvent
+from flight.telemetry import FlightMode
+
+LAT, LON, GROUND = -35.36, 149.16, 584.0
+P = MachineParams()
+
+
+def veh(n=0.0, e=0.0, agl=30.0, **kw) -> Vehicle:
+    lat, lon = offset_latlon(LAT, LON, n, e)
+    return Vehicle(lat, lon, GROUND + agl, agl, **kw)
+
+
+def ctx(t, v=None, **kw) -> Context:
+    return Context(t, P, v if v is not None else veh(), **kw)
+
+
+def site(rank, n, e, cls="grass", reachable=True) -> CandidateSite:
+    lat, lon = offset_latlon(LAT, LON, n, e)
+    d = math.hypot(n, e)
+    b = math.degrees(math.atan2(e, n)) % 360
+    return CandidateSite(rank, lat, lon, GROUND, cls, 0.9, 0.05, d, b, 1.0, reachable)
+
+
+def trig(t=0.0, cause=Cause.BATTERY, sev=Severity.CRITICAL) -> Trigger:
+    return Trigger(TriggerEvent(t, cause, sev, "test"))
+
+
+def texts(actions):
+    return [a.text for a in actions if isinstance(a, SendStatus)]
+
+
+def to_selecting():
+    m, a = step(Machine(), ctx(0.0), trig())
+    assert m.state == State.TRIGGERED
+    assert texts(a) == ["FL: battery critical — forced landing"]
+    assert any(isinstance(x, CheckControllability) for x in a)
+    m, a = step(m, ctx(0.0), Controllability(True))
+    assert m.state == State.SELECTING and a == [RequestSelection("select")]
+    return m
+
+
+def test_table_is_data_and_complete() -> None:
+    rows = describe_table()
+    assert len(rows) == len(TABLE) > 30
+    assert rows[0] == {"state": ",".join(sorted(s.value for s in ACTIVE)), "event": "ModeChange",
+                       "guard": "pilot", "next": "YIELDED", "handler": "yield"}
+
+
+def test_geometry_helpers() -> None:
+    lat, lon = offset_latlon(LAT, LON, 30.0, 40.0)
+    assert horizontal_m(LAT, LON, lat, lon) == pytest.approx(50.0, abs=1e-3)
+    assert [compass(b) for b in (0, 44, 46, 90, 180, 270, 337.6, 359)] == [
+        "N", "NE", "NE", "E", "S", "W", "N", "N"]
+
+
+def test_full_forced_landing_sequence() -> None:
+    m = to_selecting()
+    s1, s2 = site(1, 30.0, 30.0), site(2, -20.0, 0.0)
+    m, a = step(m, ctx(0.1), Sites((s1, s2)))
+    assert m.state == State.REPOSITIONING and m.first_command_t_s == 0.1
+    rep = [x for x in a if isinstance(x, Reposition)]
+    assert rep == [Reposition(s1.lat_deg, s1.lon_deg, GROUND + 30.0, "site")]
+    assert texts(a) == ["FL: site 1 grass 42 m NE"]
+    # on the way: not arrived yet
+    m, a = step(m, ctx(5.0, veh(20, 20)), Tick())
+    assert m.state == State.REPOSITIONING and a == []
+    # arrived over the site at 30 m: descend to the first re-check height (15 m)
+    m, a = step(m, ctx(10.0, veh(30, 30)), Tick())
+    assert m.state == State.DESCENDING
+    assert [x for x in a if isinstance(x, Reposition)] == [
+        Reposition(s1.lat_deg, s1.lon_deg, GROUND + 15.0, "descend")]
+    m, a = step(m, ctx(15.0, veh(30, 30, agl=15.0)), Tick())
+    assert a == [RequestSelection("verify", s1)]
+    m, a = step(m, ctx(15.2, veh(30, 30, agl=15.0)), Verify(True))
+    assert [x for x in a if isinstance(x, Reposition)] == [
+        Reposition(s1.lat_deg, s1.lon_deg, GROUND + 8.0, "descend")]
+    m, a = step(m, ctx(19.0, veh(30, 30, agl=8.0)), Tick())
+    assert a == [RequestSelection("verify", s1)]
+    m, a = step(m, ctx(19.2, veh(30, 30, agl=8.0)), Verify(True))
+    assert m.state == State.DESCENDING
+    assert [type(x) for x in a] == [SendStatus, LandHere]
+    m, a = step(m, ctx(25.0, veh(30.3, 30, agl=0.0, landed=True)), Tick())
+    assert m.state == State.LANDED and texts(a) == ["FL: landed 0.3 m from site 1"]
+
+
+def test_pilot_override_yields_from_every_active_state() -> None:
+    for st in ACTIVE:
+        m = replace(Machine(state=st), target=Reposition(LAT, LON, 600.0))
+        m2, a = step(m, ctx(1.0), ModeChange("pilot", FlightMode.POSITION))
+        assert m2.state == State.YIELDED, st
+        assert isinstance(a[0], StopCommanding)
+        assert texts(a) == ["FL: pilot override — standing down"]
+        assert not any(isinstance(x, (Reposition, LandHere)) for x in a)
+    # not active: a mode change while monitoring is nobody's business
+    m2, a = step(Machine(), ctx(1.0), ModeChange("pilot", FlightMode.POSITION))
+    assert m2.state == State.MONITORING and a == []
+
+
+def test_warning_does_not_start_a_landing() -> None:
+    m, a = step(Machine(), ctx(0.0), trig(sev=Severity.WARNING))
+    assert m.state == State.MONITORING and texts(a) == ["FL: battery low — watching"]
+
+
+def test_not_controllable_goes_secondary() -> None:
+    m, _ = step(Machine(), ctx(0.0), trig(cause=Cause.THRUST_LOSS, sev=Severity.EMERGENCY))
+    m2, a = step(m, ctx(0.1), Controllability(False, "roll 70 deg"))
+    assert m2.state == State.SECONDARY and any(isinstance(x, LandHere) for x in a)
+    p2 = replace(P, parachute=True)
+    m3, a = step(m, Context(0.1, p2, veh()), Controllability(False, "roll 70 deg"))
+    assert m3.state == State.SECONDARY and type(a[-1]).__name__ == "DeployParachute"
+
+
+def test_gps_loss_autopilot_land_is_not_fought() -> None:
+    m, _ = step(Machine(), ctx(0.0), trig(cause=Cause.GPS_LOSS))
+    v = veh(position_ok=False, mode=FlightMode.LAND)
+    m2, a = step(m, ctx(0.1, v), Controllability(True))
+    assert m2.state == State.AUTOPILOT_LANDING
+    assert not any(isinstance(x, (Reposition, LandHere)) for x in a)
+    assert "not interfering" in texts(a)[0]
+    # still in GUIDED: land in place (it cannot steer without a position)
+    m3, a = step(m, ctx(0.1, veh(position_ok=False)), Controllability(True))
+    assert m3.state == State.LANDING_IN_PLACE and any(isinstance(x, LandHere) for x in a)
+
+
+def test_reposition_refused_requires_position() -> None:
+    m = to_selecting()
+    m, _ = step(m, ctx(0.1), Sites((site(1, 20, 0),)))
+    m2, a = step(m, ctx(0.2), CommandDone("reposition", False, "FAILED",
+                                          "Mode change to GUIDED failed: requires position"))
+    assert m2.state == State.AUTOPILOT_LANDING
+    assert isinstance(a[0], StopCommanding) and "not interfering" in texts(a)[0]
+
+
+def test_unsafe_site_on_the_way_takes_the_next() -> None:
+    m = to_selecting()
+    s1, s2 = site(1, 30, 0), site(2, 0, -25, "soil")
+    m, _ = step(m, ctx(0.1), Sites((s1, s2)))
+    m2, a = step(m, ctx(3.0, veh(10, 0)), Verify(False, "person in footprint"))
+    assert m2.state == State.REPOSITIONING and m2.site == s2
+    assert texts(a) == ["FL: site 1 unsafe — site 2 soil 25 m W"]
+    assert m2.rejected == ("site 1: person in footprint",)
+    # descending, the last site fails: climb back and reselect
+    m3 = replace(m2, state=State.DESCENDING)
+    m4, a = step(m3, ctx(9.0, veh(0, -25, agl=8.0)), Verify(False, "car"))
+    assert m4.state == State.SELECTING
+    climbs = [x for x in a if isinstance(x, Reposition)]
+    assert climbs and climbs[0].purpose == "climb" and climbs[0].alt_amsl_m == GROUND + 15.0
+
+
+def test_unreachable_sites_and_fallback_search() -> None:
+    m = to_selecting()
+    m, a = step(m, ctx(0.1), Sites((site(1, 200, 0, reachable=False),)))
+    assert m.state == State.FALLBACK
+    rep = [x for x in a if isinstance(x, Reposition)][0]
+    v = veh()
+    assert horizontal_m(v.lat_deg, v.lon_deg, rep.lat_deg, rep.lon_deg) == pytest.approx(6.0,
+                                                                                         abs=1e-3)
+    assert rep.alt_amsl_m == GROUND + 25.0  # 30 m AGL already above the 25 m ceiling → capped
+    # arrive at the search point → select again → nothing → next point, +2 m
+    m2 = m
+    for k in range(1, P.search_max_tries):
+        tg = m2.target
+        arrived = Vehicle(tg.lat_deg, tg.lon_deg, tg.alt_amsl_m, tg.alt_amsl_m - GROUND)
+        m2, a = step(m2, ctx(10.0 * k, arrived), Tick())
+        assert m2.state == State.SELECTING and a == [RequestSelection("select")]
+        m2, a = step(m2, ctx(10.0 * k + 0.1, arrived), Sites((), "no safe site in view"))
+        assert m2.state == State.FALLBACK and m2.search_try == k + 1
+    tg = m2.target
+    arrived = Vehicle(tg.lat_deg, tg.lon_deg, tg.alt_amsl_m, tg.alt_amsl_m - GROUND)
+    m2, _ = step(m2, ctx(100.0, arrived), Tick())
+    m2, a = step(m2, ctx(100.1, arrived), Sites((), "no safe site in view"))
+    assert m2.state == State.LANDING_IN_PLACE and any(isinstance(x, LandHere) for x in a)
+
+
+def test_search_climbs_two_metres_per_try_below_ceiling() -> None:
+    m = to_selecting()
+    m, a = step(m, ctx(0.1, veh(agl=12.0)), Sites(()))
+    assert [x for x in a if isinstance(x, Reposition)][0].alt_amsl_m == GROUND + 14.0
+
+
+def test_camera_dead_lands_in_place() -> None:
+    m = to_selecting()
+    m2, a = step(m, ctx(1.0, camera_ok=False), Tick())
+    assert m2.state == State.LANDING_IN_PLACE
+    assert texts(a) == ["FL: camera dead — landing in place"]
+
+
+def test_autopilot_failsafe_takeover_and_resume() -> None:
+    # the autopilot's LAND failsafe starts it: we take over when a site is known
+    m, a = step(Machine(), ctx(0.0), trig(cause=Cause.AUTOPILOT_FAILSAFE))
+    assert m.state == State.TRIGGERED and texts(a) == ["FL: autopilot failsafe — taking over"]
+    m, _ = step(m, ctx(0.0), Controllability(True))
+    m2, a = step(m, ctx(0.1), Sites(()))
+    assert m2.state == State.AUTOPILOT_LANDING  # no site: leave the autopilot's LAND alone
+    assert not any(isinstance(x, (Reposition, LandHere)) for x in a)
+    m3, a = step(m2, ctx(3.0), Tick())
+    assert a == [RequestSelection("select")]
+    m4, a = step(m3, ctx(3.1), Sites((site(1, 10, 10),)))
+    assert m4.state == State.REPOSITIONING and any(isinstance(x, Reposition) for x in a)
+    # the autopilot switches to LAND again while we fly: resume
+    m5, a = step(m4, ctx(4.0), ModeChange("failsafe", FlightMode.LAND))
+    assert m5.state == State.REPOSITIONING and a[-1] == m4.target
+    # config forbids take-over: stand aside
+    p2 = replace(P, take_over_failsafe=False)
+    m6, a = step(m4, Context(4.0, p2, veh()), ModeChange("failsafe", FlightMode.LAND))
+    assert m6.state == State.AUTOPILOT_LANDING and isinstance(a[0], StopCommanding)
+
+
+def test_ack_lost_retry_then_moving_then_give_up() -> None:
+    m = to_selecting()
+    m, _ = step(m, ctx(0.1), Sites((site(1, 40, 0),)))
+    m2, a = step(m, ctx(1.6), CommandDone("reposition", False, "TIMEOUT"))
+    assert m2.retries == 1 and a[-1] == m.target
+    # no ACK again but the vehicle is closing in: the command got through
+    m3, a = step(m2, ctx(3.1, veh(10, 0)), CommandDone("reposition", False, "TIMEOUT"))
+    assert m3.state == State.REPOSITIONING and "moving" in texts(a)[0]
+    # no progress at all: resend after progress_timeout, then give up after retries
+    m4 = replace(m, retries=P.command_retries)
+    m5, a = step(m4, ctx(20.0), Tick())
+    assert m5.state == State.LANDING_IN_PLACE
+
+
+def test_out_of_time_lands_in_place() -> None:
+    m = to_selecting()
+    m, _ = step(m, ctx(0.1), Sites((site(1, 40, 0),)))
+    m2, a = step(m, ctx(5.0, time_left_s=0.0), Tick())
+    assert m2.state == State.LANDING_IN_PLACE and "out of time" in texts(a)[0]
+
+
+def test_statustext_fits_mavlink() -> None:
+    m = to_selecting()
+    long = replace(site(1, 30, 30), class_name="grass_and_low_vegetation_very_long_name")
+    _, a = step(m, ctx(0.1), Sites((long,)))
+    assert all(len(t) <= 50 for t in texts(a))
+
+
+def test_landed_then_next_flight_monitoring() -> None:
+    m = Machine(state=State.LANDED)
+    m2, _ = step(m, ctx(1.0, veh(agl=10.0)), Tick())
+    assert m2.state == State.MONITORING

@@ -23,7 +23,10 @@ latency         ``ms=X`` added one-way latency of every packet; ``dur``
 corrupt         ``pct=P`` of outgoing packets with one byte flipped; ``dur``
 ack_drop        ``pct=P`` (default 100) of COMMAND_ACKs not sent; ``dur``
 rc_mode         pilot flips the mode switch: ``mode=NAME`` (ArduPilot: RC ch5 slot to the
-                FLTMODEn that selects NAME, e.g. LOITER, LAND, RTL; PX4: POSCTL...)
+                FLTMODEn that selects NAME, e.g. LOITER, LAND, RTL; PX4, which has no RC in
+                SITL: the pilot's GCS streams MANUAL_CONTROL and sends DO_SET_MODE NAME, e.g.
+                POSCTL (LOITER maps to it), AUTO.LOITER, AUTO.LAND — two ACKs to that GCS,
+                the mode 0.6 s later, as px4_pilot_override.tlog)
 rc_loss         RC receiver lost ("Radio Failsafe"); ``dur``
 ==============  =====================================================================
 

@@ -10,6 +10,7 @@ SET_POSITION_TARGET_* only in OFFBOARD with COM_OF_LOSS_T, MAV_CMD_INJECT_FAILUR
 
 from __future__ import annotations
 
+import logging
 import math
 import struct
 from typing import Any
@@ -57,6 +58,20 @@ DEFAULT_STREAMS = {
 _SYS_PRESENT = 50348079
 _SYS_ENABLED = 50413615
 _SYS_HEALTH = 320915519
+log = logging.getLogger(__name__)
+
+
+class _PilotGcs:
+    """Stands in for the pilot's DO_SET_MODE message (its sender ids address the ACKs)."""
+
+    def __init__(self, sysid: int, compid: int) -> None:
+        self._ids = (sysid, compid)
+
+    def get_srcSystem(self) -> int:  # noqa: N802 - pymavlink's names
+        return self._ids[0]
+
+    def get_srcComponent(self) -> int:  # noqa: N802
+        return self._ids[1]
 
 
 class PX4(Firmware):
@@ -170,6 +185,12 @@ class PX4(Firmware):
     # ------------------------------------------------------------ mode handling
 
     def set_mode_now(self, name: str, user: bool = True) -> None:
+        if name != "AUTO.TAKEOFF":
+            # any other mode abandons a takeoff in progress or still to start (PX4 drops the
+            # takeoff): the land detector must run again, or a later LAND never disarms
+            self.takeoff_d = None
+            if self._pending_mode is not None and self._pending_mode[1] == "AUTO.TAKEOFF":
+                self._pending_mode = None
         if name == "AUTO.TAKEOFF" and self.mode_name != name:
             self._tko_climb_t = self.t + 3.3
             self._say_later(0.8, M.MAV_SEVERITY_INFO, "Takeoff detected")
@@ -196,6 +217,7 @@ class PX4(Firmware):
 
     def schedule_mode(self, name: str, delay_s: float, user: bool = True) -> None:
         self._pending_mode = (self.t + delay_s, name)
+        self._keep_goto = False  # a reposition's pending switch to Hold is superseded
         if user:
             self.intended = name
 
@@ -223,22 +245,27 @@ class PX4(Firmware):
     # ------------------------------------------------------------ input
 
     pilot_rc = False  # a pilot's sticks are live (rc_mode failure): manual input present
+    pilot_gcs: tuple[int, int] = (255, 190)  # last MAV_TYPE_GCS heard (QGC's default ids)
 
     def rc_mode_switch(self, mode: str) -> None:
-        """The pilot takes over with the sticks centred and selects ``mode`` (PX4 names, or
-        ArduPilot-style LOITER/LAND/RTL/HOLD mapped to POSCTL/AUTO.LAND/AUTO.RTL/AUTO.LOITER)."""
+        """The pilot takes over (``rc_mode`` failure). PX4 SITL has no RC (COM_RC_IN_MODE 1):
+        as in px4_pilot_override.tlog the pilot's ground station streams MANUAL_CONTROL
+        (sticks centred) and sends DO_SET_MODE, answered with PX4's two COMMAND_ACKs addressed
+        to that GCS; the mode changes 0.6 s later and POSCTL brakes and holds. ``mode``: PX4
+        names (POSCTL, AUTO.LOITER, ...) or ArduPilot-style LOITER/POSHOLD/LAND/RTL/HOLD/AUTO
+        mapped to POSCTL/POSCTL/AUTO.LAND/AUTO.RTL/AUTO.LOITER/AUTO.MISSION."""
         name = {"LOITER": "POSCTL", "POSITION": "POSCTL", "POSHOLD": "POSCTL", "LAND": "AUTO.LAND",
                 "RTL": "AUTO.RTL", "HOLD": "AUTO.LOITER", "ALT_HOLD": "ALTCTL",
-                "ALTITUDE": "ALTCTL"}.get(mode, mode)
+                "ALTITUDE": "ALTCTL", "AUTO": "AUTO.MISSION", "MISSION": "AUTO.MISSION",
+                "STABILIZE": "STABILIZED"}.get(mode, mode)
         if name not in MAIN and not (name.startswith("AUTO.") and name[5:] in AUTO_SUB):
+            log.warning("rc_mode: mode %r is not a PX4 mode; ignored", mode)
             return
         self.pilot_rc = True
         self.manual_t = self.t
-        self.user_takes_over()
-        if name == "AUTO.LAND":
-            self._start_land()
-        else:
-            self.schedule_mode(name, 0.1)
+        cm = custom_mode(name)
+        self._do_set_mode((cm >> 16) & 0xFF, (cm >> 24) & 0xFF, _PilotGcs(*self.pilot_gcs),
+                          command=M.MAV_CMD_DO_SET_MODE)
 
     def on_msg_MANUAL_CONTROL(self, msg: Any) -> None:
         if msg.target in (0, self.sim.config.sysid):
@@ -311,6 +338,8 @@ class PX4(Firmware):
 
     def on_gcs_heartbeat(self, msg: Any) -> None:
         self.last_gcs_hb_t = self.t
+        if msg.type == M.MAV_TYPE_GCS:
+            self.pilot_gcs = (msg.get_srcSystem(), msg.get_srcComponent())
         if self._dl_fs:
             self._dl_fs = False
 
@@ -452,6 +481,14 @@ class PX4(Firmware):
         self.takeoff_d = target_d
         self.schedule_mode("AUTO.TAKEOFF", 1.0)
 
+    def _takeoff_pending(self) -> bool:
+        """A takeoff is flying or about to start (its AUTO.TAKEOFF switch is scheduled): the
+        vehicle may sit on the ground armed without that being a landing."""
+        if self.takeoff_d is None:
+            return False
+        pend = self._pending_mode
+        return self.mode_name == "AUTO.TAKEOFF" or (pend is not None and pend[1] == "AUTO.TAKEOFF")
+
     def _start_land(self, delay_s: float = 0.0) -> None:
         if delay_s > 0:
             self.schedule_mode("AUTO.LAND", delay_s)
@@ -480,8 +517,8 @@ class PX4(Firmware):
         if self.armed and not self.landed:
             self.user_takes_over()
             if self.mode_name != "AUTO.LOITER":
-                self._keep_goto = True
                 self.schedule_mode("AUTO.LOITER", 1.0 if self.mode_name == "AUTO.LAND" else 0.2)
+                self._keep_goto = True
             self.goto = (n, e, d)
             self.goto_yaw = params[3] if math.isfinite(params[3]) else None
             self.target_geo = self.ned_to_geo(n, e, d)
@@ -678,7 +715,7 @@ class PX4(Firmware):
             if pos[2] - self.takeoff_d < 0.5:
                 self.takeoff_d = None
                 self.set_mode_now("AUTO.LOITER")
-        elif self.landed and self.takeoff_d is None:
+        elif self.landed and not self._takeoff_pending():
             sp = CopterSetpoint("land", pos, descent_mps=0.5)
         elif name == "AUTO.LOITER":
             if self.goto is not None:
@@ -739,7 +776,7 @@ class PX4(Firmware):
             self.statustext(M.MAV_SEVERITY_INFO, "Takeoff detected")
         wants_down = self.sp.kind in ("land", "idle") or (
             self.sp.pos_ned_m is not None and self.sp.pos_ned_m[2] >= s.pos_ned_m[2] - 0.05)
-        if s.on_ground and wants_down and self.takeoff_d is None:
+        if s.on_ground and wants_down and not self._takeoff_pending():
             if self._ground_t is None:
                 self._ground_t = self.t
             if not self.landed and self.t - self._ground_t >= 4.8:  # SIH land detector

@@ -439,3 +439,115 @@ def test_plane_glide_landing_by_mission_falls_short() -> None:
     # real ArduPlane: 800 m from 112 m landed 315.6 m short (BEHAVIOUR.md): the 8 deg slope
     # needs L/D 7 at the minimum airspeed; our glider (L/D ~6 there) also comes down short
     assert 50.0 < short_m < 450.0 and 90.0 < h0 < 130.0
+
+
+def _px4_hover(alt_rel_m: float = 20.0) -> tuple[Simulator, DirectLink]:
+    sim = Simulator(SimConfig(autopilot="px4"))
+    link = DirectLink(sim)
+    link.hb_period_s = 1.0
+    link.run(1.5)
+    link.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    link.command_long(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan,
+                      sim.frame.alt0 + alt_rel_m)
+    return sim, link
+
+
+def _px4_reposition(link: DirectLink, north_m: float, alt_rel_m: float) -> None:
+    sim = link.sim
+    lat, lon, _ = sim.frame.to_geodetic(north_m, 0.0, 0.0)
+    link.command_int(M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_INT, -1, 1, 0, math.nan,
+                     int(lat * 1e7), int(lon * 1e7), sim.frame.alt0 + alt_rel_m)
+
+
+def _assert_px4_lands_and_disarms(sim: Simulator, link: DirectLink) -> None:
+    t = sim.t_s
+    link.command_long(M.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
+    link.run(90, until=lambda: not sim.truth.armed)
+    tr = sim.truth
+    assert not tr.armed and tr.on_ground and tr.landed
+    texts = {x[2]: x[0] for x in link.texts(t)}
+    assert "Landing detected\t" in texts and "Disarmed by landing\t" in texts
+    # COM_DISARM_LAND 2 s after the land detector, as recorded ("Disarmed by landing")
+    assert texts["Disarmed by landing\t"] - texts["Landing detected\t"] == pytest.approx(
+        2.0, abs=0.05)
+
+
+def test_px4_reposition_during_takeoff_then_land_disarms() -> None:
+    sim, link = _px4_hover(20.0)
+    link.run(40, until=lambda: sim.truth.alt_rel_m > 8.0)
+    assert sim.truth.mode_name == "AUTO.TAKEOFF"
+    _px4_reposition(link, 30.0, 15.0)  # before the takeoff altitude: Hold flies there
+    link.run(25)
+    tr = sim.truth
+    assert tr.mode_name == "AUTO.LOITER"
+    assert tr.pos_ned_m == pytest.approx((30.0, 0.0, -15.0), abs=0.3)
+    _assert_px4_lands_and_disarms(sim, link)
+    assert math.dist(sim.truth.pos_ned_m[:2], (30.0, 0.0)) < 0.5
+
+
+def test_px4_land_during_takeoff_disarms() -> None:
+    sim, link = _px4_hover(20.0)
+    link.run(40, until=lambda: sim.truth.alt_rel_m > 5.0)
+    assert sim.truth.mode_name == "AUTO.TAKEOFF"
+    _assert_px4_lands_and_disarms(sim, link)
+
+
+def test_px4_rc_mode_is_a_pilot_takeover_mid_reposition() -> None:
+    sim, link = _px4_hover(20.0)
+    link.run(40, until=lambda: sim.truth.mode_name == "AUTO.LOITER" and
+             sim.truth.alt_rel_m > 19.5)
+    _px4_reposition(link, 60.0, 20.0)
+    link.run(9.0)
+    t = sim.t_s
+    n0, v0 = sim.truth.pos_ned_m[0], sim.truth.vel_ned_mps[0]
+    assert v0 > 3.5
+    sim.inject(parse_failure(f"rc_mode@{t:.2f}:mode=posctl"))
+    link.run(12.0)
+    # the pilot's GCS (255/190, the only GCS heartbeat) gets PX4's two DO_SET_MODE ACKs
+    acks = [(a.command, a.result, a.target_system, a.target_component) for a in link.acks(t)]
+    assert acks == [(M.MAV_CMD_DO_SET_MODE, M.MAV_RESULT_ACCEPTED, 255, 190)] * 2
+    assert link.texts(t) == []  # PX4 says nothing on an accepted mode change
+    hbs = [r for r in link.log if r.t_s >= t and r.msg.get_type() == "HEARTBEAT"
+           and r.msg.get_srcSystem() == 1]
+    first = next(r for r in hbs if r.msg.custom_mode == 0x00030000)
+    assert all(r.msg.custom_mode == 0x03040000 for r in hbs if r.t_s < first.t_s)
+    assert all(r.msg.custom_mode == 0x00030000 for r in hbs if r.t_s >= first.t_s)
+    # armed POSCTL: custom + stabilize + manual input + armed (recorded 0xd1), still ACTIVE
+    assert (first.msg.base_mode, first.msg.system_status) == (0xD1, M.MAV_STATE_ACTIVE)
+    assert t + 0.6 <= first.t_s <= t + 1.7  # switched 0.6 s on; HEARTBEAT at 1 Hz
+    cm = [r.msg for r in link.log if r.t_s > t + 0.7 and r.msg.get_type() == "CURRENT_MODE"]
+    assert cm and all((c.custom_mode, c.intended_custom_mode) == (0x30000, 0x30000) for c in cm)
+    # brakes (recorded: 7.3 m from 4.6 m/s) and holds position and height, no sink
+    tr = sim.truth
+    assert sim.truth.mode_name == "POSCTL"
+    assert 3.0 < tr.pos_ned_m[0] - n0 < 9.0
+    assert math.hypot(*tr.vel_ned_mps[:2]) < 0.2
+    p1 = tr.pos_ned_m
+    link.run(10.0)
+    assert math.dist(sim.truth.pos_ned_m, p1) < 0.3
+    assert sim.truth.alt_rel_m == pytest.approx(20.0, abs=0.3)
+
+
+def test_px4_rc_mode_names_and_position_check() -> None:
+    sim, link = _px4_hover(15.0)
+    link.run(40, until=lambda: sim.truth.alt_rel_m > 14.5 and
+             sim.truth.mode_name == "AUTO.LOITER")
+    # ArduPilot-style name: LAND -> AUTO.LAND, then the usual landing and disarm
+    t = sim.t_s
+    sim.inject(Failure.make("rc_mode", t, mode="LAND"))
+    link.run(1.5)
+    assert sim.truth.mode_name == "AUTO.LAND"
+    assert [a.result for a in link.acks(t)] == [M.MAV_RESULT_ACCEPTED] * 2
+    # without a position estimate Position mode is refused, as PX4 refuses the pilot's switch
+    sim2, link2 = _px4_hover(15.0)
+    link2.run(40, until=lambda: sim2.truth.alt_rel_m > 14.5 and
+              sim2.truth.mode_name == "AUTO.LOITER")
+    t = sim2.t_s
+    sim2.inject(Failure.make("ekf_variance", t))  # position estimate unusable
+    sim2.inject(Failure.make("rc_mode", t, mode="LOITER"))
+    link2.run(0.3)
+    assert [a.result for a in link2.acks(t)] == [M.MAV_RESULT_ACCEPTED,
+                                                 M.MAV_RESULT_TEMPORARILY_REJECTED]
+    assert [x[2] for x in link2.texts(t)][:1] == [
+        "Switching to Position is currently not available\t"]
+    assert sim2.truth.mode_name != "POSCTL"  # (PX4's own position failsafe lands it)

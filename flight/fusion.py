@@ -20,7 +20,7 @@ State (9 or 12): ``[p_ned (3) m, v_ned (3) m/s, e_gps (3) m, (b_acc_ned (3) m/s^
   (nearly white, Doppler) GPS velocity separate true motion from GPS wander, which is how the
   fused position beats raw GPS.
 * ``b_acc_ned`` (optional, ``estimate_accel_bias``): accelerometer bias plus the
-  tilt-error x g term as a Gauss–Markov state. Measured in bench/geolocation.py (GPS pos+vel at
+  tilt-error x g term as a Gauss–Markov state. Measured on an analytic trajectory (GPS pos+vel at
   5 Hz, attitude error 0.5 deg with 3 s correlation): it does *not* earn its keep there —
   12 states: CEP50 0.464 m, coverage 0.970, 0.11 ms/step; 9 states with the tilt error folded
   into a white-equivalent accelerometer noise (density sqrt(2 sigma^2 tau) = 0.24

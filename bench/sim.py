@@ -18,7 +18,14 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import argparse  # noqa: E402
 import asyncio  # noqa: E402
 import math  # noqa: E402
+import sys  # noqa: E402
 import time  # noqa: E402
+
+# `python bench/NAME.py` puts bench/ first on sys.path, where bench/vision.py shadows the
+# vision package: drop bench/ from the path and put the project root first
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+_BENCH = os.path.join(_ROOT, "bench")
+sys.path[:] = [_ROOT] + [p for p in sys.path if os.path.abspath(p or ".") not in (_ROOT, _BENCH)]
 
 from pymavlink.dialects.v20 import all as M  # noqa: E402
 

@@ -8,9 +8,9 @@ import pytest
 
 from vision.acceptance import feasibility, footprint_polygon, placement_center
 from vision.params import SectioningParams, SelectionParams, SmallObjectParams
-from vision.sectioning import section
+from vision.sectioning import canny_thresholds, median_u16, section, sorted_value_u16
 from vision.selection import select_sites
-from vision.small_objects import detections_in_polygon
+from vision.small_objects import detection_map, detections_in_polygon
 
 
 def _slot(h: int, w: int, r0: int, c0: int, rows: int, cols: int) -> np.ndarray:
@@ -183,3 +183,42 @@ def test_temporal_homography_estimated_from_features_when_not_given():
     # ORB + RANSAC recovered the motion: previous pixel (x, y) is now at (x - 9, y - 6)
     assert second.extra["homography_tx_px"] == pytest.approx(-9.0, abs=1.0)
     assert second.extra["homography_ty_px"] == pytest.approx(-6.0, abs=1.0)
+
+
+def test_small_object_map_agrees_with_the_polygon_test_on_a_blob():
+    rng = np.random.default_rng(1)
+    gray = np.clip(rng.normal(120, 3, (60, 60)), 0, 255).astype(np.uint8)
+    p = SmallObjectParams(object_size_m=2.0)
+    assert not detection_map(gray, 1.0, p).any()
+    gray[29:31, 29:31] = 220
+    hits = detection_map(gray, 1.0, p)
+    ys, xs = np.nonzero(hits)
+    poly = footprint_polygon((30.0, 30.0), 30.0, 20.0, 0.0)
+    det = detections_in_polygon(gray, poly, 1.0, p)
+    assert sorted(zip(xs.tolist(), ys.tolist(), strict=True)) == sorted(
+        (int(x), int(y)) for x, y in det
+    )
+
+
+def test_histogram_median_and_percentile_equal_numpy():
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 7, 100, 1001):
+        x = rng.integers(0, 700, n)
+        assert median_u16(x) == np.median(x)
+        for q in (0.0, 37.5, 99.0, 100.0):
+            assert sorted_value_u16(x, q / 100 * (n - 1)) == pytest.approx(np.percentile(x, q))
+
+
+def test_canny_median_ignores_flat_pixels():
+    # 3/4 of the gradients flat (0, calm water), 1/4 textured at 40 (grass): the plain median
+    # is 0 (floor hi_min), the median of the textured pixels is 40 -> hi = 4 x 40
+    dx = np.zeros((40, 40), np.int16)
+    dx[:10] = 40
+    dy = np.zeros_like(dx)
+    plain = SectioningParams(flat_grad_max=0.0)
+    assert canny_thresholds(dx, dy, plain) == (30.0, 60.0)
+    flat = SectioningParams(flat_grad_max=20.0)
+    assert canny_thresholds(dx, dy, flat) == (80.0, 160.0)
+    dx[:] = 0  # a frame that is all flat keeps the plain median
+    dx[0, :3] = 40
+    assert canny_thresholds(dx, dy, flat) == (30.0, 60.0)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import io
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 
 import numpy as np
@@ -58,6 +58,17 @@ class PnnClassifier:
     sub_names: tuple[str, ...]
     sub_to_class: np.ndarray
     sigma: float
+    _weight: np.ndarray | None = field(default=None, repr=False, compare=False)
+    _train_sq: np.ndarray | None = field(default=None, repr=False, compare=False)
+    # cached (M, C) sub-class weight matrix and (M,) squared norms of the training vectors
+    # for :func:`pnn_posteriors` (set in __post_init__)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_weight", _class_weight_matrix(
+            np.asarray(self.train_sub, np.int64), np.asarray(self.sub_to_class, np.int64),
+            len(self.sub_names)))
+        train = np.asarray(self.train, np.float32)
+        object.__setattr__(self, "_train_sq", np.sum(train * train, axis=1))
 
     def transform(self, features: np.ndarray) -> np.ndarray:
         """(N, F) features -> (N, D) PCA coordinates."""
@@ -68,7 +79,8 @@ class PnnClassifier:
         """(N, F) features -> (N, len(CLASS_NAMES)) coarse class posteriors."""
         x = self.transform(features)
         return pnn_posteriors(
-            x, self.train, self.train_sub, self.sub_to_class, len(self.sub_names), self.sigma
+            x, self.train, self.train_sub, self.sub_to_class, len(self.sub_names), self.sigma,
+            self._weight, self._train_sq,
         )
 
     def save_bytes(self) -> bytes:
@@ -96,29 +108,38 @@ class PnnClassifier:
             )
 
 
+def _class_weight_matrix(train_sub: np.ndarray, sub_to_class: np.ndarray, n_sub: int
+                         ) -> np.ndarray:
+    """(M, C) float32: 1/count(sub) in the column of each training vector's coarse class."""
+    counts = np.bincount(train_sub, minlength=n_sub).astype(np.float64)
+    weight = np.zeros((len(train_sub), len(CLASS_NAMES)), np.float32)
+    weight[np.arange(len(train_sub)), sub_to_class[train_sub]] = 1.0 / np.maximum(
+        counts[train_sub], 1.0
+    )
+    return weight
+
+
 def pnn_posteriors(
     x: np.ndarray, train: np.ndarray, train_sub: np.ndarray, sub_to_class: np.ndarray,
-    n_sub: int, sigma: float,
+    n_sub: int, sigma: float, weight: np.ndarray | None = None,
+    train_sq: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Parzen posteriors (N, n_classes) of queries ``x`` (N, D); equal sub-class priors."""
+    """Parzen posteriors (N, n_classes) of queries ``x`` (N, D); equal sub-class priors.
+    ``weight``: the (M, C) matrix of :func:`_class_weight_matrix`, ``train_sq`` (M,) squared
+    norms of ``train``, when cached."""
     n = x.shape[0]
     if n == 0:
         return np.zeros((0, len(CLASS_NAMES)))
     x = np.asarray(x, np.float32)
-    d2 = (
-        np.sum(x * x, axis=1)[:, None] + np.sum(train * train, axis=1)[None, :]
-        - 2.0 * (x @ train.T)
-    )
+    if train_sq is None:
+        train_sq = np.sum(train * train, axis=1)
+    d2 = np.sum(x * x, axis=1)[:, None] + train_sq[None, :] - 2.0 * (x @ train.T)
     logk = -np.maximum(d2, 0.0) / np.float32(2.0 * sigma * sigma)
     logk -= logk.max(axis=1, keepdims=True)
-    k = np.exp(logk).astype(np.float64)
-    counts = np.bincount(train_sub, minlength=n_sub).astype(np.float64)
-    # (M, C) matrix: 1/count(sub) in the column of the sub-class's coarse class
-    weight = np.zeros((len(train_sub), len(CLASS_NAMES)))
-    weight[np.arange(len(train_sub)), sub_to_class[train_sub]] = 1.0 / np.maximum(
-        counts[train_sub], 1.0
-    )
-    probs = k @ weight
+    k = np.exp(logk)
+    if weight is None:
+        weight = _class_weight_matrix(train_sub, sub_to_class, n_sub)
+    probs = (k @ weight).astype(np.float64)
     tot = probs.sum(axis=1, keepdims=True)
     tot[tot <= 0] = 1.0
     return probs / tot
@@ -145,19 +166,27 @@ def fit_pnn(
     sub_to_class: Sequence[int], groups: np.ndarray, n_components: int = 15,
     sigmas: Sequence[float] = (0.25, 0.35, 0.5, 0.7, 1.0, 1.4, 2.0), n_folds: int = 5,
     seed: int = 0, weights: np.ndarray | None = None, max_per_sub: int | None = 600,
+    cv_mask: np.ndarray | None = None, one_se: bool = False,
 ) -> tuple[PnnClassifier, dict[float, float]]:
     """Train a PNN; ``sigma`` minimises the grouped-CV severity-weighted error (groups = image
-    ids, so no image is on both sides of a fold). Returns the model and {sigma: cv error}."""
+    ids, so no image is on both sides of a fold). ``cv_mask`` (N,) bool: only these samples
+    are scored in the CV (all of them train; e.g. the real images when synthetic frames are
+    only a training aid); ``one_se``: Breiman's one-standard-error rule, the smoothest (largest)
+    sigma whose CV error is within one standard error of the minimum. Returns the model and
+    {sigma: cv error}."""
     feats = np.asarray(features, np.float32)
     subs = np.asarray(sub_labels, np.int64)
     groups = np.asarray(groups)
+    scored = np.ones(len(subs), bool) if cv_mask is None else np.asarray(cv_mask, bool).copy()
     if max_per_sub is not None:  # a bounded model: fast queries, small file
         rng0 = np.random.default_rng(seed)
         keep = np.concatenate([
             rng0.permutation(np.flatnonzero(subs == s))[:max_per_sub] for s in np.unique(subs)
         ])
         keep.sort()
-        feats, subs, groups = feats[keep], subs[keep], groups[keep]
+        feats, subs, groups, scored = feats[keep], subs[keep], groups[keep], scored[keep]
+    if not scored.any():
+        scored[:] = True
     s2c = np.asarray(sub_to_class, np.int64)
     truth = s2c[subs]
     mean, scale, comps = fit_pca(feats, n_components, weights)
@@ -168,17 +197,23 @@ def fit_pnn(
     fold_of = {g: i % n_folds for i, g in enumerate(uniq)}
     folds = np.array([fold_of[g] for g in groups])
     cv: dict[float, float] = {}
+    cv_se: dict[float, float] = {}
     for sigma in sigmas:
-        cost = 0.0
+        cost = np.zeros(len(feats))
         for f in range(n_folds):
-            te = folds == f
-            if not te.any() or te.all():
+            te = (folds == f) & scored
+            if not te.any() or (folds == f).all():
                 continue
-            p = pnn_posteriors(x[te], x[~te], subs[~te], s2c, len(sub_names), sigma)
-            cost += float(SEVERITY[truth[te], p.argmax(axis=1)].sum())
-            cost += 0.05 * float(np.count_nonzero(p.argmax(axis=1) != truth[te]))
-        cv[float(sigma)] = cost / len(feats)
+            train = folds != f
+            p = pnn_posteriors(x[te], x[train], subs[train], s2c, len(sub_names), sigma)
+            pred = p.argmax(axis=1)
+            cost[te] = SEVERITY[truth[te], pred] + 0.05 * (pred != truth[te])
+        c = cost[scored]
+        cv[float(sigma)] = float(c.mean())
+        cv_se[float(sigma)] = float(c.std() / np.sqrt(max(1, len(c))))
     best = min(cv, key=lambda s: cv[s])
+    if one_se:
+        best = max(s for s in cv if cv[s] <= cv[best] + cv_se[best])
     log.info("PNN sigma by grouped CV: %s -> %.3f", cv, best)
     model = PnnClassifier(
         mean=mean, scale=scale, components=comps, train=x.astype(np.float32), train_sub=subs,

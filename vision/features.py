@@ -19,6 +19,7 @@ import numpy as np
 import scipy.fft as sfft
 
 from vision.params import FeatureParams
+from vision.sectioning import median_u16
 
 
 @dataclass(frozen=True, slots=True)
@@ -31,15 +32,15 @@ class FrameStats:
 
 
 def frame_stats(frame_bgr: np.ndarray) -> FrameStats:
-    """Statistics of a (h, w, 3) uint8 frame from a strided subsample (cheap)."""
-    step = max(1, int(np.sqrt(frame_bgr.shape[0] * frame_bgr.shape[1] / 20000.0)))
+    """Statistics of a (h, w, 3) uint8 frame from a strided subsample of ~5000 px (cheap)."""
+    step = max(1, int(np.sqrt(frame_bgr.shape[0] * frame_bgr.shape[1] / 5000.0)))
     sub = np.ascontiguousarray(frame_bgr[::step, ::step])
     hsv = cv2.cvtColor(sub, cv2.COLOR_BGR2HSV)
     gray = cv2.cvtColor(sub, cv2.COLOR_BGR2GRAY)
     return FrameStats(
         gray_std=max(1.0, float(gray.std())),
-        s_median=float(np.median(hsv[:, :, 1])),
-        v_median=max(1.0, float(np.median(hsv[:, :, 2]))),
+        s_median=median_u16(hsv[:, :, 1]),
+        v_median=max(1.0, median_u16(hsv[:, :, 2])),
     )
 
 

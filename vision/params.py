@@ -39,6 +39,10 @@ class SectioningParams:
     hi_max: float = 300.0  # [L1 Sobel units] cap of the high threshold (busy frames would
     # otherwise lose real boundaries), range [1, 4000], >= hi_min
     lo_ratio: float = 0.5  # [-] low/high threshold ratio, range [0.05, 1]
+    flat_grad_max: float = 20.0  # [L1 Sobel units] pixels with a gradient at or below this
+    # (flat water, sky, a blank roof) are left out of the median, so a frame half filled by
+    # calm water does not lower the thresholds until grass texture becomes edges; 0 = off,
+    # range [0, 500]
     relax_factor: float = 1.8  # [-] threshold multiplier of the relaxed re-run, range [1, 10]
     search_radius_m: float | None = None  # [m] neighbour search radius; None = buffer, [0, 1e3]
     min_neighbours: int = 1  # [-] other edge pixels needed within the radius, range [0, 100]
@@ -53,6 +57,7 @@ class SectioningParams:
         check_range("hi_min", self.hi_min, 1.0, 2000.0)
         check_range("hi_max", self.hi_max, self.hi_min, 4000.0)
         check_range("lo_ratio", self.lo_ratio, 0.05, 1.0)
+        check_range("flat_grad_max", self.flat_grad_max, 0.0, 500.0)
         check_range("relax_factor", self.relax_factor, 1.0, 10.0)
         if self.search_radius_m is not None:
             check_range("search_radius_m", self.search_radius_m, 0.0, 1e3)
@@ -140,11 +145,14 @@ class SmallObjectParams:
 
 
 DEFAULT_CLASS_WEIGHTS: Mapping[str, float] = {
-    # people's safety first: open natural ground best, water beats roads, roofs never.
+    # people's safety first: open natural ground best, water beats roads, roofs never. The
+    # unsafe classes stay below 0.2 so that their sites (suitability <= class weight) never pass
+    # a "min suitability 0.2" gate (the companion's default): water is a last resort for the
+    # caller to opt into, not a landing site picked when nothing safe is in view.
     "bare_soil": 1.0,
     "grass": 1.0,
-    "water": 0.3,
-    "trees": 0.2,
+    "water": 0.18,
+    "trees": 0.15,
     "road": 0.1,
     "building": 0.0,
 }

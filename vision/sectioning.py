@@ -46,11 +46,30 @@ def check_frame(frame: object) -> np.ndarray:
     return np.ascontiguousarray(frame)
 
 
+def sorted_value_u16(values: np.ndarray, rank: float) -> float:
+    """The value at (fractional, linearly interpolated) ``rank`` of the sorted non-negative
+    integer array ``values`` (< 65536) from a histogram: equals ``np.sort(values)`` indexed /
+    interpolated at ``rank`` (so ``np.median``/``np.percentile``) without sorting."""
+    flat = np.asarray(values).ravel()
+    cdf = np.bincount(flat).cumsum()
+    lo = int(np.floor(rank))
+    hi = min(lo + 1, flat.size - 1)
+    v_lo = float(np.searchsorted(cdf, lo, side="right"))
+    v_hi = float(np.searchsorted(cdf, hi, side="right"))
+    return v_lo + (rank - lo) * (v_hi - v_lo)
+
+
+def median_u16(values: np.ndarray) -> float:
+    """``np.median`` of a non-negative integer array (< 65536), from a histogram."""
+    n = np.asarray(values).size
+    return 0.5 * (sorted_value_u16(values, (n - 1) // 2) + sorted_value_u16(values, n // 2))
+
+
 def frame_unusable_reason(gray: np.ndarray, params: SectioningParams) -> str | None:
     """Return ``"frame unusable: ..."`` for black, saturated, featureless or broken frames."""
     sub = gray[::2, ::2] if gray.size > 40000 else gray
     mean = float(sub.mean())
-    p99 = float(np.percentile(sub, 99))
+    p99 = sorted_value_u16(sub, 0.99 * (sub.size - 1))  # = np.percentile(sub, 99)
     if mean < params.black_mean_max and p99 < params.black_p99_max:
         return f"frame unusable: black (mean {mean:.1f}, p99 {p99:.0f})"
     sat = float(np.count_nonzero(sub >= 250)) / sub.size
@@ -89,7 +108,12 @@ def canny_thresholds(
     """(lo, hi) Canny thresholds from the median L1 gradient of the frame (subsampled)."""
     step = 2 if dx.size > 40000 else 1
     g = np.abs(dx[::step, ::step].astype(np.int32)) + np.abs(dy[::step, ::step].astype(np.int32))
-    med = float(np.median(g))
+    if params.flat_grad_max > 0:
+        textured = g[g > params.flat_grad_max]
+        # a frame that is nearly all flat keeps the plain median
+        med = median_u16(textured) if textured.size >= 0.05 * g.size else median_u16(g)
+    else:
+        med = median_u16(g)
     k = params.relax_factor if relaxed else 1.0
     hi = min(params.hi_max * k, max(params.hi_min * k, params.hi_k * k * med))
     return params.lo_ratio * hi, hi

@@ -8,7 +8,8 @@ cascade in which each stage only sees what the previous one kept:
 2. geometric acceptance (:mod:`vision.acceptance`): per-orientation feasibility maps from
    summed-area tables, connected candidate regions, a few placements sampled per region
    (the most open one per cell), relaxed Canny when nothing passes;
-3. small-object check (:mod:`vision.small_objects`) and temporal consistency (motion after
+3. small-object check (:mod:`vision.small_objects`: the ratio test at every analysis pixel
+   once per frame, hits counted under each footprint) and temporal consistency (motion after
    homography alignment with the previous frame);
 4. site classification (:mod:`vision.classifier`) of the few best placements only;
 5. ranking by class suitability x (1 - risk) x geometry (margin, surroundings, alternatives,
@@ -31,6 +32,7 @@ from __future__ import annotations
 import logging
 import time
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -40,7 +42,7 @@ from vision.classifier import PnnClassifier, site_risk
 from vision.features import frame_stats, site_features
 from vision.params import CLASS_NAMES, SelectionParams
 from vision.sectioning import check_frame, frame_unusable_reason, section
-from vision.small_objects import detections_in_polygon
+from vision.small_objects import detection_map
 from vision.types import SelectionResult, Site, TrackState
 
 __all__ = ["SelectionParams", "SelectionResult", "Site", "TrackState", "draw_overlay",
@@ -110,6 +112,30 @@ def _estimate_homography(prev: np.ndarray, cur: np.ndarray) -> np.ndarray | None
     if hom is None or inl is None or int(inl.sum()) < 8:
         return None
     return hom
+
+
+def _polygon_count(mask: np.ndarray, poly_a: np.ndarray) -> int:
+    """Set pixels of (h, w) bool ``mask`` whose centres lie inside the rectangle ``poly_a``
+    (4, 2) (analysis px)."""
+    h, w = mask.shape
+    c = poly_a.mean(axis=0)
+    e1, e2 = poly_a[1] - poly_a[0], poly_a[2] - poly_a[1]
+    l1, l2 = float(np.hypot(*e1)), float(np.hypot(*e2))
+    x0 = max(0, int(np.floor(poly_a[:, 0].min())))
+    y0 = max(0, int(np.floor(poly_a[:, 1].min())))
+    x1 = min(w, int(np.ceil(poly_a[:, 0].max())) + 1)
+    y1 = min(h, int(np.ceil(poly_a[:, 1].max())) + 1)
+    if x1 <= x0 or y1 <= y0:
+        return 0
+    ys, xs = np.nonzero(mask[y0:y1, x0:x1])
+    if len(ys) == 0:
+        return 0
+    dx, dy = xs + x0 - c[0], ys + y0 - c[1]
+    u1, u2 = e1 / max(l1, 1e-9), e2 / max(l2, 1e-9)
+    inside = (np.abs(dx * u1[0] + dy * u1[1]) <= l1 / 2) & (
+        np.abs(dx * u2[0] + dy * u2[1]) <= l2 / 2
+    )
+    return int(np.count_nonzero(inside))
 
 
 def _polygon_fraction(mask: np.ndarray, poly_a: np.ndarray) -> float:
@@ -227,7 +253,7 @@ def select_sites(
     acc = None
     secs_first = None
     acc_first = None
-    sums: tuple[np.ndarray, np.ndarray] | None = None
+    small_hits: np.ndarray | None = None  # small-object ratio test per analysis pixel
     for attempt in (False, True):
         t = time.perf_counter()
         sec = section(gray_a, buf_a, p.sectioning, search_a, relaxed=attempt)
@@ -239,14 +265,19 @@ def select_sites(
         # cascade (candidates already in region round-robin order): small objects and
         # motion until max_classified candidates survive; only those are classified
         to_classify: list[_Cand] = []
-        # per-footprint ROI integrals: cheaper than whole-frame ones for a few candidates
+        if small_hits is None and cands:
+            small_hits = detection_map(gray_a, gsd_a, p.small_objects)
         for idx, cd in enumerate(cands):
             if len(to_classify) >= p.max_classified:
                 for rest in cands[idx:]:
                     rest.reasons.append("not classified (cascade limit)")
                     rejected.append(rest)
                 break
-            _check_small_objects([cd], gray, gsd_m, p, sums)
+            assert small_hits is not None
+            n_hits = _polygon_count(small_hits, (cd.polygon + 0.5) / k - 0.5)
+            if n_hits > p.small_objects.max_detections:
+                cd.rejected = True
+                cd.reasons.append(f"small objects ({n_hits} detections)")
             if motion is not None and not cd.rejected:
                 frac = _polygon_fraction(motion, (cd.polygon + 0.5) / k - 0.5)
                 if frac > p.temporal.motion_frac_max:
@@ -311,6 +342,28 @@ def select_sites(
     )
 
 
+@lru_cache(maxsize=32)
+def _boundary_offsets(
+    len_a: float, wid_a: float, n_or: int, headings_deg: tuple[float, ...]
+) -> tuple[tuple[np.ndarray, np.ndarray], ...]:
+    """Per orientation: the rectangle centre offset (2,) of the placement at pixel (0, 0) and
+    (P, 2) xy offsets of points along the footprint's boundary (1 px apart), analysis px."""
+    out = []
+    for kk in range(n_or):
+        cen0 = np.array(placement_center(0, 0, len_a, wid_a, kk, n_or))
+        poly = footprint_polygon(tuple(cen0), len_a, wid_a, headings_deg[kk])
+        pts = []
+        for j in range(4):
+            a, b = poly[j], poly[(j + 1) % 4]
+            m = max(2, int(np.ceil(np.hypot(*(b - a)))) + 1)
+            pts.append(a + np.linspace(0.0, 1.0, m)[:, None] * (b - a))
+        off = np.concatenate(pts)
+        cen0.flags.writeable = False
+        off.flags.writeable = False
+        out.append((cen0, off))
+    return tuple(out)
+
+
 def _candidates(sec, acc, len_a, wid_a, k, length_px, width_px, p) -> list[_Cand]:
     """Sample placements: the most open feasible pixel per cell, best ``max_candidates``."""
     feas = acc.feasible
@@ -344,42 +397,40 @@ def _candidates(sec, acc, len_a, wid_a, k, length_px, width_px, p) -> list[_Cand
     # over a convex obstacle-free footprint is reached on its boundary)
     margins = np.full((len(order), n_or), -1.0)
     centres_a = np.zeros((len(order), n_or, 2))
+    offsets = _boundary_offsets(float(len_a), float(wid_a), n_or, tuple(acc.headings_deg))
     for kk in range(n_or):
         ok = feas[kk, rr, cc]
         if not ok.any():
             continue
-        cen0 = np.array(placement_center(0, 0, len_a, wid_a, kk, n_or))
-        poly = footprint_polygon(tuple(cen0), len_a, wid_a, acc.headings_deg[kk])
-        pts = []
-        for j in range(4):
-            a, b = poly[j], poly[(j + 1) % 4]
-            m = max(2, int(np.ceil(np.hypot(*(b - a)))) + 1)
-            pts.append(a + np.linspace(0.0, 1.0, m)[:, None] * (b - a))
-        off = np.concatenate(pts)
+        cen0, off = offsets[kk]
         qx = np.clip(np.round(cc[:, None] + off[None, :, 0]).astype(int), 0, w - 1)
         qy = np.clip(np.round(rr[:, None] + off[None, :, 1]).astype(int), 0, h - 1)
         mins = open_px[qy, qx].min(axis=1)
         margins[:, kk] = np.where(ok, mins, -1.0)
         centres_a[:, kk] = np.stack([cc, rr], axis=1) + cen0
     out: list[_Cand] = []
+    best_k = np.argmax(margins, axis=1)
+    idx = np.arange(len(order))
+    cen_all = (centres_a[idx, best_k] + 0.5) * k - 0.5  # (n, 2) frame px
+    corners = _corner_offsets(float(length_px), float(width_px), tuple(acc.headings_deg))
+    polys = cen_all[:, None, :] + corners[best_k]  # (n, 4, 2), as footprint_polygon
     for i in range(len(order)):
-        kk = int(np.argmax(margins[i]))
+        kk = int(best_k[i])
         if margins[i, kk] < 0:
             continue
-        cen_a = centres_a[i, kk]
-        cen = ((cen_a[0] + 0.5) * k - 0.5, (cen_a[1] + 0.5) * k - 0.5)
-        poly = footprint_polygon(cen, length_px, width_px, acc.headings_deg[kk])
+        cen = (float(cen_all[i, 0]), float(cen_all[i, 1]))
         out.append(_Cand(int(rr[i]), int(cc[i]), kk, float(vals[order[i]] - 1.0),
-                         float(margins[i, kk]), cen, poly, []))
+                         float(margins[i, kk]), cen, polys[i], []))
     return out
 
 
-def _check_small_objects(cands: list[_Cand], gray: np.ndarray, gsd_m: float, p, sums) -> None:
-    for cd in cands:
-        det = detections_in_polygon(gray, cd.polygon, gsd_m, p.small_objects, sums)
-        if len(det) > p.small_objects.max_detections:
-            cd.rejected = True
-            cd.reasons.append(f"small objects ({len(det)} detections)")
+@lru_cache(maxsize=32)
+def _corner_offsets(length_px: float, width_px: float, headings_deg: tuple[float, ...]
+                    ) -> np.ndarray:
+    """(n_or, 4, 2) corner offsets from the centre of :func:`footprint_polygon` per heading."""
+    out = np.array([footprint_polygon((0.0, 0.0), length_px, width_px, h) for h in headings_deg])
+    out.flags.writeable = False
+    return out
 
 
 def _class_weights(p) -> np.ndarray:
@@ -510,7 +561,7 @@ def _to_site(cd: _Cand, k, gsd_m, p, suit: float, risk: float) -> Site:
     reasons = tuple(cd.reasons) + (("relaxed canny",) if relaxed else ())
     return Site(
         center_px=(float(cd.center[0]), float(cd.center[1])),
-        polygon_px=tuple((float(x), float(y)) for x, y in cd.polygon),
+        polygon_px=tuple((x, y) for x, y in np.asarray(cd.polygon, float).tolist()),
         heading_deg=heading, class_name=name, class_probs=probs, risk=float(risk),
         suitability=float(suit), relaxed=relaxed, reasons=reasons,
         free_margin_m=float(cd.margin_px * gsd_m * k),

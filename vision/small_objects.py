@@ -6,6 +6,10 @@ concentric windows are read from integral images: the inner window (the object),
 (guard) window that is excluded, and the background window; the ring between echo and
 background gives the local mean and std. A detection when
 ``|mean_inner - mean_ring| > max(min_contrast, beta * std_ring)`` (the ratio test).
+
+:func:`detection_map` runs the test at every pixel of the analysis grid once per frame (box
+sums); :func:`vision.selection.select_sites` then counts the hits under each footprint.
+:func:`detections_in_polygon` is the per-footprint form on a strided grid.
 """
 
 from __future__ import annotations
@@ -28,6 +32,32 @@ def integrals(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Sum and squared-sum integral images (h+1, w+1) float64 of a uint8 image."""
     s1, s2 = cv2.integral2(gray, sdepth=cv2.CV_64F, sqdepth=cv2.CV_64F)
     return s1, s2
+
+
+def detection_map(gray: np.ndarray, gsd_m: float, params: SmallObjectParams) -> np.ndarray:
+    """(h, w) bool: the ratio test at every pixel of the (h, w) uint8 image ``gray`` (GSD
+    ``gsd_m``), windows centred on the pixel as in :func:`detections_in_polygon` (box sums
+    from cv2.boxFilter, i.e. integral images; the frame is reflected at its borders). One
+    pass per frame; a footprint is then checked by counting the set pixels under it."""
+    a, e, b = window_sizes_px(gsd_m, params)
+    g = gray.astype(np.float32)
+
+    def box(img: np.ndarray, side: int) -> np.ndarray:
+        return cv2.boxFilter(img, -1, (side, side), normalize=True,
+                             borderType=cv2.BORDER_REFLECT)
+
+    # window means; ring = background minus echo window: mean_r = (b^2 M_b - e^2 M_e) / n_r
+    # (means of grey centred on its frame mean keep float32 variances exact enough)
+    g -= np.float32(g.mean())
+    n_e, n_b = float(e * e), float(b * b)
+    n_r = n_b - n_e
+    m_ring = (n_b * box(g, b) - n_e * box(g, e)) / np.float32(n_r)
+    g2 = g * g
+    q_ring = (n_b * box(g2, b) - n_e * box(g2, e)) / np.float32(n_r)
+    var_ring = q_ring - m_ring * m_ring
+    d = box(g, a) - m_ring
+    d *= d  # squared contrast: |d| > max(c, beta std)  <=>  d^2 > max(c^2, beta^2 var)
+    return (d > params.min_contrast**2) & (d > np.float32(params.beta**2) * var_ring)
 
 
 def detections_in_polygon(

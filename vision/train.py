@@ -5,14 +5,17 @@ Sub-classes (merged into :data:`vision.params.CLASS_NAMES` after the PNN):
 Dubai coarse ids 3 water, 4 road, 5 building, 8 bare soil, 9 vegetation (unspecified,
 merged into *trees*: vegetation of unknown height is treated as the less suitable class);
 detectree tree canopy -> trees; detectree non-tree pixels that are green (excess green
-2G - R - B above a threshold) -> grass (a weak label: Swiss suburban lawns and fields).
+2G - R - B above a threshold) -> grass (a weak label: Swiss suburban lawns and fields);
+synthetic frames (the procedural simulator world seen by its camera, exact labels in the same
+coarse ids as Dubai: 1 grass, 2 trees, 3 water, 4 road, 5 building, 8 bare soil) -> one
+``*_synth`` sub-class per coarse class (vehicles, people and unlabelled pixels ignored).
 """
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -32,21 +35,38 @@ SUBCLASSES: tuple[tuple[str, str], ...] = (
     ("vegetation_dubai", "trees"),
     ("trees_swiss", "trees"),
     ("grass_swiss", "grass"),
+    ("grass_synth", "grass"),
+    ("trees_synth", "trees"),
+    ("water_synth", "water"),
+    ("road_synth", "road"),
+    ("building_synth", "building"),
+    ("bare_soil_synth", "bare_soil"),
 )
 SUB_NAMES = tuple(s for s, _ in SUBCLASSES)
 SUB_TO_CLASS = tuple(class_index(c) for _, c in SUBCLASSES)
 DUBAI_SUB = {3: 0, 4: 1, 5: 2, 8: 3, 9: 4}
+SYNTH_SUB = {
+    1: SUB_NAMES.index("grass_synth"), 2: SUB_NAMES.index("trees_synth"),
+    3: SUB_NAMES.index("water_synth"), 4: SUB_NAMES.index("road_synth"),
+    5: SUB_NAMES.index("building_synth"), 8: SUB_NAMES.index("bare_soil_synth"),
+    9: SUB_NAMES.index("trees_synth"),
+}
 SAFE_ID = 8
 
 
 @dataclass(frozen=True, slots=True)
 class LabelledImage:
     """One labelled image: (h, w, 3) uint8 BGR, (h, w) uint8 label map in sub-class indices
-    (255 = ignore), an id used to split by image."""
+    (255 = ignore), an id used to split by image; ``side_range_px`` (min, max) side of the
+    sampled training squares (None = the default 10-40 px of the ~1 m/px tiles; synthetic
+    frames use footprint widths of 1.5-4 m at their GSD); ``domain`` ("real"/"synthetic") for
+    per-domain scores."""
 
     image_bgr: np.ndarray
     sub_labels: np.ndarray
     image_id: str
+    side_range_px: tuple[int, int] | None = None
+    domain: str = "real"
 
 
 def dubai_sub_labels(mask_coarse: np.ndarray) -> np.ndarray:
@@ -55,6 +75,24 @@ def dubai_sub_labels(mask_coarse: np.ndarray) -> np.ndarray:
     for cid, sub in DUBAI_SUB.items():
         lut[cid] = sub
     return lut[mask_coarse]
+
+
+def synthetic_sub_labels(labels_gt: np.ndarray) -> np.ndarray:
+    """Simulator coarse class ids (sitl.world: 1 grass, 2 trees, 3 water, 4 road, 5 building,
+    8 bare soil, 9 vegetation) -> ``*_synth`` sub-class indices (255 elsewhere: vehicles,
+    people, off-world)."""
+    lut = np.full(256, 255, np.uint8)
+    for cid, sub in SYNTH_SUB.items():
+        lut[cid] = sub
+    return lut[np.asarray(labels_gt, np.uint8)]
+
+
+def synthetic_side_range_px(gsd_m: float, widths_m: tuple[float, float] = (1.5, 4.0)) -> tuple[
+    int, int
+]:
+    """(min, max) training square side in px of footprint widths ``widths_m`` at ``gsd_m``."""
+    lo = max(8, int(round(widths_m[0] / gsd_m)))
+    return lo, max(lo, int(round(widths_m[1] / gsd_m)))
 
 
 def detectree_sub_labels(image_bgr: np.ndarray, tree_mask: np.ndarray, exg_min: float = 20.0):
@@ -111,7 +149,10 @@ def dataset_features(
     rng = np.random.default_rng(seed)
     feats, subs, groups = [], [], []
     for gi, item in enumerate(items):
-        centres, sides, labels = sample_patches(item, rng, n_per_sub=n_per_sub)
+        side_range = item.side_range_px or (10, 40)
+        centres, sides, labels = sample_patches(
+            item, rng, n_per_sub=n_per_sub, side_range_px=side_range
+        )
         if len(labels) == 0:
             continue
         stats = frame_stats(item.image_bgr)
@@ -140,6 +181,8 @@ def mined_features(
 
     feats, subs, groups = [], [], []
     for gi, item in enumerate(items):
+        if item.side_range_px is not None:  # the mining sizes are for the ~1 m/px tiles
+            continue
         lab = item.sub_labels
         stats = frame_stats(item.image_bgr)
         sats = {
@@ -216,6 +259,8 @@ class TrainReport:
     n_train: int
     n_test: int
     heldout_ids: tuple[str, ...]
+    confusion_by_domain: dict[str, np.ndarray] = field(default_factory=dict)  # held-out, per
+    # LabelledImage.domain ("real", "synthetic")
 
 
 def train_classifier(
@@ -234,22 +279,30 @@ def train_classifier(
             groups = np.concatenate([groups, mg])
     s2c = np.asarray(SUB_TO_CLASS)
     is_test = np.asarray(heldout, bool)[groups]
+    # sigma by CV on the real images only (synthetic frames are a training aid), one-SE rule
+    real = np.array([it.domain == "real" for it in items])[groups]
     held_model, cv = fit_pnn(
         feats[~is_test], subs[~is_test], SUB_NAMES, SUB_TO_CLASS, groups[~is_test],
         n_components=n_components, seed=seed, weights=feature_weights(params),
+        cv_mask=real[~is_test], one_se=True,
     )
     pred = held_model.predict_proba(feats[is_test]).argmax(axis=1)
     conf = confusion(s2c[subs[is_test]], pred)
+    domain_of = np.array([it.domain for it in items])[groups[is_test]]
+    by_domain = {
+        d: confusion(s2c[subs[is_test]][domain_of == d], pred[domain_of == d])
+        for d in sorted(set(domain_of.tolist()))
+    }
     full_model = held_model
     if refit_all:
         full_model, _ = fit_pnn(
             feats, subs, SUB_NAMES, SUB_TO_CLASS, groups, n_components=n_components, seed=seed,
-            weights=feature_weights(params),
+            weights=feature_weights(params), cv_mask=real, one_se=True,
         )
     ids = tuple(it.image_id for it, h in zip(items, heldout, strict=True) if h)
     return TrainReport(
         full_model, held_model, conf, scores(conf), cv, int((~is_test).sum()),
-        int(is_test.sum()), ids,
+        int(is_test.sum()), ids, by_domain,
     )
 
 

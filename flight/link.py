@@ -483,6 +483,24 @@ _GCS_LIKE_TYPES = {
 
 _SIGNING_EPOCH_UNIX_S = 1420070400  # MAVLink 2 signing timestamps: 10 us since 2015-01-01
 
+_ASCII_MAP = str.maketrans({"\u2014": "-", "\u2013": "-", "\u2212": "-", "\u2192": "->",
+                            "\u2190": "<-", "\u2248": "~", "\u00b0": " deg", "\u2026": "...",
+                            "\u00b1": "+/-", "\u2264": "<=", "\u2265": ">=", "\u00d7": "x",
+                            "\u2018": "'", "\u2019": "'", "\u201c": '"', "\u201d": '"'})
+
+
+def ascii_text(text: str) -> str:
+    """``text`` as plain ASCII for MAVLink text fields (common symbols spelled out, accents
+    dropped, anything else ``?``)."""
+    import unicodedata
+
+    t = text.translate(_ASCII_MAP)
+    if t.isascii():
+        return t
+    t = unicodedata.normalize("NFKD", t)
+    return "".join(c for c in t if not unicodedata.combining(c)).encode(
+        "ascii", "replace").decode("ascii")
+
 
 @dataclass(frozen=True, slots=True)
 class LinkConfig:
@@ -501,6 +519,11 @@ class LinkConfig:
     tlog_path: record every packet in and out here (None = no recording).
     queue_maxsize: default bound of subscription queues, 1..100000.
     reconnect_backoff_s: wait between reconnect attempts (serial/TCP), 0.05..30 s.
+    sysid_from_target: once the autopilot is found, send with ITS system id (keeping our
+        compid): the MAVLink convention for a vehicle's own onboard computer. Then a GCS
+        command to (vehicle, 191) — what QGroundControl/MAVProxy send — is routed to us by
+        ArduPilot/PX4 (they only forward to (sysid, compid) pairs seen on a link) and our
+        STATUSTEXT shows as the vehicle's. Off: we stay ``sysid`` (245 default).
     """
 
     sysid: int = 245
@@ -515,6 +538,7 @@ class LinkConfig:
     tlog_path: str | None = None
     queue_maxsize: int = 256
     reconnect_backoff_s: float = 1.0
+    sysid_from_target: bool = False
 
     def __post_init__(self) -> None:
         def rng(name: str, v: float, lo: float, hi: float, zero_ok: bool = False) -> None:
@@ -682,6 +706,7 @@ class MavLink:
         self._last_heartbeat_s: float | None = None
         self.counters: dict[str, int] = collections.Counter()
         self._commands: Any = None
+        self._open_error: str | None = None  # last failure to open the transport
 
     # -- lifecycle ---------------------------------------------------------------------------
 
@@ -698,7 +723,16 @@ class MavLink:
             self._target_event = asyncio.Event()
         self._clock0_s = self.clock.now_s()
         if self._transport is None and self._factory is not None:
-            self._transport = await self._factory()
+            try:
+                self._transport = await self._factory()
+            except (OSError, LinkError) as exc:
+                # a TCP/serial autopilot that is not up yet (SITL still booting, USB not
+                # enumerated): keep retrying in the owner task instead of giving up
+                if self.url is None or not self.url.reconnectable:
+                    raise
+                self._open_error = str(exc)
+                log.warning("cannot open %s yet (%s); retrying every %.1f s", self.url, exc,
+                            self.config.reconnect_backoff_s)
         loop = asyncio.get_running_loop()
         self._tasks.append(loop.create_task(self._owner_task(), name="mavlink-owner"))
         if self.config.heartbeat_hz > 0:
@@ -776,8 +810,11 @@ class MavLink:
         return buf
 
     def send_statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_NOTICE) -> None:
-        """Send STATUSTEXT to the GCS; texts over 50 chars are split into chunks with an id."""
-        data = text.encode("utf-8", "replace")
+        """Send STATUSTEXT to the GCS; texts over 50 chars are split into chunks with an id.
+
+        The text goes out as ASCII (``—`` → ``-``, ``→`` → ``->``, accents dropped): STATUSTEXT
+        has no declared encoding and pymavlink/MAVProxy/Mission Planner show UTF-8 as junk."""
+        data = ascii_text(text).encode("ascii")
         if len(data) <= 50:
             self.send(self.mav.statustext_encode(severity, data, 0, 0))
             return
@@ -848,7 +885,9 @@ class MavLink:
         def listener(msg: Any, t_s: float) -> None:
             if msg.get_type() not in ("COMMAND_LONG", "COMMAND_INT"):
                 return
-            if msg.target_system not in (0, me_sys) or msg.target_component not in (0, me_comp):
+            # ours: to our sysid, or to the vehicle's when we send as the vehicle's component
+            systems = (0, me_sys, self.mav.srcSystem)
+            if msg.target_system not in systems or msg.target_component not in (0, me_comp):
                 return
             if wanted is not None and msg.command not in wanted:
                 return
@@ -910,10 +949,26 @@ class MavLink:
                 await self._target_event.wait()
         except TimeoutError:
             raise LinkTimeout(
-                "autopilot HEARTBEAT", timeout_s, f"{self.counters['packets_rx']} packets"
-            ) from None
+                "autopilot HEARTBEAT", timeout_s, self._no_target_detail()) from None
         assert self.target is not None
         return self.target
+
+    def _no_target_detail(self) -> str:
+        """What came back instead of an autopilot HEARTBEAT, with the likely cause."""
+        c = self.counters
+        got = f"{c['packets_rx']} packets, {c['bytes_rx']} bytes"
+        where = f" on {self.url}" if self.url is not None else ""
+        if self._open_error is not None:
+            return f"{got}{where}; cannot open it: {self._open_error}"
+        if c["packets_rx"] > 0:
+            return f"{got}{where}, none a HEARTBEAT from an autopilot component"
+        hint = ""
+        if self.url is not None and self.url.kind == "tcpout":
+            hint = (" (connected but silent: a real ArduPilot SITL serves ONE client per TCP "
+                    "port — SERIAL0 5760 is taken by MAVProxy/a GCS? use 5762 or 5763)")
+        elif self.url is not None and self.url.kind == "udpin":
+            hint = " (is the autopilot sending to this port? PX4 SITL onboard link: 14540)"
+        return f"{got}{where}{hint}"
 
     def stream_rates_hz(self) -> dict[str, float]:
         """Messages per second by type from the target over the last ~5 s."""
@@ -994,12 +1049,21 @@ class MavLink:
                 self.counters["reconnects"] += 1
                 self.mav.buf = bytearray()
                 self.mav.buf_index = 0
-                log.info("link reopened (%s)", self.url)
+                if self._open_error is not None:
+                    log.warning("link open (%s) after: %s", self.url, self._open_error)
+                else:
+                    log.info("link reopened (%s)", self.url)
+                self._open_error = None
                 return True
             except asyncio.CancelledError:
                 raise
             except Exception as exc:  # noqa: BLE001
-                log.info("reconnect failed: %s", exc)
+                if self._open_error is None:
+                    log.warning("cannot reopen %s (%s); retrying every %.1f s", self.url, exc,
+                                self.config.reconnect_backoff_s)
+                else:
+                    log.info("reconnect failed: %s", exc)
+                self._open_error = str(exc)
         return False
 
     def feed(self, data: bytes, t_s: float | None = None) -> int:
@@ -1110,6 +1174,10 @@ class MavLink:
         self._last_heartbeat_s = t
         log.info("target autopilot %s sysid %d compid %d type %d", ap.value,
                  self.target.sysid, self.target.compid, msg.type)
+        if self.config.sysid_from_target and self.mav.srcSystem != self.target.sysid:
+            log.info("sending as sysid %d (the vehicle's), compid %d", self.target.sysid,
+                     self.config.compid)
+            self.mav.srcSystem = self.target.sysid
         if self._target_event is not None:
             self._target_event.set()
 
@@ -1153,10 +1221,13 @@ class MavLink:
             if lost != self._link_lost:
                 self._link_lost = lost
                 ev = LinkEvent(now, lost, silence)
-                if lost:
+                if lost and last is None:
+                    log.warning("no autopilot yet: nothing from it for %.1f s on %s%s", silence,
+                                self.url, f" ({self._open_error})" if self._open_error else "")
+                elif lost:
                     log.warning("link lost: nothing from the autopilot for %.1f s", silence)
                 else:
-                    log.info("link regained")
+                    log.warning("link regained (%s)", self.url)
                 for sub in list(self._link_subs):
                     sub.put(ev)
                 for fn in list(self._link_listeners):

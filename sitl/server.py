@@ -4,6 +4,20 @@ Endpoints (MAVProxy-style URLs): ``tcpin://HOST:PORT`` (listen; every client get
 byte; ArduPilot SITL default 127.0.0.1:5760), ``udpout://HOST:PORT`` (send there, answer the
 sender; PX4 Onboard link default 127.0.0.1:14540), ``udpin://HOST:PORT`` (listen; send to
 whoever spoke last). Runs on a normal asyncio loop (not the virtual-time one).
+
+Routing between links, as ArduPilot's ``MAVLink_routing`` and PX4's ``MAVLINK_FORWARD`` do
+(so a companion on one port and a GCS on another see each other: the GCS gets the
+companion's STATUSTEXT and its MAV_CMD_USER_1 reaches the companion, the companion sees the
+GCS HEARTBEAT): every TCP client and every UDP endpoint is a link; a packet from one link is
+forwarded to every other link when it is broadcast (no target, or target system 0) or when
+its target (system, component) was seen as a source on that link (component 0: any
+component of that system); packets for the autopilot itself (its own system and component)
+stay local. So a command to (vehicle sysid, 191) reaches a companion only if the companion
+uses the vehicle's sysid, as on the real firmware. ``route=False`` turns this off.
+
+``one_client_per_port=True`` mimics real ArduPilot SITL TCP ports (SERIAL0 on 5760,
+SERIAL1 on 5762, SERIAL2 on 5763): one client is served at a time; a second client's TCP
+connect succeeds (kernel backlog) but it gets no byte until the first one disconnects.
 """
 
 from __future__ import annotations
@@ -15,11 +29,19 @@ import logging
 import time
 from dataclasses import dataclass
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
 from sitl.sim import Simulator
 
 log = logging.getLogger(__name__)
 
 DEFAULT_URL = {"ardupilot": "tcpin://127.0.0.1:5760", "px4": "udpout://127.0.0.1:14540"}
+# every endpoint the real SITLs open: ArduPilot SERIAL0/1/2 on TCP 5760/5762/5763; PX4 the
+# onboard/API link to UDP 14540 and the GCS link to UDP 14550 (QGroundControl listens there)
+DEFAULT_URLS = {
+    "ardupilot": ["tcpin://127.0.0.1:5760", "tcpin://127.0.0.1:5762", "tcpin://127.0.0.1:5763"],
+    "px4": ["udpout://127.0.0.1:14540", "udpout://127.0.0.1:14550"],
+}
 
 
 @dataclass(frozen=True, slots=True)
@@ -50,18 +72,82 @@ def _same(proto: _Udp) -> _Udp:
     return proto
 
 
+class _Framer:
+    """Splits one link's byte stream into whole MAVLink frames (CRC-checked with pymavlink's
+    decoder; unknown message ids count as garbage, as they fail the firmware's CRC_EXTRA
+    check) and the garbage between them, keeping every byte in order."""
+
+    def __init__(self) -> None:
+        self.buf = bytearray()
+        self.mav = mavlink.MAVLink(None)
+
+    def feed(self, data: bytes) -> list[tuple[bytes, mavlink.MAVLink_message | None]]:
+        """``(chunk, message)`` pieces: message is the decoded frame, None for garbage."""
+        self.buf += data
+        out: list[tuple[bytes, mavlink.MAVLink_message | None]] = []
+        buf = self.buf
+        junk_start = 0
+        i = 0
+        while i < len(buf):
+            b0 = buf[i]
+            if b0 not in (0xFD, 0xFE):
+                i += 1
+                continue
+            if b0 == 0xFE:
+                if len(buf) - i < 2:
+                    break
+                n = 8 + buf[i + 1]
+            else:
+                if len(buf) - i < 3:
+                    break
+                if buf[i + 2] & ~0x01:  # only the "signed" incompat flag exists
+                    i += 1
+                    continue
+                n = 12 + buf[i + 1] + (13 if buf[i + 2] & 0x01 else 0)
+            if len(buf) - i < n:
+                break
+            frame = bytes(buf[i:i + n])
+            try:
+                msg = self.mav.decode(bytearray(frame))
+            except Exception:  # noqa: BLE001 - bad CRC: resync at the next byte
+                msg = None
+            if msg is None or isinstance(msg, mavlink.MAVLink_unknown):
+                i += 1  # bad CRC, or an id without CRC_EXTRA (the firmware drops those too)
+                continue
+            if i > junk_start:
+                out.append((bytes(buf[junk_start:i]), None))
+            out.append((frame, msg))
+            i += n
+            junk_start = i
+        if i > junk_start:  # skipped bytes before a partial frame (or the end): garbage
+            out.append((bytes(buf[junk_start:i]), None))
+            junk_start = i
+        del buf[:junk_start]
+        return out
+
+
+class _Link:
+    """One routing link (a TCP client or a UDP endpoint): where to send, what was seen."""
+
+    def __init__(self, send: object) -> None:
+        self.send = send  # Callable[[bytes], None]
+        self.framer = _Framer()
+        self.seen: set[tuple[int, int]] = set()
+
+
 class _Udp(asyncio.DatagramProtocol):
     def __init__(self, server: SimServer, remote: tuple[str, int] | None) -> None:
         self.server = server
         self.remote = remote
         self.transport: asyncio.DatagramTransport | None = None
+        self.link = _Link(self.send)
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = transport  # type: ignore[assignment]
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         self.remote = addr
-        self.server.sim.receive(data)
+        self.server._received(self.link, data)
 
     def send(self, data: bytes) -> None:
         if self.transport is not None and self.remote is not None:
@@ -77,7 +163,8 @@ class SimServer:
     (``speedup`` = 0: as fast as possible), moving bytes to and from the endpoints."""
 
     def __init__(self, sim: Simulator, urls: list[str], speedup: float = 1.0,
-                 tick_s: float = 0.01) -> None:
+                 tick_s: float = 0.01, route: bool = True,
+                 one_client_per_port: bool = False) -> None:
         if speedup < 0:
             raise ValueError(f"speedup={speedup!r} must be >= 0")
         self.sim = sim
@@ -89,30 +176,81 @@ class SimServer:
         self._servers: list[asyncio.base_events.Server] = []
         self.achieved_speedup = 0.0
         self._stop = False
+        self.route = route
+        self.one_client_per_port = one_client_per_port
+        self._links: list[_Link] = []
+        self.forwarded = 0  # packets routed from one link to another
+
+    def _received(self, link: _Link, data: bytes) -> None:
+        """Bytes from ``link``: to the simulator (in order, whole frames per call so two
+        clients never interleave inside a frame) and routed to the other links."""
+        if not self.route:
+            self.sim.receive(data)
+            return
+        own_sys, own_comp = self.sim.config.sysid, self.sim.config.compid
+        for chunk, msg in link.framer.feed(data):
+            self.sim.receive(chunk)
+            if msg is None:
+                continue
+            src = (msg.get_srcSystem(), msg.get_srcComponent())
+            link.seen.add(src)
+            tsys = getattr(msg, "target_system", 0)
+            tcomp = getattr(msg, "target_component", 0)
+            if tsys == own_sys and tcomp == own_comp:
+                continue  # for the autopilot itself (ArduPilot: handled locally only)
+            for other in self._links:
+                if other is link:
+                    continue
+                if tsys == 0 or any(s == tsys and (tcomp == 0 or c == tcomp)
+                                    for s, c in other.seen):
+                    other.send(chunk)  # type: ignore[operator]
+                    self.forwarded += 1
 
     def stop(self) -> None:
         """Ask :meth:`run` to return after the current tick (callable from any thread)."""
         self._stop = True
 
-    async def _on_tcp(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    async def _on_tcp(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
+                      lock: asyncio.Lock | None = None) -> None:
+        if lock is not None and lock.locked():
+            log.info("tcp client %s waits: this port serves one client at a time",
+                     writer.get_extra_info("peername"))
+        try:
+            async with lock if lock is not None else contextlib.nullcontext():
+                await self._serve_tcp(reader, writer)
+        except asyncio.CancelledError:  # server shutting down: end quietly (no asyncio
+            writer.close()              # "Exception in callback" noise on exit)
+
+    async def _serve_tcp(self, reader: asyncio.StreamReader,
+                         writer: asyncio.StreamWriter) -> None:
+        def send(data: bytes) -> None:
+            with contextlib.suppress(ConnectionError, OSError, RuntimeError):
+                writer.write(data)
+
+        link = _Link(send)
+        self._links.append(link)
         self._tcp_writers.add(writer)
         try:
             while True:
                 data = await reader.read(4096)
                 if not data:
                     break
-                self.sim.receive(data)
+                self._received(link, data)
         except (ConnectionError, OSError):
             pass
         finally:
             self._tcp_writers.discard(writer)
+            with contextlib.suppress(ValueError):
+                self._links.remove(link)
             writer.close()
 
     async def start(self) -> None:
         loop = asyncio.get_running_loop()
         for ep in self.endpoints:
             if ep.kind == "tcpin":
-                self._servers.append(await asyncio.start_server(self._on_tcp, ep.host, ep.port))
+                handler = functools.partial(
+                    self._on_tcp, lock=asyncio.Lock() if self.one_client_per_port else None)
+                self._servers.append(await asyncio.start_server(handler, ep.host, ep.port))
             else:
                 remote = (ep.host, ep.port) if ep.kind == "udpout" else None
                 local = (ep.host, 0) if ep.kind == "udpout" else (ep.host, ep.port)
@@ -120,6 +258,7 @@ class SimServer:
                 await loop.create_datagram_endpoint(functools.partial(_same, proto),
                                                     local_addr=local)
                 self._udps.append(proto)
+                self._links.append(proto.link)
 
     def _send(self, data: bytes) -> None:
         for w in list(self._tcp_writers):

@@ -21,7 +21,10 @@ from flight.transport import MemoryTransport, memory_pipe
 from sitl import vtime
 
 KEY = bytes(range(32))
-NOW_10US = int((time.time() - 1420070400) * 1e5)  # MAVLink 2 signing clock
+def now_10us() -> int:
+    """The MAVLink 2 signing clock now (10 us since 2015-01-01). Read at use, not at import:
+    the link rejects signed packets more than a minute older than its own clock."""
+    return int((time.time() - 1420070400) * 1e5)
 
 
 # ---------------------------------------------------------------------------- URL parsing
@@ -91,7 +94,7 @@ class FakeAutopilot:
         if key is not None:
             self.mav.signing.secret_key = key
             self.mav.signing.sign_outgoing = True
-            self.mav.signing.timestamp = NOW_10US
+            self.mav.signing.timestamp = now_10us()
         self.autopilot = autopilot
         self.received: list[Any] = []
         self.on_command: Callable[[Any], list[tuple[int, int]]] = lambda m: [(0, 0)]
@@ -310,13 +313,13 @@ def test_corrupted_megabyte_is_counted_and_dropped() -> None:
         link = MavLink(a, cfg)
         await link.start()
         good = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-        good.signing.secret_key, good.signing.sign_outgoing, good.signing.timestamp = KEY, True, NOW_10US
+        good.signing.secret_key, good.signing.sign_outgoing, good.signing.timestamp = KEY, True, now_10us()
         wrongkey = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         wrongkey.signing.secret_key, wrongkey.signing.sign_outgoing = bytes(32), True
-        wrongkey.signing.timestamp = NOW_10US + 10**9  # far future: must not block the stream
+        wrongkey.signing.timestamp = now_10us() + 10**9  # far future: must not block the stream
         unsigned = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
         foreign = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
-        foreign.signing.secret_key, foreign.signing.sign_outgoing, foreign.signing.timestamp = KEY, True, NOW_10US
+        foreign.signing.secret_key, foreign.signing.sign_outgoing, foreign.signing.timestamp = KEY, True, now_10us()
 
         def pkt(m: Any, k: int) -> bytes:
             buf = m.attitude_encode(k, 0.1, 0.2, 0.3, 0, 0, 0).pack(m)
@@ -430,9 +433,10 @@ def test_signing_outgoing_and_tlog_records_both_directions(tmp_path: Path) -> No
         link, fake = await _pair(LinkConfig(signing_key=KEY, tlog_path=str(tlog)), key=KEY)
         await link.wait_target(5.0)
         await asyncio.sleep(3.0)
-        h = link.health()
+        fake.stop()  # the vehicle falls silent, then the link drains and closes
+        await asyncio.sleep(0.5)
         await link.close()
-        fake.stop()
+        h = link.health()  # after close: every packet it counted is in the tlog, and no more
         # our packets verify with the key on the vehicle side
         checker = mavlink.MAVLink(None)
         checker.signing.secret_key = KEY

@@ -55,4 +55,5 @@ async def make_adapter(
         await adapter.tracker.wait_for(lambda s: s.heartbeat_t_s is not None, timeout_s,
                                        "autopilot HEARTBEAT decoded")
     adapter.stream_acks = await adapter.configure_streams() if configure else {}
+    adapter.restream_on_regain = configure
     return adapter

@@ -18,6 +18,7 @@ change we did not command while armed is classified at that very heartbeat as
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import math
 from collections.abc import Callable
@@ -102,6 +103,38 @@ class AdapterBase:
         self.acks: list[Any] = []  # every CommandAck, for reports
         self.stream_acks: dict[str, str] = {}
         self.tracker.add_mode_listener(self._on_mode_change)
+        # set by make_adapter once the streams are configured: a link that comes back (the
+        # autopilot rebooted, the TCP/serial link was reopened) gets them requested again —
+        # a rebooted ArduPilot streams nothing on a port until asked
+        self.restream_on_regain = False
+        self.restreams = 0
+        self._link_was_lost = False
+        self._restream_task: asyncio.Task[None] | None = None
+        if hasattr(link, "add_link_listener"):
+            link.add_link_listener(self._on_link_event)
+
+    def _on_link_event(self, ev: Any) -> None:
+        if ev.lost:
+            self._link_was_lost = True
+            return
+        if not (self._link_was_lost and self.restream_on_regain):
+            return
+        self._link_was_lost = False
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:
+            return
+        if self._restream_task is None or self._restream_task.done():
+            self._restream_task = loop.create_task(self._restream(), name="adapter-restream")
+
+    async def _restream(self) -> None:
+        try:
+            self.stream_acks = await self.configure_streams()
+            self.restreams += 1
+            log.warning("link regained: streams requested again (%s)",
+                        ", ".join(f"{k} {v}" for k, v in sorted(self.stream_acks.items())))
+        except Exception as exc:  # noqa: BLE001 - must never raise into the link
+            log.warning("link regained but re-requesting the streams failed: %s", exc)
 
     # -- state -------------------------------------------------------------------------------
 

@@ -10,8 +10,16 @@ LAND take-over, occupied site, search, ACK loss, link loss); touchdown_err_m_p50
 distance from the touchdown (vehicle estimate) to the chosen site over landings on a site;
 trigger_to_cmd_s_p50 = median trigger → first reposition command: simulated time with the
 nominal vision charge (50 ms) replaced by the wall-clock CPU time the chain really took here; crashes = runs in which an app task raised (caught) or the run failed.
+trigger_to_cmd_scratch_s_p50 = the same over the runs in which no monitoring selection was
+reused (the site picked from a fresh frame after the trigger: battery_cold, the autopilot LAND
+take-over, stale pre-selections); safe_rate_steerable = safe rate without the motor failure
+(after it the simulated quad has no horizontal authority left: it drifts with the wind wherever
+the site is); cpu_cores / rss_mb / fps = the companion's own process monitoring (MAVLink decode
+of a real recording at its rate + trigger monitor) and selecting at 10 fps on 1280×720 frames,
+fps_capacity = frames per second one core would sustain at the measured CPU cost per frame.
 Last line: ``safe_rate=… touchdown_err_m_p50=… trigger_to_cmd_s_p50=… crashes=…`` followed by
-``yield_ok=… cpu_cores=… rss_mb=… fps=…``.
+``yield_ok=… trigger_to_cmd_scratch_s_p50=… safe_rate_steerable=… cpu_cores=… rss_mb=… fps=…
+fps_capacity=…``.
 """
 
 from __future__ import annotations
@@ -50,20 +58,30 @@ def _render_frames(directory: Path, n: int = 20) -> None:
 
 
 def _cpu_worker(directory: Path, seconds: float = 8.0, fps: float = 10.0) -> dict[str, float]:
-    """In its own process (so the RSS is the companion's, not the simulator's): the trigger
-    monitor over a decoded recording at ~100 Hz + site selection at ``fps`` on the frames."""
+    """In its own process (so the RSS is the companion's, not the simulator's), what the app
+    does while monitoring with selection at ``fps``: the MAVLink bytes of a real recording
+    parsed and decoded by :class:`flight.state.StateTracker` at their recorded rate, the
+    trigger monitor at the control rate (one tick per frame at 10 Hz), and per frame the site
+    selection (:meth:`companion.sites.SiteFinder.find`: vision, geolocation of every site and
+    footprint vertex, the site memory) plus a journal line. Frames are due on a fixed 10 Hz
+    schedule; a frame more than one period late is dropped (counted), so ``fps`` is what was
+    really processed per wall second."""
     import asyncio
     import json
+    import tempfile
 
     import cv2
     import numpy as np
     import psutil
 
     from companion.config import AppConfig
+    from companion.journal import Journal
     from companion.sites import PoseAtCapture, SiteFinder
     from companion.triggers import TriggerInputs, TriggerMonitor
     from flight.camera import CameraIntrinsics, Mount
-    from flight.state import replay_tlog
+    from flight.link import mavlink
+    from flight.state import StateTracker
+    from flight.tlog import iter_tlog
 
     cv2.setNumThreads(1)
     cfg = AppConfig()
@@ -77,41 +95,81 @@ def _cpu_worker(directory: Path, seconds: float = 8.0, fps: float = 10.0) -> dic
     finder = SiteFinder(cfg, intr, Mount(), overlays=False)
     shared = Path(__file__).resolve().parents[2] / "shared" / "data" / "sitl"
     rec = shared / "battery_failsafe.tlog"
-    states = [st for _t, _m, st in replay_tlog(rec)] if rec.exists() else []
+    records = list(iter_tlog(rec)) if rec.exists() else []
+    rec_t0 = records[0].t_s if records else 0.0
+    rec_span = max(1.0, records[-1].t_s - rec_t0) if records else 1.0
+    mav = mavlink.MAVLink(None)
+    mav.robust_parsing = True
+    tracker = StateTracker()
     mon = TriggerMonitor(cfg.triggers)
     proc = psutil.Process()
+    tmp = tempfile.TemporaryDirectory(prefix="fl-cpu-journal-")
+    journal = Journal(tmp.name)
 
-    async def loop() -> tuple[int, float, float, float, list[float]]:
+    for i in range(3):  # warm-up (first-call allocations, lazy imports), not measured
+        la, lo, img = frames[i % len(frames)]
+        finder.find(img, PoseAtCapture(0.0, la, lo, 614.0, 0.0, 0.0, 0.3, 584.0),
+                    lambda dn, de, a: True, overlay=False)
+
+    async def loop() -> dict[str, float]:
         period = 1.0 / fps
-        t_end = time.monotonic() + seconds
-        cpu0 = proc.cpu_times()
         w0 = time.monotonic()
-        n, k = 0, 0
+        t_end = w0 + seconds
+        cpu0 = proc.cpu_times()
+        n = k = dropped = msgs = 0
         rss = proc.memory_info().rss
         sel_ms: list[float] = []
-        while time.monotonic() < t_end:
+        parts: dict[str, list[float]] = {}
+        due = w0
+        while True:
+            now = time.monotonic()
+            if now >= t_end:
+                break
+            if now > due + period:  # more than a period late: this frame is dropped
+                skip = int((now - due) / period)
+                dropped += skip
+                due += skip * period
             t0 = time.monotonic()
+            # telemetry that arrived since the last frame, at the recording's own rate
+            # (looping over the recording)
+            while records:
+                lap, idx = divmod(k, len(records))
+                if lap * rec_span + (records[idx].t_s - rec_t0) > t0 - w0:
+                    break
+                for m in mav.parse_buffer(records[idx].packet) or []:
+                    tracker.update(m, t0)
+                    msgs += 1
+                k += 1
+            mon.update(TriggerInputs(t0, tracker.state))
             la, lo, img = frames[n % len(frames)]
             pose = PoseAtCapture(t0, la, lo, 584.0 + 30.0, 0.0, 0.0, 0.3, 584.0)
-            finder.find(img, pose, lambda d, a: True, overlay=False)
-            sel_ms.append((time.monotonic() - t0) * 1e3)
-            for _ in range(10):  # ~100 Hz of telemetry snapshots through the trigger monitor
-                if states:
-                    st = states[k % len(states)]
-                    mon.update(TriggerInputs(st.t_s, st))
-                    k += 1
+            res = finder.find(img, pose, lambda dn, de, a: True, overlay=False)
+            journal.write("selection", t0, purpose="preselect", n_sites=len(res.sites),
+                          wall_ms=res.wall_s * 1e3)
+            t1 = time.monotonic()
+            sel_ms.append((t1 - t0) * 1e3)
+            for key, v in res.timing_ms.items():
+                parts.setdefault(key, []).append(v)
             n += 1
             rss = max(rss, proc.memory_info().rss)
-            await asyncio.sleep(max(0.0, period - (time.monotonic() - t0)))
+            due += period
+            await asyncio.sleep(max(0.0, due - time.monotonic()))
         cpu1 = proc.cpu_times()
         wall = time.monotonic() - w0
         used = (cpu1.user - cpu0.user) + (cpu1.system - cpu0.system)
-        return n, wall, used, rss, sel_ms
+        sel_ms.sort()
+        out = {"frames": n, "dropped": dropped, "fps": n / wall, "cpu_cores": used / wall,
+               # frames per second one core could sustain at this CPU cost per frame
+               "fps_capacity": n / used if used > 0 else float("nan"),
+               "rss_mb": rss / 2**20, "msgs_per_s": msgs / wall,
+               "select_ms_p50": sel_ms[len(sel_ms) // 2] if sel_ms else float("nan")}
+        for key, v in parts.items():
+            out[f"ms_{key}"] = float(np.median(v))
+        return out
 
-    n, wall, used, rss, sel = asyncio.run(loop())
-    sel.sort()
-    out = {"frames": n, "fps": n / wall, "cpu_cores": used / wall, "rss_mb": rss / 2**20,
-           "select_ms_p50": sel[len(sel) // 2] if sel else float("nan")}
+    out = asyncio.run(loop())
+    journal.close()
+    tmp.cleanup()
     print(json.dumps(out))
     return out
 
@@ -128,8 +186,19 @@ def _cpu_rss() -> dict[str, float]:
         if out.returncode != 0:
             print(out.stderr[-2000:])
             return {"cpu_cores": float("nan"), "rss_mb": float("nan"), "fps": float("nan"),
-                    "select_ms_p50": float("nan")}
+                    "select_ms_p50": float("nan"), "fps_capacity": float("nan")}
         return dict(json.loads(out.stdout.strip().splitlines()[-1]))
+
+
+def _print_cpu(c: dict[str, float]) -> None:
+    nan = float("nan")
+    print(f"monitoring + selecting, 1280x720 at 10 fps target: achieved {c['fps']:.1f} fps "
+          f"({c.get('dropped', nan):.0f} frames dropped), CPU {c['cpu_cores']:.2f} cores "
+          f"(one core would sustain {c.get('fps_capacity', nan):.0f} fps), peak RSS "
+          f"{c['rss_mb']:.0f} MB, telemetry {c.get('msgs_per_s', nan):.0f} msg/s decoded")
+    print(f"  per frame (median, ms wall): whole find {c['select_ms_p50']:.1f} = vision "
+          f"select_sites {c.get('ms_total', nan):.1f} + geolocation "
+          f"{c.get('ms_geolocate', nan):.1f} + site memory {c.get('ms_memory', nan):.1f}")
 
 
 def main() -> int:
@@ -147,10 +216,9 @@ def main() -> int:
         return 0
     if args.cpu_only:
         c = _cpu_rss()
-        print(f"monitoring + selecting, 1280x720 at 10 fps target: achieved {c['fps']:.1f} fps, "
-              f"CPU {c['cpu_cores']:.2f} cores, peak RSS {c['rss_mb']:.0f} MB, selection "
-              f"{c['select_ms_p50']:.0f} ms median")
-        print(f"cpu_cores={c['cpu_cores']:.2f} rss_mb={c['rss_mb']:.0f} fps={c['fps']:.1f}")
+        _print_cpu(c)
+        print(f"cpu_cores={c['cpu_cores']:.2f} rss_mb={c['rss_mb']:.0f} fps={c['fps']:.1f} "
+              f"fps_capacity={c.get('fps_capacity', float('nan')):.0f}")
         return 0
 
     import logging
@@ -188,16 +256,21 @@ def main() -> int:
     s = summarise(results)
     print(f"\n{s['runs']} runs, {s['ok']} as expected, suite wall "
           f"{time.perf_counter() - t_all:.0f} s")
-    cpu = {"cpu_cores": float("nan"), "rss_mb": float("nan"), "fps": float("nan")}
+    cpu = {"cpu_cores": float("nan"), "rss_mb": float("nan"), "fps": float("nan"),
+           "fps_capacity": float("nan")}
     if not args.skip_cpu:
         cpu = _cpu_rss()
-        print(f"monitoring + selecting, 1280x720 at 10 fps target: achieved {cpu['fps']:.1f} fps,"
-              f" CPU {cpu['cpu_cores']:.2f} cores, peak RSS {cpu['rss_mb']:.0f} MB, selection "
-              f"{cpu['select_ms_p50']:.0f} ms median")
+        _print_cpu(cpu)
+    print(f"trigger → first reposition from scratch (no monitoring selection reused, "
+          f"{s['scratch_runs']} runs): {s['trigger_to_cmd_scratch_s_p50']:.3f} s median; "
+          f"safe rate where the aircraft could steer: {s['safe_rate_steerable']:.3f}")
     print(f"safe_rate={s['safe_rate']:.3f} touchdown_err_m_p50={s['touchdown_err_m_p50']:.3f} "
           f"trigger_to_cmd_s_p50={s['trigger_to_cmd_s_p50']:.3f} crashes={s['crashes']} "
-          f"yield_ok={s['yield_ok']} cpu_cores={cpu['cpu_cores']:.2f} rss_mb={cpu['rss_mb']:.0f} "
-          f"fps={cpu['fps']:.1f}")
+          f"yield_ok={s['yield_ok']} "
+          f"trigger_to_cmd_scratch_s_p50={s['trigger_to_cmd_scratch_s_p50']:.3f} "
+          f"safe_rate_steerable={s['safe_rate_steerable']:.3f} "
+          f"cpu_cores={cpu['cpu_cores']:.2f} rss_mb={cpu['rss_mb']:.0f} fps={cpu['fps']:.1f} "
+          f"fps_capacity={cpu.get('fps_capacity', float('nan')):.0f}")
     return 0
 
 

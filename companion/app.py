@@ -17,9 +17,21 @@ the app never dies mid-flight):
 The state machine (:mod:`companion.statemachine`) decides; this module only executes its
 actions and feeds it events. Every decision goes to the journal and to the GCS as STATUSTEXT.
 
+Trigger → first command: while monitoring, a selection runs every ``1/preselect_hz`` s; at a
+trigger a monitoring selection younger than ``preselect_max_age_s`` is re-evaluated from where
+the vehicle is now (distances, reachability) and answers at once — the first reposition goes
+out within the control cycle — and fresh frames re-check the site on the way and at every
+re-check height (journal: a ``note`` and the ``selection`` record's ``preselected_age_s``).
+Without one (or after a thrust loss, which needs a centre-first, drift-aware ranking) the site
+comes from a fresh frame. ``bench/scenarios.py`` reports both figures.
+
+Reachability (:meth:`ForcedLandingApp._reach`): battery — flight time to the site and down
+within the time budget; thrust loss — within the reach circle around the touchdown predicted
+from the sink and drift in the telemetry (:mod:`companion.reach`), otherwise land in place.
+
 On virtual time (:func:`sitl.vtime.run`, ``vtime=True``) the vision CPU time is charged to the
 simulated clock (the vehicle keeps flying while the companion thinks); on a real loop the vision
-runs in a worker thread.
+(selection, geolocation, overlay drawing and PNG encoding) runs in a worker thread.
 """
 
 from __future__ import annotations
@@ -41,6 +53,12 @@ from companion.camera_source import Frame, FrameSource
 from companion.config import AppConfig
 from companion.controllability import ControllabilityParams, ResponseCheck, assess
 from companion.journal import Journal
+from companion.reach import (
+    DriftPrediction,
+    ThrustLossParams,
+    estimate_kinematics,
+    predict_touchdown,
+)
 from companion.sites import FinderResult, PoseAtCapture, SiteFinder
 from companion.triggers import (
     _PILOT_MODES,
@@ -107,6 +125,8 @@ class AppStats:
     states: list[tuple[float, str]] = field(default_factory=list)
     selections: int = 0
     vision_wall_s: list[float] = field(default_factory=list)
+    # the trigger was answered from the monitoring selection (not a fresh frame)
+    preselected: bool = False
 
 
 class ForcedLandingApp:
@@ -133,6 +153,13 @@ class ForcedLandingApp:
         self.monitor = TriggerMonitor(cfg.triggers, cfg.vehicle.motor_count,
                                       cfg.vehicle.battery_cells)
         self.ctl_params = ControllabilityParams(link_timeout_s=cfg.triggers.link_timeout_s)
+        vc = cfg.vehicle
+        self.reach_params = ThrustLossParams(
+            prior_sink_mps=vc.motor_failure_sink_mps, drag_time_s=vc.drag_time_s,
+            saturated_speed_mps=vc.motor_failure_saturated_speed_mps,
+            speed_mps=vc.motor_failure_speed_mps)
+        self._vel_samples: deque[tuple[float, float, float, float]] = deque(maxlen=40)
+        self._drift_cache: tuple[Any, DriftPrediction | None] | None = None
         self.machine = sm.Machine()
         self.vtime = vtime
         # on virtual time: the vision CPU time charged to the simulated clock — a fixed nominal
@@ -161,15 +188,24 @@ class ForcedLandingApp:
         self._fs_text_t = -math.inf
         self._silenced = False
         self._tasks: list[asyncio.Task[Any]] = []
+        self._site_ids: dict[tuple[float, float], int] = {}  # journal id of each site listed
+        self._still_since: float | None = None
+        self._own_landed = False
 
     # ------------------------------------------------------------------ lifecycle
     def now(self) -> float:
-        return asyncio.get_running_loop().time()
+        # loop.time() is thread-safe; the site finder calls back into here from its worker
+        # thread (run_in_executor), where get_running_loop() would raise.
+        loop = getattr(self, "_loop", None)
+        if loop is None:
+            loop = self._loop = asyncio.get_running_loop()
+        return float(loop.time())
 
     def stop(self) -> None:
         self._stop.set()
 
     async def run(self, duration_s: float | None = None) -> None:
+        self._loop = asyncio.get_running_loop()
         self._events = asyncio.Queue(maxsize=512)
         self.journal.write("start", self.now(), config_vehicle=self.cfg.vehicle,
                            autopilot=self.tracker.state.autopilot,
@@ -298,8 +334,39 @@ class ForcedLandingApp:
         gs = st.groundspeed_mps
         if gs is None or not math.isfinite(gs):
             gs = math.hypot(p.vel_ned_mps[0], p.vel_ned_mps[1])
+        landed = st.landed_state == LandedState.ON_GROUND or self._own_landed
         return sm.Vehicle(p.lat_deg, p.lon_deg, p.alt_amsl_m, agl, gs, st.mode, st.armed,
-                          st.landed_state == LandedState.ON_GROUND, self._position_ok(st))
+                          landed, self._position_ok(st))
+
+    def _watch_touchdown(self, st: VehicleState, now: float) -> None:
+        """Our own land detector for the landing phases: still (vertical < 0.15 m/s, ground
+        speed < 0.3 m/s) below 1.5 m above home for 3 s. An autopilot may never report
+        ON_GROUND — ArduPilot with saturated motors after a thrust loss does not — and the
+        touchdown must still be recorded (journal, GeoJSON, "FL: landed")."""
+        p = st.position
+        if p is None:
+            return
+        g = self._ground_alt(st)
+        agl = p.alt_amsl_m - g if g is not None else p.alt_rel_m
+        if self._own_landed:
+            if agl > 2.0:  # airborne again (the next flight)
+                self._own_landed = False
+            return
+        if self.machine.state not in sm.ACTIVE:
+            self._still_since = None
+            return
+        vn, ve, vd = p.vel_ned_mps
+        still = abs(vd) < 0.15 and math.hypot(vn, ve) < 0.3 and agl < 1.5
+        if not still:
+            self._still_since = None
+            return
+        if self._still_since is None:
+            self._still_since = now
+        elif now - self._still_since >= 3.0:
+            self._own_landed = True
+            self.journal.write("note", now, text=(
+                "touchdown detected from telemetry (still on the ground for 3 s); the "
+                f"autopilot reports {st.landed_state.name if st.landed_state else 'nothing'}"))
 
     def _position_ok(self, st: VehicleState) -> bool:
         if st.position is None:
@@ -322,14 +389,43 @@ class ForcedLandingApp:
         return sm.Context(now, self.params, self._vehicle(st), hb_ok, self.camera_ok,
                           self._time_left(now))
 
-    def _reach(self, dist_m: float, agl_m: float) -> bool:
+    def _reach(self, north_m: float, east_m: float, agl_m: float) -> bool:
+        """Can the vehicle get to a site ``north_m, east_m`` of it from ``agl_m``? After a
+        thrust loss: within the reach radius of the predicted touchdown (sink and drift from
+        telemetry, :mod:`companion.reach`); otherwise: flight time to it and down to it plus
+        the margin within the time budget (battery)."""
         v, s = self.cfg.vehicle, self.cfg.selection
-        tr = self.machine.trigger
-        if tr is not None and tr.cause == Cause.THRUST_LOSS:
+        dist_m = math.hypot(north_m, east_m)
+        if self._urgent():
+            pred = self.drift_prediction()
+            if pred is not None:
+                return pred.reaches(north_m, east_m)
             t_air = max(0.0, agl_m) / v.motor_failure_sink_mps
             return dist_m <= v.motor_failure_speed_mps * t_air
         need = dist_m / v.cruise_speed_mps + max(0.0, agl_m) / v.max_descent_rate_mps
         return need + s.time_margin_s <= self._time_left(self.now())
+
+    def _saturated(self, st: VehicleState) -> bool:
+        if st.servo is None:
+            return False
+        outs = st.servo.pwm_us[: self.cfg.vehicle.motor_count]
+        return bool(outs) and max(outs) >= self.cfg.triggers.thrust_saturation_pwm_us
+
+    def drift_prediction(self) -> DriftPrediction | None:
+        """Where the vehicle will come down if it cannot steer (thrust loss), from the last
+        0.6 s of velocity telemetry; cached per telemetry sample."""
+        st = self.tracker.state
+        v = self._vehicle(st)
+        if v is None or not self._vel_samples:
+            return None
+        key = (self._vel_samples[-1][0], round(v.agl_m, 2))
+        if self._drift_cache is not None and self._drift_cache[0] == key:
+            return self._drift_cache[1]
+        k = estimate_kinematics(list(self._vel_samples), 0.6)
+        pred = None if k is None else predict_touchdown(k, v.agl_m, self._saturated(st),
+                                                        self.reach_params)
+        self._drift_cache = (key, pred)
+        return pred
 
     # ------------------------------------------------------------------ dispatch
     def _safe_dispatch(self, ev: Any) -> None:
@@ -371,6 +467,7 @@ class ForcedLandingApp:
             self.done.set()
         if new == sm.State.MONITORING:
             self._silenced = False
+            self._own_landed = False
             self.done.clear()
 
     def _touchdown(self, t: float) -> None:
@@ -454,6 +551,10 @@ class ForcedLandingApp:
             self.stats.charged_at_command_s = self._charged_s
         if kind == "reposition" and self.machine.site is not None:
             self.stats.chosen_site = self.machine.site
+            site = self.machine.site
+            sid = self._site_ids.get((round(site.lat_deg, 7), round(site.lon_deg, 7)))
+            if sid is not None:
+                self.journal.mark_chosen(sid)
         self.journal.write("command", t, cmd=kind, action=sm.action_to_dict(a),
                            state=self.machine.state)
         if kind == "reposition" and self._response is None and not self._urgent():
@@ -518,6 +619,11 @@ class ForcedLandingApp:
     def _tick(self) -> None:
         st = self.tracker.state
         now = self.now()
+        p = st.position
+        if p is not None and (not self._vel_samples or p.t_s > self._vel_samples[-1][0]):
+            vn, ve, vd = p.vel_ned_mps
+            if all(math.isfinite(x) for x in (p.t_s, vn, ve, vd)):
+                self._vel_samples.append((p.t_s, vn, ve, vd))
         op, self._operator = self._operator, None
         events = self.monitor.update(TriggerInputs(now, st, self._gcs_t_s, op))
         for e in events:
@@ -539,6 +645,7 @@ class ForcedLandingApp:
             self._last_track_t = now
             self._track(st, now)
         self._watch_response(st, now)
+        self._watch_touchdown(st, now)
         self._maybe_recheck(now)
         self._maybe_preselect(now)
         self._dispatch(sm.Tick())
@@ -593,15 +700,29 @@ class ForcedLandingApp:
 
     # ------------------------------------------------------------------ vision
     def _maybe_recheck(self, now: float) -> None:
+        """Fresh frames on the way to the site (every 2 s) and, once the landing itself is
+        under way, a watch over the footprint (every 1 s) down to ``min_agl_m``: two frames in
+        a row with an obstacle in it abort the landing (climb, next site)."""
         m = self.machine
-        if m.state != sm.State.REPOSITIONING or m.site is None or not self.camera_ok:
+        if m.site is None or not self.camera_ok:
             return
         if self._vision_task is not None and not self._vision_task.done():
             return
-        if now - self._last_recheck_t < 2.0:
+        if m.state == sm.State.REPOSITIONING:
+            if now - self._last_recheck_t < 2.0:
+                return
+            self._last_recheck_t = now
+            self._request_vision(sm.RequestSelection("recheck", m.site))
+            return
+        if m.state != sm.State.DESCENDING or m.target is not None:
+            return  # between re-check heights the re-checks themselves do the job
+        v = self._vehicle(self.tracker.state)
+        if v is None or v.agl_m < self.cfg.selection.min_agl_m + 0.5:
+            return
+        if now - self._last_recheck_t < 1.0:
             return
         self._last_recheck_t = now
-        self._request_vision(sm.RequestSelection("recheck", m.site))
+        self._request_vision(sm.RequestSelection("watch", m.site))
 
     def _request_vision(self, req: sm.RequestSelection) -> None:
         if req.purpose == "select" and self._use_preselect():
@@ -613,7 +734,7 @@ class ForcedLandingApp:
                 self._vision_task = asyncio.create_task(self._vision(req),
                                                         name=f"fl-vision-{req.purpose}")
                 return
-            if req.purpose == "recheck":
+            if req.purpose in ("recheck", "watch"):
                 return
             self._vision_pending = req
             return
@@ -632,10 +753,15 @@ class ForcedLandingApp:
         if v is None or not v.position_ok:
             return False
         res = self.finder.reevaluate(pre[1], v.lat_deg, v.lon_deg, v.agl_m, self._reach)
+        self.stats.preselected = True
         if not res.sites:
             return False
         self._preselect = None
         self._record_selection(res, "select", preselected_age_s=now - pre[0])
+        self.journal.write("note", now, text=(
+            f"trigger answered from the monitoring selection ({now - pre[0]:.1f} s old, "
+            "re-evaluated from the current position); fresh frames re-check the site on the "
+            "way and at each re-check height"))
         reason = "" if any(s.site.reachable for s in res.sites) else "no reachable site"
         self.post(sm.Sites(res.candidates(), reason))
         return True
@@ -740,7 +866,9 @@ class ForcedLandingApp:
                     self.post(sm.Verify(True, "no pose — unverified"))
                 return
             if pose.agl_m < self.cfg.selection.min_agl_m and req.purpose != "select":
-                self.post(sm.Verify(True, f"below {self.cfg.selection.min_agl_m:g} m — no check"))
+                if req.purpose != "watch":
+                    self.post(sm.Verify(True,
+                                        f"below {self.cfg.selection.min_agl_m:g} m — no check"))
                 return
             if req.purpose == "preselect":
                 img = frame.image_bgr
@@ -754,8 +882,20 @@ class ForcedLandingApp:
             if req.purpose == "select":
                 img = frame.image_bgr
                 urgent = self._urgent()
+                prefer = None
+                if urgent:
+                    pred = self.drift_prediction()
+                    if pred is not None:
+                        prefer = pred.drift_ne_m
+                        self.journal.write("drift", self.now(), lat_deg=pose.lat_deg,
+                                           lon_deg=pose.lon_deg, t_air_s=pred.t_air_s,
+                                           drift_ne_m=pred.drift_ne_m, radius_m=pred.radius_m,
+                                           sink_mps=pred.sink_mps, saturated=pred.saturated)
+                        self._execute(sm.SendStatus(f"FL: {pred.words()}",
+                                                    sm.MAV_SEVERITY_CRITICAL), self._ctx())
                 res = await self._compute(functools.partial(
-                    self.finder.find, img, pose, self._reach, urgent=urgent))
+                    self.finder.find, img, pose, self._reach, urgent=urgent,
+                    prefer_ne_m=prefer))
                 self._record_selection(res, "select")
                 reason = res.reason if not res.sites else ""
                 if res.sites and not any(s.site.reachable for s in res.sites):
@@ -772,6 +912,18 @@ class ForcedLandingApp:
                                        detail=detail)
             self.journal.write("verify", self.now(), purpose=req.purpose, ok=ok, detail=detail,
                                site_rank=site.rank, agl_m=pose.agl_m)
+            if req.purpose == "watch":
+                # the final descent: only an obstacle matters (an OK would re-send the land)
+                if ok is None:
+                    return
+                if ok:
+                    self._recheck_fails = 0
+                    return
+                self._recheck_fails += 1
+                if self._recheck_fails >= 2:
+                    self._recheck_fails = 0
+                    self.post(sm.Verify(False, f"{detail} during the landing"))
+                return
             if req.purpose == "recheck":
                 if ok is None:
                     return
@@ -813,9 +965,16 @@ class ForcedLandingApp:
                   "purpose": purpose} for g in res.sites]
         t = self.now()
         overlay = None
-        if res.overlay_bgr is not None:
-            overlay = self.journal.save_overlay(t, res.overlay_bgr, purpose)
-        self.journal.add_sites(t, sites, frame=overlay or "")
+        if res.overlay_png is not None or res.overlay_bgr is not None:
+            overlay = self.journal.save_overlay(
+                t, res.overlay_png if res.overlay_png is not None else res.overlay_bgr, purpose)
+        ids = self.journal.add_sites(t, sites, frame=overlay or "")
+        for g, sid in zip(res.sites, ids, strict=False):
+            self._site_ids[(round(g.site.lat_deg, 7), round(g.site.lon_deg, 7))] = sid
+        del_n = len(self._site_ids) - 500
+        if del_n > 0:
+            for k in list(self._site_ids)[:del_n]:
+                del self._site_ids[k]
         self.journal.write("selection", t, purpose=purpose, usable=res.usable,
                            reason=res.reason, gsd_m=res.gsd_m, wall_ms=res.wall_s * 1e3,
                            n_sites=len(sites), overlay=overlay, **extra)

@@ -130,6 +130,11 @@ class VehicleConfig(_Section):
     motor_failure_speed_mps: float = _f(1.0, 0.0, 20.0, "m/s",
                                         "horizontal speed still possible after a motor failure "
                                         "(ArduPilot SITL drifted ≈5 m while sinking 30 m)")
+    motor_failure_saturated_speed_mps: float = _f(
+        0.0, 0.0, 20.0, "m/s", "horizontal speed still possible after a motor failure while "
+        "the motor outputs are saturated (0: it only drifts)")
+    drag_time_s: float = _f(4.0, 0.2, 60.0, "s", "time constant of the velocity levelling off "
+                            "(mass / linear drag) used to predict the drift after a thrust loss")
 
 
 @dataclass(frozen=True, slots=True)
@@ -197,6 +202,24 @@ class SelectionConfig(_Section):
                              "site selection while monitoring (0 = only after a trigger)")
     preselect_max_age_s: float = _f(2.0, 0.1, 30.0, "s",
                                     "a monitoring selection this fresh is used at a trigger")
+    last_resort_classes: tuple[str, ...] = _f(
+        ("water", "trees"), doc="sites most likely of these classes are taken only when "
+        "nothing else is left (no search possible)",
+        choices=("grass", "trees", "water", "road", "building", "bare_soil"))
+    last_resort_prob: float = _f(0.5, 0.0, 1.0, "",
+                                 "summed class probability of last_resort_classes that makes "
+                                 "a site a last resort")
+    max_unsafe_prob: float = _f(0.3, 0.0, 1.0, "",
+                                "sites whose road + building probability (averaged over the "
+                                "frames that saw them) is above this are dropped")
+    confirm_frames: int = _f(3, 1, 50, "", "frames seeing a site free for full confirmation "
+                             "credit in the ranking")
+    memory_radius_m: float = _f(1.5, 0.2, 20.0, "m",
+                                "detections this close on the ground are the same site")
+    memory_max_age_s: float = _f(20.0, 0.5, 600.0, "s",
+                                 "a site not seen for this long is forgotten")
+    distance_scale_m: float = _f(50.0, 1.0, 10000.0, "m",
+                                 "ranking: score / (1 + distance / this) — nearer is better")
 
 
 @dataclass(frozen=True, slots=True)

@@ -33,6 +33,10 @@ class DemoResult:
         d["touchdown_safe_fraction"] = self.result.touchdown_safe_fraction
         t = self.result.trigger_to_reposition_real_s
         d["trigger_to_reposition_s"] = None if t is None else round(t, 3)
+        ts = self.result.trigger_to_reposition_s
+        # simulated time (the vision charged at its nominal cost): deterministic
+        d["trigger_to_reposition_sim_s"] = None if ts is None else round(ts, 3)
+        d["preselected"] = self.result.preselected
         d["wall_s"] = round(self.result.wall_s, 2)
         return d
 
@@ -53,8 +57,10 @@ class DemoResult:
         if r.distance_to_site_m is not None:
             lines.append(f"  distance to the chosen site: {r.distance_to_site_m:.2f} m")
         if r.trigger_to_reposition_real_s is not None:
+            how = ("site from the monitoring selection, re-checked on the way" if r.preselected
+                   else "site selected from a fresh frame after the trigger")
             lines.append(f"  trigger → first reposition command: "
-                         f"{r.trigger_to_reposition_real_s:.3f} s")
+                         f"{r.trigger_to_reposition_real_s:.3f} s ({how})")
         lines.append(f"  outcome: {r.outcome}{'' if r.ok else '  (NOT as expected)'}; "
                      f"app errors: {r.task_errors}; sim {r.sim_s:.0f} s in {r.wall_s:.1f} s wall")
         lines.append(f"  log: {r.log_dir}")

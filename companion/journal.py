@@ -31,6 +31,7 @@ log = logging.getLogger(__name__)
 JOURNAL_NAME = "journal.jsonl"
 GEOJSON_NAME = "sites.geojson"
 OVERLAY_DIR = "overlays"
+GEOJSON_PERIOD_S = 2.0
 
 
 def jsonable(v: Any) -> Any:
@@ -71,6 +72,10 @@ class Journal:
         self._f = None
         self._failed = False
         self._site_seq = 0
+        # the GeoJSON is rewritten whole: at most every GEOJSON_PERIOD_S of journal time (and
+        # on touchdown / close), not for every site list of every frame
+        self._geojson_t_s = -math.inf
+        self._geojson_dirty = False
         if self.dir is not None:
             try:
                 self.dir.mkdir(parents=True, exist_ok=True)
@@ -121,7 +126,10 @@ class Journal:
                     del self._sites[sid]
         self.write("sites", t_s, frame=frame,
                    sites=[{"id": i, **self._sites[i]} for i in ids if i in self._sites])
-        self._write_geojson()
+        self._geojson_dirty = True
+        if t_s - self._geojson_t_s >= GEOJSON_PERIOD_S:
+            self._geojson_t_s = t_s
+            self._write_geojson()
         return ids
 
     def mark_chosen(self, site_id: int) -> None:
@@ -134,17 +142,21 @@ class Journal:
         self._write_geojson()
 
     def save_overlay(self, t_s: float, image_bgr: Any, label: str = "") -> str | None:
-        """Write an overlay PNG (numpy BGR image); returns its path relative to the log dir."""
+        """Write an overlay PNG — a numpy BGR image, or PNG bytes already encoded (off the
+        event loop, by the vision worker); returns its path relative to the log dir."""
         if self.dir is None or self._failed or len(self.overlays) >= self.max_overlays:
             return None
         try:
-            import cv2
-
             d = self.dir / OVERLAY_DIR
             d.mkdir(exist_ok=True)
             name = f"{len(self.overlays):04d}.png"
-            if not cv2.imwrite(str(d / name), image_bgr):
-                raise OSError(f"cv2.imwrite failed for {d / name}")
+            if isinstance(image_bgr, (bytes, bytearray, memoryview)):
+                (d / name).write_bytes(bytes(image_bgr))
+            else:
+                import cv2
+
+                if not cv2.imwrite(str(d / name), image_bgr):
+                    raise OSError(f"cv2.imwrite failed for {d / name}")
         except Exception as e:  # noqa: BLE001 - never raise into the flight logic
             log.warning("journal: overlay not written (%s)", e)
             return None
@@ -181,6 +193,7 @@ class Journal:
         return {"type": "FeatureCollection", "features": feats}
 
     def _write_geojson(self) -> None:
+        self._geojson_dirty = False
         if self.dir is None or self._failed:
             return
         try:
@@ -189,6 +202,8 @@ class Journal:
             self._fail(e)
 
     def close(self) -> None:
+        if self._geojson_dirty:
+            self._write_geojson()
         self.flush()
         if self._f is not None:
             with contextlib.suppress(OSError):

@@ -21,7 +21,7 @@ from companion.journal import GEOJSON_NAME, read_journal
 
 _TIMELINE_KINDS = ("trigger", "state", "status", "command", "ack", "mode", "verify", "yield",
                    "camera", "link", "error", "operator", "controllability", "touchdown",
-                   "suppressed")
+                   "suppressed", "note", "drift")
 
 
 def _ne(lat: float, lon: float, lat0: float, lon0: float) -> tuple[float, float]:

@@ -76,6 +76,10 @@ class CandidateSite:
     reachable: bool = True
     relaxed: bool = False
     heading_deg: float = 0.0
+    # water/trees-like site: taken only when nothing else is left (no search possible)
+    last_resort: bool = False
+    confirmations: int = 1  # frames in which this ground site was found free
+    score: float = 0.0  # the companion's ranking score (suitability x confirmation x safety)
 
 
 @dataclass(frozen=True, slots=True)
@@ -292,6 +296,7 @@ def compass(bearing_deg: float) -> str:
 
 def site_words(site: CandidateSite) -> str:
     rel = " (relaxed)" if site.relaxed else ""
+    rel += " last resort" if site.last_resort else ""
     return (f"site {site.rank} {site.class_name}{rel} {site.distance_m:.0f} m "
             f"{compass(site.bearing_deg)}")
 
@@ -321,20 +326,35 @@ def _remaining_heights(ctx: Context, site: CandidateSite, level: int) -> list[fl
     v = ctx.vehicle
     agl = v.alt_amsl_m - site.ground_alt_amsl_m if v else math.inf
     hs = ctx.params.reverify_agl_m[level:]
-    return [h for h in hs if h < agl + 0.5]
+    return [h for h in hs if h < agl + ctx.params.arrival_alt_tol_m + 0.1]
 
 
 def _reachable(m: Machine, start: int = 0, avoid: tuple[tuple[float, float], ...] = (),
-               radius_m: float = 0.0) -> int:
-    """Index of the next reachable site from ``start`` not within ``radius_m`` of ``avoid``."""
+               radius_m: float = 0.0, last_resort_ok: bool = True) -> int:
+    """Index of the next reachable site from ``start`` not within ``radius_m`` of ``avoid``:
+    an ordinary site first; a last-resort one (water, trees) only if ``last_resort_ok``."""
+    fallback = -1
     for i in range(start, len(m.sites)):
         s = m.sites[i]
         if not s.reachable:
             continue
         if any(horizontal_m(a[0], a[1], s.lat_deg, s.lon_deg) < radius_m for a in avoid):
             continue
+        if s.last_resort:
+            if last_resort_ok and fallback < 0:
+                fallback = i
+            continue
         return i
-    return -1
+    return fallback
+
+
+def _last_resort_ok(m: Machine, ctx: Context) -> bool:
+    """A last-resort site (water, trees) is taken only when nothing else is left: no search
+    possible (thrust loss: seconds to the ground; the autopilot's own LAND is under way;
+    search tries used up; out of time)."""
+    p = ctx.params
+    return (m.failsafe_takeover or m.search_try >= p.search_max_tries or ctx.time_left_s <= 0
+            or (m.trigger is not None and m.trigger.cause == Cause.THRUST_LOSS))
 
 
 def _avoid(m: Machine) -> tuple[tuple[float, float], ...]:
@@ -373,7 +393,9 @@ def g_no_position_autopilot_lands(m: Machine, ctx: Context, ev: Any) -> bool:
 
 
 def g_has_reachable(m: Machine, ctx: Context, ev: Sites) -> bool:
-    return any(s.reachable for s in ev.sites) and not g_no_position(m, ctx, ev)
+    ok_last = _last_resort_ok(m, ctx)
+    return any(s.reachable and (ok_last or not s.last_resort) for s in ev.sites) and \
+        not g_no_position(m, ctx, ev)
 
 
 def g_failsafe_no_site(m: Machine, ctx: Context, ev: Sites) -> bool:
@@ -421,8 +443,8 @@ def g_stalled_give_up(m: Machine, ctx: Context, ev: Tick) -> bool:
 
 
 def g_unsafe_next(m: Machine, ctx: Context, ev: Verify) -> bool:
-    return not ev.ok and _reachable(m, m.site_index + 1, _avoid(m),
-                                    ctx.params.reject_radius_m) >= 0
+    return not ev.ok and _reachable(m, m.site_index + 1, _avoid(m), ctx.params.reject_radius_m,
+                                    _last_resort_ok(m, ctx)) >= 0
 
 
 def g_unsafe(m: Machine, ctx: Context, ev: Verify) -> bool:
@@ -562,15 +584,17 @@ def h_no_position_land(m: Machine, ctx: Context, ev: Any) -> Result:
 
 
 def _go_site(m: Machine, ctx: Context, sites: tuple[CandidateSite, ...], idx: int,
-             prefix: str = "") -> Result:
+             prefix: str = "", climb: bool = False) -> Result:
     site = sites[idx]
     v = ctx.vehicle
     assert v is not None
     # transit height: stay where we are (obstacle clearance) but never below the first
-    # re-check height above the site; never climb above the search ceiling to get there
+    # re-check height above the site; never climb above the search ceiling to get there;
+    # ``climb`` (a descent aborted): back up to the first re-check height
     heights = ctx.params.reverify_agl_m
     floor = site.ground_alt_amsl_m + (heights[0] if heights else 5.0)
-    alt = max(v.alt_amsl_m, floor) if v.alt_amsl_m >= floor - 0.5 else v.alt_amsl_m
+    alt = max(v.alt_amsl_m, floor) if (v.alt_amsl_m >= floor - 0.5 or climb) \
+        else v.alt_amsl_m
     if m.trigger is not None and m.trigger.cause == Cause.THRUST_LOSS and heights:
         # it cannot hold height anyway: aim low so the autopilot does not fight the sink
         alt = min(v.alt_amsl_m, site.ground_alt_amsl_m + heights[-1])
@@ -581,9 +605,11 @@ def _go_site(m: Machine, ctx: Context, sites: tuple[CandidateSite, ...], idx: in
 
 def h_go_site(m: Machine, ctx: Context, ev: Sites) -> Result:
     probe = replace(m, sites=ev.sites)
-    idx = _reachable(probe, 0, m.rejected_at, ctx.params.reject_radius_m)
+    ok_last = _last_resort_ok(m, ctx)
+    idx = _reachable(probe, 0, m.rejected_at, ctx.params.reject_radius_m, ok_last)
     if idx < 0:
-        idx = next(i for i, s in enumerate(ev.sites) if s.reachable)
+        idx = next(i for i, s in enumerate(ev.sites)
+                   if s.reachable and (ok_last or not s.last_resort))
     return _go_site(m, ctx, ev.sites, idx)
 
 
@@ -610,6 +636,8 @@ def _search_point(m: Machine, ctx: Context) -> Reposition:
 def h_search(m: Machine, ctx: Context, ev: Any) -> Result:
     p = ctx.params
     why = getattr(ev, "reason", "") or "no safe site"
+    if any(s.reachable and s.last_resort for s in getattr(ev, "sites", ())):
+        why = "only water/trees"
     if m.search_try >= p.search_max_tries or ctx.time_left_s <= 0 or ctx.vehicle is None:
         return h_land_in_place(m, ctx, ev, f"{why}, search over")
     cmd = _search_point(m, ctx)
@@ -664,7 +692,10 @@ def h_request_verify(m: Machine, ctx: Context, ev: Tick) -> Result:
 def h_verify_ok(m: Machine, ctx: Context, ev: Verify) -> Result:
     site = m.site
     assert site is not None
-    if ev.refined_lat_deg is not None and ev.refined_lon_deg is not None:
+    # a refined position is taken while a descent step is still ahead (it flies there); at
+    # the last check the vehicle lands where it is, so the site stays where it was flown to
+    more = bool(_remaining_heights(ctx, site, m.verify_level + 1))
+    if more and ev.refined_lat_deg is not None and ev.refined_lon_deg is not None:
         site = replace(site, lat_deg=ev.refined_lat_deg, lon_deg=ev.refined_lon_deg)
         sites = m.sites[: m.site_index] + (site,) + m.sites[m.site_index + 1:]
         m = replace(m, sites=sites)
@@ -690,11 +721,13 @@ def h_refine(m: Machine, ctx: Context, ev: Verify) -> Result:
 def h_next_site(m: Machine, ctx: Context, ev: Verify) -> Result:
     old = m.site
     avoid = _avoid(m)
-    idx = _reachable(m, m.site_index + 1, avoid, ctx.params.reject_radius_m)
+    idx = _reachable(m, m.site_index + 1, avoid, ctx.params.reject_radius_m,
+                     _last_resort_ok(m, ctx))
     rej = m.rejected + (f"site {old.rank if old else '?'}: {ev.detail}",)
     m2 = replace(m, rejected=rej, rejected_at=avoid)
-    return _go_site(m2, ctx, m.sites, idx,
-                    prefix=f"site {old.rank if old else '?'} unsafe — ")
+    # a descent aborted: climb and take the next site (the spec's "abort → climb")
+    return _go_site(m2, ctx, m.sites, idx, prefix=f"site {old.rank if old else '?'} unsafe — ",
+                    climb=m.state == State.DESCENDING)
 
 
 def h_reselect(m: Machine, ctx: Context, ev: Verify) -> Result:

@@ -58,10 +58,15 @@ class ScenarioSpec:
     hover_agl_m: float = 30.0
     site_dist_m: tuple[float, float] = (4.0, 14.0)  # nearest safe footprint from the hover point
     max_sim_s: float = 150.0  # after the failure
+    # site selection while monitoring (the trigger reuses a fresh monitoring selection);
+    # False: the app selects from scratch after the trigger
+    preselect: bool = True
 
 
 SCENARIOS: dict[str, ScenarioSpec] = {s.name: s for s in (
     ScenarioSpec("battery_critical", "battery critical over mixed terrain"),
+    ScenarioSpec("battery_cold", "battery critical with no monitoring selection: the site is "
+                 "picked from scratch after the trigger", preselect=False),
     ScenarioSpec("motor_failure", "one motor at 50 %: the quad sinks in seconds",
                  hover_agl_m=25.0, site_dist_m=(2.0, 7.0), max_sim_s=60.0,
                  expect=("landed", "short_of_site", "secondary", "fallback")),
@@ -72,6 +77,9 @@ SCENARIOS: dict[str, ScenarioSpec] = {s.name: s for s in (
     ScenarioSpec("pilot_override", "pilot flips the mode switch mid-reposition", landing=False,
                  expect=("yielded",), site_dist_m=(10.0, 16.0)),
     ScenarioSpec("site_occupied", "a car parks on the chosen site: re-plan",
+                 site_dist_m=(8.0, 16.0)),
+    ScenarioSpec("occupied_on_landing", "a car drives onto the site during the final landing "
+                 "(below the last re-check height): abort, climb, next site",
                  site_dist_m=(8.0, 16.0)),
     ScenarioSpec("no_site_in_view", "nothing safe in view: climb-and-move search",
                  hover_agl_m=9.0, site_dist_m=(9.0, 14.0)),
@@ -102,6 +110,7 @@ class ScenarioResult:
     trigger_to_first_command_s: float | None = None
     trigger_to_reposition_s: float | None = None  # simulated time
     trigger_to_reposition_real_s: float | None = None  # with the measured compute time
+    preselected: bool = False  # the trigger was answered from a monitoring selection
     first_command: str = ""
     crashed: bool = False
     task_errors: int = 0
@@ -172,6 +181,26 @@ def choose_hover_point(world: Any, spec: ScenarioSpec, seed: int, footprint_m: f
     rng = np.random.default_rng(seed * 1009 + len(spec.name))
     i = int(rng.choice(idx))
     return float(n.flat[i]), float(e.flat[i])
+
+
+_WORLDS: dict[tuple[int, tuple[float, ...]], Any] = {}
+
+
+def _world(seed: int, home: tuple[float, ...]) -> Any:
+    """The procedural world of a seed (generated once per process, ~1.3 s; each run gets its
+    own copy: scenarios add moving objects)."""
+    import copy
+
+    from sitl.world import generate_world
+
+    key = (seed, tuple(home))
+    if key not in _WORLDS:
+        if len(_WORLDS) >= 4:
+            _WORLDS.pop(next(iter(_WORLDS)))
+        _WORLDS[key] = generate_world(seed=seed, origin_lat_deg=home[0],
+                                      origin_lon_deg=home[1], ground_alt_amsl_m=home[2],
+                                      with_elevation=False)
+    return copy.deepcopy(_WORLDS[key])
 
 
 # ---------------------------------------------------------------------- two-link session
@@ -256,7 +285,7 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
     from flight.camera import CameraIntrinsics, Mount
     from flight.link import LinkConfig, MavLink
     from sitl.sim import SimConfig, Simulator
-    from sitl.world import COARSE_CLASSES, generate_world
+    from sitl.world import COARSE_CLASSES
 
     spec = SCENARIOS[name]
     wall0 = time.perf_counter()
@@ -275,11 +304,10 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
     simcfg = SimConfig(autopilot=autopilot, seed=seed, wind=wind)
     home = simcfg.home
     if world is None:
-        world = generate_world(seed=seed, origin_lat_deg=home[0], origin_lon_deg=home[1],
-                               ground_alt_amsl_m=home[2], with_elevation=False)
+        world = _world(seed, home)
     sim = Simulator(simcfg)
     cfg = AppConfig(camera=CameraConfig(width_px=camera_wh[0], height_px=camera_wh[1]),
-                    selection=SelectionConfig(preselect_hz=0.5),
+                    selection=SelectionConfig(preselect_hz=0.5 if spec.preselect else 0.0),
                     log=LogConfig(log_dir=str(log_path)))
     fp = cfg.vehicle.footprint_length_m
     n0, e0 = choose_hover_point(world, spec, seed, fp, cfg.selection.buffer_m)
@@ -384,6 +412,7 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
                     if s.first_command == "reposition":
                         res.trigger_to_first_command_s = res.trigger_to_reposition_real_s
             res.first_command = s.first_command
+            res.preselected = s.preselected
             res.commands_after_yield = s.commands_after_yield
             if s.pilot_change_t_s is not None and s.yield_t_s is not None:
                 res.yield_latency_s = s.yield_t_s - s.pilot_change_t_s
@@ -492,7 +521,8 @@ def _failure_for(name: str, autopilot: str, t: float, sim: Any) -> list[Any]:
     from sitl.failures import Failure
 
     cells = sim.battery.params.cells
-    if name in ("battery_critical", "pilot_override", "site_occupied", "ack_lost",
+    if name in ("battery_critical", "battery_cold", "pilot_override", "site_occupied",
+                "occupied_on_landing", "ack_lost",
                 "link_loss_landing", "camera_dead", "no_site_in_view"):
         out = [Failure.make("battery", t, volt=round(3.40 * cells, 2))]
         if name == "ack_lost":
@@ -552,6 +582,22 @@ async def _director(name: str, autopilot: str, app: Any, sim: Any, world: Any, l
                                       heading_deg=270.0))
         res.notes.append(f"a car parks on site {site.rank} ({site.class_name}) at sim "
                          f"t={t_sim + 3.0:.1f} s")
+    elif name == "occupied_on_landing":
+        # the land command is out (DESCENDING, no motion target) and the vehicle is at 6-7 m
+        await _wait(lambda: app.machine.state == State.DESCENDING and app.machine.target is None
+                    and app.machine.site is not None, 120)
+        site = app.machine.site
+        if site is None:
+            return
+        t_sim = sim.t_s
+        n, e = (float(x) for x in world.latlon_to_ned(site.lat_deg, site.lon_deg))
+        lat0, lon0 = (float(x) for x in world.ned_to_latlon(n, e + 10.0))
+        world.add_object(MovingObject("vehicle", lat0, lon0, (0.0, -5.0), t_sim, t_sim + 2.0,
+                                      heading_deg=270.0))
+        world.add_object(MovingObject("vehicle", site.lat_deg, site.lon_deg, (0.0, 0.0),
+                                      t_sim + 2.0, heading_deg=270.0))
+        res.notes.append(f"a car parks on site {site.rank} during the landing at sim "
+                         f"t={t_sim + 2.0:.1f} s")
     elif name == "link_loss_landing":
         await _wait(lambda: app.machine.state == State.DESCENDING, 90)
         await asyncio.sleep(1.0)
@@ -624,12 +670,24 @@ def summarise(results: list[ScenarioResult]) -> dict[str, Any]:
     errs = [r.distance_to_site_m for r in landing if r.distance_to_site_m is not None]
     t2c = [r.trigger_to_reposition_real_s for r in results
            if r.trigger_to_reposition_real_s is not None]
+    # the same, only where no monitoring selection was reused (site picked from a fresh frame
+    # after the trigger: battery_cold, the autopilot LAND take-over, thrust loss, stale ones)
+    t2c_scratch = [r.trigger_to_reposition_real_s for r in results
+                   if r.trigger_to_reposition_real_s is not None and not r.preselected]
+    steer = [r for r in landing_all if r.name != "motor_failure"]
     return {
         "runs": len(results),
         "ok": sum(r.ok for r in results),
         "safe_rate": (len(safe) / len(landing_all)) if landing_all else float("nan"),
         "touchdown_err_m_p50": float(np.median(errs)) if errs else float("nan"),
         "trigger_to_cmd_s_p50": float(np.median(t2c)) if t2c else float("nan"),
+        "trigger_to_cmd_scratch_s_p50": (float(np.median(t2c_scratch)) if t2c_scratch
+                                         else float("nan")),
+        "scratch_runs": len(t2c_scratch),
+        # landings in which the aircraft could still steer (all but the motor failure, after
+        # which the simulated quad has no horizontal authority left and drifts with the wind)
+        "safe_rate_steerable": (sum(bool(r.touchdown_safe) for r in steer) / len(steer)
+                                if steer else float("nan")),
         "crashes": sum(r.crashed for r in results),
         "yield_ok": all((r.yield_latency_s is not None and r.yield_latency_s <= 0.1 + 1e-6
                          and r.commands_after_yield == 0)

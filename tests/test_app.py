@@ -149,3 +149,30 @@ def test_replay_gps_loss_lands_in_place(sitl_data, name) -> None:
     acts = [x for x in lines if x["kind"] == "action"]
     assert any(a["action"] == "LandHere" for a in acts)
     assert not any(a["action"] == "Reposition" for a in acts)
+
+
+def test_reach_works_from_the_vision_worker_thread_on_a_real_loop(tmp_path) -> None:
+    """On a real loop the selection (and so ``reach``) runs in a worker thread, which has no
+    running event loop: the app's clock must not need one."""
+    from types import SimpleNamespace
+
+    from companion.statemachine import Machine
+    from companion.triggers import Cause, Severity, TriggerEvent
+    from flight.state import StateTracker
+
+    tracker = StateTracker()
+    adapter = SimpleNamespace(tracker=tracker, state=tracker.state)
+    cfg = AppConfig(log=LogConfig(log_dir=str(tmp_path)))
+    app = ForcedLandingApp(cfg, None, adapter, None, Journal(tmp_path),
+                           finder=object())  # type: ignore[arg-type]
+
+    async def main() -> tuple[bool, bool]:
+        t = app.now()  # the loop is the app's clock
+        app.machine = Machine(trigger=TriggerEvent(t, Cause.BATTERY, Severity.CRITICAL, "t"))
+        near = await app._compute(lambda: app._reach(30.0, 40.0, 20.0))
+        far = await app._compute(lambda: app._reach(3000.0, 0.0, 20.0))
+        return near, far
+
+    near, far = asyncio.run(main())
+    # 50 m at 5 m/s + 20 m at 2 m/s + 10 s margin = 30 s within the 90 s battery budget
+    assert near is True and far is False

@@ -59,6 +59,11 @@ def test_partial_file_overrides_and_int_for_float(tmp_path) -> None:
         ({"selection": {"exclude_classes": ["road", "lava"]}}, "selection.exclude_classes",
          ("road", "lava")),
         ({"vehicle": {"wingspan_m": 2}}, "vehicle.wingspan_m", 2),
+        ({"selection": {"last_resort_classes": ["water", "lava"]}},
+         "selection.last_resort_classes", ("water", "lava")),
+        ({"selection": {"max_unsafe_prob": 1.5}}, "selection.max_unsafe_prob", 1.5),
+        ({"selection": {"confirm_frames": 0}}, "selection.confirm_frames", 0),
+        ({"vehicle": {"drag_time_s": 0.0}}, "vehicle.drag_time_s", 0.0),
         ({"nonsense": {}}, "nonsense", {}),
     ],
 )

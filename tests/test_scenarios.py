@@ -65,8 +65,52 @@ def test_summarise() -> None:
               trigger_to_reposition_real_s=0.3),
           res("pilot_override", outcome="yielded", yield_latency_s=0.0),
           res("ack_lost", outcome="error", crashed=True)]
+    rs.append(res("autopilot_land", outcome="landed", touchdown_safe=True,
+                  distance_to_site_m=0.4, trigger_to_reposition_real_s=0.2))
+    rs.append(res("motor_failure", outcome="fallback", touchdown_safe=False))
+    rs[0].preselected = rs[1].preselected = True
     s = summarise(rs)
-    assert s["safe_rate"] == pytest.approx(1 / 3)
+    assert s["safe_rate"] == pytest.approx(2 / 5)
+    assert s["safe_rate_steerable"] == pytest.approx(2 / 4)
+    assert s["trigger_to_cmd_scratch_s_p50"] == pytest.approx(0.2) and s["scratch_runs"] == 1
     assert s["touchdown_err_m_p50"] == pytest.approx(0.4)
     assert s["trigger_to_cmd_s_p50"] == pytest.approx(0.2)
     assert s["crashes"] == 1 and s["yield_ok"] is True
+
+
+def test_motor_failure_predicts_the_drift_and_lands_in_place(tmp_path) -> None:
+    from companion.journal import read_journal
+    from companion.statemachine import offset_latlon
+
+    r = run_scenario("motor_failure", "ardupilot", 2, tmp_path)
+    assert not r.crashed and r.ok, r.notes
+    drift = [x for x in read_journal(tmp_path) if x["kind"] == "drift"]
+    assert drift and any(t.startswith("FL: touchdown in ") for t in r.statustexts)
+    d = drift[0]
+    assert d["saturated"] is True and 2.0 < d["t_air_s"] < 10.0
+    # the touchdown (ground truth) lies within the predicted reach circle
+    lat, lon = offset_latlon(d["lat_deg"], d["lon_deg"], *d["drift_ne_m"])
+    assert r.touchdown_lat_deg is not None and r.touchdown_lon_deg is not None
+    from companion.statemachine import horizontal_m
+
+    assert horizontal_m(lat, lon, r.touchdown_lat_deg, r.touchdown_lon_deg) <= d["radius_m"]
+    # ArduPilot never reports ON_GROUND with saturated motors: the app's own land detector
+    assert r.statustexts[-1] == "FL: landed" and r.states[-1] == "LANDED"
+
+
+def test_cold_selection_from_scratch(tmp_path) -> None:
+    r = run_scenario("battery_cold", "px4", 1, tmp_path)
+    assert not r.crashed and r.ok, r.notes
+    assert r.preselected is False and r.first_command == "reposition"
+    # simulated time: a fresh frame (capture latency 0.03 s) + the nominal vision charge
+    assert r.trigger_to_reposition_s is not None and 0.05 <= r.trigger_to_reposition_s <= 0.5
+
+
+def test_car_on_the_site_during_the_landing_aborts_and_climbs(tmp_path) -> None:
+    r = run_scenario("occupied_on_landing", "px4", 2, tmp_path)
+    assert not r.crashed and r.ok, r.notes
+    i = next(i for i, t in enumerate(r.statustexts) if t.startswith("FL: site 1 unsafe — "))
+    assert r.statustexts[i - 1] == "FL: landing on site 1"  # the land was under way
+    assert r.statustexts[i + 1].startswith("FL: descending to 15 m")  # climbed back up
+    assert r.outcome == "landed" and r.touchdown_safe
+    assert r.site is not None and r.site["rank"] != 1

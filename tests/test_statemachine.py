@@ -275,3 +275,60 @@ def test_landed_then_next_flight_monitoring() -> None:
     m = Machine(state=State.LANDED)
     m2, _ = step(m, ctx(1.0, veh(agl=10.0)), Tick())
     assert m2.state == State.MONITORING
+
+
+def test_water_is_a_last_resort_taken_only_when_search_is_over() -> None:
+    m = to_selecting()
+    water = replace(site(1, 10.0, 0.0, cls="water"), last_resort=True)
+    # only water in view: search first (a neighbour point), not the lake
+    m, a = step(m, ctx(0.1), Sites((water,)))
+    assert m.state == State.FALLBACK and m.search_try == 1
+    assert texts(a) == [f"FL: only water/trees — search 1/{P.search_max_tries}"]
+    # water listed after a grass site: the grass site is taken even though ranked second
+    m2, a = step(to_selecting(), ctx(0.1), Sites((water, site(2, -20.0, 0.0))))
+    assert m2.state == State.REPOSITIONING and m2.site is not None and m2.site.rank == 2
+    # search tries used up: now the water site is better than landing blind
+    m3 = replace(m, state=State.SELECTING, search_try=P.search_max_tries, awaiting="select")
+    m3, a = step(m3, ctx(40.0), Sites((water,)))
+    assert m3.state == State.REPOSITIONING and m3.site == water
+    assert texts(a) == ["FL: site 1 water last resort 10 m N"]
+    # after a thrust loss there is no time to search: taken at once
+    mt, _ = step(Machine(), ctx(0.0), trig(cause=Cause.THRUST_LOSS, sev=Severity.EMERGENCY))
+    mt, _ = step(mt, ctx(0.0), Controllability(True))
+    mt, _ = step(mt, ctx(0.1), Sites((water,)))
+    assert mt.state == State.REPOSITIONING and mt.site == water
+
+
+def test_refined_site_moves_the_descent_but_not_the_final_landing() -> None:
+    m = to_selecting()
+    s1 = site(1, 30.0, 30.0)
+    m, _ = step(m, ctx(0.1), Sites((s1,)))
+    m, _ = step(m, ctx(10.0, veh(30, 30)), Tick())  # arrived: descend to 15 m
+    m, _ = step(m, ctx(15.0, veh(30, 30, agl=15.0)), Tick())
+    la, lo = offset_latlon(LAT, LON, 31.0, 30.0)
+    m, a = step(m, ctx(15.2, veh(30, 30, agl=15.0)), Verify(True, "", la, lo))
+    # a step is still ahead: it flies to the refined position
+    assert [x for x in a if isinstance(x, Reposition)] == [
+        Reposition(la, lo, GROUND + 8.0, "descend")]
+    m, _ = step(m, ctx(19.0, veh(31, 30, agl=8.0)), Tick())
+    la2, lo2 = offset_latlon(LAT, LON, 32.0, 30.0)
+    m, a = step(m, ctx(19.2, veh(31, 30, agl=8.0)), Verify(True, "", la2, lo2))
+    # the last check: it lands where it is, so the site stays where it was flown to
+    assert [type(x) for x in a] == [SendStatus, LandHere]
+    assert m.site is not None and (m.site.lat_deg, m.site.lon_deg) == (la, lo)
+
+
+def test_descent_aborted_climbs_and_takes_the_next_site() -> None:
+    m = to_selecting()
+    s1, s2 = site(1, 30.0, 30.0), site(2, 10.0, 30.0)
+    m, _ = step(m, ctx(0.1), Sites((s1, s2)))
+    m, _ = step(m, ctx(10.0, veh(30, 30)), Tick())
+    m, _ = step(m, ctx(15.0, veh(30, 30, agl=15.0)), Tick())
+    m, _ = step(m, ctx(15.2, veh(30, 30, agl=15.0)), Verify(True))
+    m, _ = step(m, ctx(19.0, veh(30, 30, agl=8.0)), Tick())
+    m, _ = step(m, ctx(19.2, veh(30, 30, agl=8.0)), Verify(True))  # landing under way
+    # a car drives in during the landing: back up to the first re-check height, site 2
+    m, a = step(m, ctx(22.0, veh(30, 30, agl=6.0)), Verify(False, "obstacle (12 %)"))
+    assert m.state == State.REPOSITIONING and m.site == s2
+    assert [x for x in a if isinstance(x, Reposition)] == [
+        Reposition(s2.lat_deg, s2.lon_deg, GROUND + 15.0, "site")]

@@ -1,0 +1,132 @@
+"""companion.sites: batch flat-ground geolocation, the site memory (re-confirmation, occupied
+sites dropped), last-resort classes and unsafe-class probability, on seeded synthetic frames."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pymap3d
+import pytest
+
+from companion.config import AppConfig, SelectionConfig
+from companion.sites import PoseAtCapture, SiteFinder, geolocate_flat
+from flight.camera import CameraIntrinsics, Mount
+from flight.geometry import CameraPose, FlatGround, geolocate_pixel
+
+LAT, LON, GROUND = -35.36, 149.16, 584.0
+CAM = CameraIntrinsics.from_fov(640, 360, 80.0)
+
+
+def pose(t: float = 0.0, agl: float = 20.0) -> PoseAtCapture:
+    return PoseAtCapture(t, LAT, LON, GROUND + agl, 0.0, 0.0, 0.0, GROUND)
+
+
+def frame(block: tuple[tuple[int, int], tuple[int, int]] | None = None) -> np.ndarray:
+    """A grass-green field with a grey band on the left and a red roof; seeded noise."""
+    img = np.zeros((360, 640, 3), np.uint8)
+    img[:] = (60, 140, 70)
+    cv2.rectangle(img, (0, 0), (200, 360), (90, 90, 90), -1)
+    cv2.rectangle(img, (420, 40), (500, 120), (30, 30, 150), -1)
+    if block is not None:
+        cv2.rectangle(img, block[0], block[1], (20, 20, 20), -1)
+    noise = np.random.default_rng(0).normal(0, 3, img.shape)
+    return np.asarray((img + noise).clip(0, 255), np.uint8)
+
+
+def always(dn: float, de: float, agl: float) -> bool:
+    return True
+
+
+class StubClassifier:
+    """Every site gets the same class probabilities (order of vision.params.CLASS_NAMES)."""
+
+    def __init__(self, probs: list[float]) -> None:
+        self.p = np.asarray(probs, float)
+
+    def predict_proba(self, feats: np.ndarray) -> np.ndarray:
+        return np.tile(self.p, (feats.shape[0], 1))
+
+
+def test_batch_geolocation_matches_the_unscented_reference() -> None:
+    mount = Mount(lever_arm_m=(0.1, 0.0, 0.05))
+    p = PoseAtCapture(0.0, LAT, LON, GROUND + 30.0, 0.05, -0.03, 0.7, GROUND, pos_sigma_m=1.0)
+    px = np.array([[320.0, 180.0], [20.0, 10.0], [630.0, 350.0], [400.0, 100.0]])
+    g = geolocate_flat(CAM, mount, p, px)
+    cp = CameraPose(p.lat_deg, p.lon_deg, p.alt_amsl_m, p.roll_rad, p.pitch_rad, p.yaw_rad,
+                    0.0, np.eye(3), np.eye(3) * p.att_sigma_rad**2)
+    for i, uv in enumerate(px):
+        ref = geolocate_pixel(CAM, mount, cp, (float(uv[0]), float(uv[1])),
+                              FlatGround(GROUND, p.ground_sigma_m), pixel_sigma_px=1.0)
+        n, e, _ = pymap3d.geodetic2ned(ref.lat_deg, ref.lon_deg, GROUND, LAT, LON, p.alt_amsl_m)
+        # the tangent plane vs the ellipsoid: < 5 cm at 30 m range
+        assert g.ne_m[i] == pytest.approx([n, e], abs=0.05)
+        assert g.ellipse_95_rel_m[i] == pytest.approx(ref.ellipse_95_rel.semi_major_m, rel=0.01)
+    # nadir, level: the image centre is straight below
+    c = geolocate_flat(CAM, Mount(), pose(), np.array([[319.5, 179.5]]))
+    assert c.valid[0] and c.ne_m[0] == pytest.approx([0.0, 0.0], abs=1e-9)
+    # a ray above the horizon misses the ground
+    tilted = replace(pose(), pitch_rad=math.radians(80.0))
+    assert not geolocate_flat(CAM, Mount(), tilted, np.array([[320.0, 0.0]])).valid[0]
+
+
+def test_memory_reconfirms_and_drops_an_occupied_site() -> None:
+    f = SiteFinder(AppConfig(), CAM, Mount(), classifier=None, overlays=False)
+    r1 = f.find(frame(), pose(0.0), always)
+    assert r1.usable and r1.sites
+    assert all(g.site.confirmations == 1 for g in r1.sites)
+    r2 = f.find(frame(), pose(1.0), always)
+    best = r2.sites[0]
+    assert best.site.confirmations == 2 and best.site.score > r1.sites[0].site.score
+    assert [g.site.rank for g in r2.sites] == list(range(1, len(r2.sites) + 1))
+    # a car parks on the best site: it is no longer a candidate, a free one still is
+    cx, cy = best.center_px
+    blk = ((int(cx) - 15, int(cy) - 15), (int(cx) + 15, int(cy) + 15))
+    r3 = f.find(frame(blk), pose(2.0), always)
+    assert r3.sites
+    for g in r3.sites:
+        assert math.hypot(g.center_px[0] - cx, g.center_px[1] - cy) > 20
+    ok, detail, _, _ = f.verify(frame(blk), pose(3.0), best.site)
+    assert ok is False and detail.startswith("obstacle in the footprint")
+    ok, detail, _, refined = f.verify(frame(blk), pose(4.0), r3.sites[0].site)
+    assert ok is True and refined is not None
+
+
+def test_water_is_last_resort_and_road_probability_drops_a_site() -> None:
+    # water: last resort (kept although its class weight is below min_suitability)
+    water = SiteFinder(AppConfig(), CAM, Mount(),
+                       classifier=StubClassifier([0.0, 0.0, 1.0, 0.0, 0.0, 0.0]), overlays=False)
+    r = water.find(frame(), pose(), always)
+    assert r.sites and all(g.site.last_resort and g.site.class_name == "water"
+                           for g in r.sites)
+    assert all(g.site.suitability < AppConfig().selection.min_suitability for g in r.sites)
+    # grass 0.6 but road 0.4: P(road or building) above max_unsafe_prob 0.3 → dropped
+    roadish = SiteFinder(AppConfig(), CAM, Mount(),
+                         classifier=StubClassifier([0.6, 0.0, 0.0, 0.4, 0.0, 0.0]),
+                         overlays=False)
+    assert roadish.find(frame(), pose(), always).sites == ()
+    loose = AppConfig(selection=SelectionConfig(max_unsafe_prob=0.5))
+    grass = SiteFinder(loose, CAM, Mount(),
+                       classifier=StubClassifier([0.6, 0.0, 0.0, 0.4, 0.0, 0.0]),
+                       overlays=False)
+    r = grass.find(frame(), pose(), always)
+    assert r.sites and not any(g.site.last_resort for g in r.sites)
+
+
+def test_reach_is_asked_with_the_offset_and_orders_reachable_first() -> None:
+    f = SiteFinder(AppConfig(), CAM, Mount(), classifier=None, overlays=False)
+    asked: list[tuple[float, float, float]] = []
+
+    def east_only(dn: float, de: float, agl: float) -> bool:
+        asked.append((dn, de, agl))
+        return de > 0.0
+
+    r = f.find(frame(), pose(), east_only)
+    assert asked and all(a[2] == pytest.approx(20.0) for a in asked)
+    flags = [g.site.reachable for g in r.sites]
+    assert flags == sorted(flags, reverse=True)
+    for g in r.sites:
+        e = g.site.distance_m * math.sin(math.radians(g.site.bearing_deg))
+        assert g.site.reachable == (e > 0.0)

@@ -41,6 +41,7 @@ import contextlib
 import functools
 import logging
 import math
+import signal
 import time
 from collections import deque
 from collections.abc import Awaitable, Callable, Iterator
@@ -73,6 +74,8 @@ from flight.camera import CameraIntrinsics, Mount
 from flight.telemetry import Autopilot, FlightMode, LandedState, VehicleState
 
 log = logging.getLogger(__name__)
+
+ERROR_TEXT_PERIOD_S = 30.0  # at most one "internal error" STATUSTEXT per place per period
 
 MAV_CMD_USER_1 = 31010
 MAV_TYPE_GCS = 6
@@ -170,6 +173,7 @@ class ForcedLandingApp:
         self._last_preselect_t = -math.inf
         self.truth_fn = truth_fn
         self.stats = AppStats()
+        self._err_text_t: dict[str, float] = {}  # where -> last GCS error text t_s
         self.camera_ok = True
         self.done = asyncio.Event()
         self._events: asyncio.Queue[Any] | None = None
@@ -251,8 +255,13 @@ class ForcedLandingApp:
         with contextlib.suppress(Exception):
             self.journal.write("error", self.now(), where=where, error=msg)
             text = f"FL: internal error ({where}) — continuing"[:50]
-            self.journal.write("status", self.now(), text=text, severity=3)
-            self.link.send_statustext(text, 3)
+            # journal every one; tell the GCS the first time and then at most every 30 s per
+            # place, so a persistent fault does not flood the link with STATUSTEXT
+            last = self._err_text_t.get(where, -math.inf)
+            if self.now() - last >= ERROR_TEXT_PERIOD_S:
+                self._err_text_t[where] = self.now()
+                self.journal.write("status", self.now(), text=text, severity=3)
+                self.link.send_statustext(text, 3)
 
     def post(self, ev: Any) -> None:
         if self._events is None:
@@ -1021,6 +1030,7 @@ async def run_app(cfg: AppConfig, duration_s: float | None = None) -> int:
     from companion.camera_source import open_source
     from companion.config import ConfigError
     from flight.adapters import make_adapter
+    from flight.errors import LinkTimeout
     from flight.link import LinkConfig, MavLink
 
     if cfg.vehicle.kind != "multicopter":
@@ -1037,7 +1047,12 @@ async def run_app(cfg: AppConfig, duration_s: float | None = None) -> int:
     journal = Journal(log_dir, cfg.log.max_overlays)
     try:
         kind = None if cfg.autopilot.kind == "auto" else cfg.autopilot.kind
-        adapter = await make_adapter(link, kind, timeout_s=30.0)
+        while True:  # a SITL or autopilot may take minutes to boot: wait, say so every 30 s
+            try:
+                adapter = await make_adapter(link, kind, timeout_s=30.0)
+                break
+            except LinkTimeout as e:
+                log.warning("still waiting for the autopilot: %s", e)
         holder: dict[str, ForcedLandingApp] = {}
 
         def pose_fn(_t: float) -> tuple[float, float, float, float, float, float] | None:
@@ -1056,6 +1071,11 @@ async def run_app(cfg: AppConfig, duration_s: float | None = None) -> int:
         except OSError as e:
             log.warning("operator socket %s not available: %s", cfg.triggers.operator_socket, e)
         link.send_statustext("FL: companion monitoring", 6)
+        # systemctl stop / kill -TERM: stop cleanly so the journal gets its "end" and is flushed
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                loop.add_signal_handler(sig, app.stop)
         try:
             await app.run(duration_s)
         finally:

@@ -79,7 +79,11 @@ class Journal:
         if self.dir is not None:
             try:
                 self.dir.mkdir(parents=True, exist_ok=True)
-                self._f = open(self.dir / JOURNAL_NAME, "a", encoding="utf-8")  # noqa: SIM115
+                # line-buffered: each record reaches the file as it is written, so a
+                # kill or power loss mid-flight loses at most the record being written
+                self._f = open(  # noqa: SIM115
+                    self.dir / JOURNAL_NAME, "a", encoding="utf-8", buffering=1
+                )
             except OSError as e:
                 self._fail(e)
 

@@ -18,6 +18,8 @@ demo: $(STAMP)
 	$(VENV)/bin/forcedland demo
 
 test: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m mypy flight vision companion sitl
 	$(PY) -m pytest -q
 
 lint: $(STAMP)

@@ -52,23 +52,7 @@ class ArduPilotCopter(AdapterBase):
         """REQUEST_DATA_STREAM(ALL, 2 Hz), then SET_MESSAGE_INTERVAL per stream, then request
         AUTOPILOT_VERSION and HOME_POSITION. Returns {message: ACK result}."""
         self.link.request_data_stream_all(2)
-        out: dict[str, str] = {}
-        for name, hz in (rates_hz or self.streams_hz).items():
-            try:
-                ack = await self.cmd.set_message_interval(name, hz, timeout_s=0.5, retries=1,
-                                                          check=False)
-                out[name] = ack.result_name
-            except LinkTimeout:
-                out[name] = "TIMEOUT"
-        for msg in ("AUTOPILOT_VERSION", "HOME_POSITION"):
-            try:
-                ack = await self.cmd.command_long(
-                    mavlink.MAV_CMD_REQUEST_MESSAGE, (getattr(mavlink, f"MAVLINK_MSG_ID_{msg}"),),
-                    want=f"request {msg}", timeout_s=0.5, retries=1, check=False)
-                out[f"REQUEST_{msg}"] = ack.result_name
-            except LinkTimeout:
-                out[f"REQUEST_{msg}"] = "TIMEOUT"
-        return out
+        return await super().configure_streams(rates_hz)
 
     async def set_mode(self, mode: FlightMode) -> None:
         """DO_SET_MODE and wait for the HEARTBEAT to show it (3 s)."""

@@ -92,6 +92,8 @@ def distance_m(lat1_deg: float, lon1_deg: float, lat2_deg: float, lon2_deg: floa
 class AdapterBase:
     """Shared machinery. Subclasses implement the firmware-specific commands."""
 
+    streams_hz: dict[str, float] = {}  # message name -> rate the app asks for (per firmware)
+
     def __init__(self, link: MavLink, tracker: StateTracker | None = None) -> None:
         self.link = link
         self.tracker = tracker or StateTracker().attach(link)
@@ -293,7 +295,25 @@ class AdapterBase:
     # -- to be provided by subclasses ------------------------------------------------------
 
     async def configure_streams(self, rates_hz: dict[str, float] | None = None) -> dict[str, str]:
-        return {}
+        """SET_MESSAGE_INTERVAL per stream of ``streams_hz`` (or ``rates_hz``), then request
+        AUTOPILOT_VERSION and HOME_POSITION. Returns {message: ACK result or "TIMEOUT"}."""
+        out: dict[str, str] = {}
+        for name, hz in (rates_hz or self.streams_hz).items():
+            try:
+                ack = await self.cmd.set_message_interval(name, hz, timeout_s=0.5, retries=1,
+                                                          check=False)
+                out[name] = ack.result_name
+            except LinkTimeout:
+                out[name] = "TIMEOUT"
+        for msg in ("AUTOPILOT_VERSION", "HOME_POSITION"):
+            try:
+                ack = await self.cmd.command_long(
+                    mavlink.MAV_CMD_REQUEST_MESSAGE, (getattr(mavlink, f"MAVLINK_MSG_ID_{msg}"),),
+                    want=f"request {msg}", timeout_s=0.5, retries=1, check=False)
+                out[f"REQUEST_{msg}"] = ack.result_name
+            except LinkTimeout:
+                out[f"REQUEST_{msg}"] = "TIMEOUT"
+        return out
 
     async def set_mode(self, mode: FlightMode) -> None:
         raise NotSupported(f"{type(self).__name__}.set_mode")

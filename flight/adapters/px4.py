@@ -42,25 +42,6 @@ class Px4(AdapterBase):
 
     streams_hz = PX4_STREAMS_HZ
 
-    async def configure_streams(self, rates_hz: dict[str, float] | None = None) -> dict[str, str]:
-        out: dict[str, str] = {}
-        for name, hz in (rates_hz or self.streams_hz).items():
-            try:
-                ack = await self.cmd.set_message_interval(name, hz, timeout_s=0.5, retries=1,
-                                                          check=False)
-                out[name] = ack.result_name
-            except LinkTimeout:
-                out[name] = "TIMEOUT"
-        for msg in ("AUTOPILOT_VERSION", "HOME_POSITION"):
-            try:
-                ack = await self.cmd.command_long(
-                    mavlink.MAV_CMD_REQUEST_MESSAGE, (getattr(mavlink, f"MAVLINK_MSG_ID_{msg}"),),
-                    want=f"request {msg}", timeout_s=0.5, retries=1, check=False)
-                out[f"REQUEST_{msg}"] = ack.result_name
-            except LinkTimeout:
-                out[f"REQUEST_{msg}"] = "TIMEOUT"
-        return out
-
     def _home_amsl_m(self) -> float:
         st = self.state
         if st.home is not None:

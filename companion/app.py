@@ -1040,7 +1040,8 @@ async def run_app(cfg: AppConfig, duration_s: float | None = None) -> int:
     log_dir = Path(cfg.log.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)
     key = bytes.fromhex(cfg.autopilot.signing_key) if cfg.autopilot.signing_key else None
-    link = MavLink(cfg.autopilot.connect, LinkConfig(signing_key=key,
+    # sysid_from_target: send as (vehicle sysid, 191) so a GCS's USER_1 to (1, 191) reaches us
+    link = MavLink(cfg.autopilot.connect, LinkConfig(signing_key=key, sysid_from_target=True,
                                                      tlog_path=str(log_dir / "link.tlog"),
                                                      link_loss_timeout_s=cfg.triggers.link_timeout_s))
     await link.start()

@@ -166,7 +166,8 @@ class CommandClient:
                 return False
             ts = getattr(m, "target_system", 0)
             tc = getattr(m, "target_component", 0)
-            return ts in (0, me_sys) and tc in (0, me_comp)
+            # the ACK goes to the sysid we sent as: the vehicle's with sysid_from_target
+            return ts in (0, me_sys, self.link.mav.srcSystem) and tc in (0, me_comp)
 
         async with self._locks[command]:
             with self.link.subscribe("COMMAND_ACK", maxsize=64) as sub:

@@ -1136,7 +1136,8 @@ class MavLink:
             self._rates.add(t, name)
             if name == "HEARTBEAT" and src_comp == tgt.compid:
                 self._last_heartbeat_s = t
-        if name == "TIMESYNC" and msg.tc1 == 0 and src_sys != self.config.sysid:
+        if (name == "TIMESYNC" and msg.tc1 == 0 and src_sys != self.config.sysid
+                and (src_sys, src_comp) != (self.mav.srcSystem, self.config.compid)):
             # answer the autopilot's own time-sync request (PX4 sends them)
             self.send(self.mav.timesync_encode(int(self.clock.now_s() * 1e9), msg.ts1))
         for sub in self._subs.get(name, ()):

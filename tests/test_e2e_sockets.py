@@ -33,6 +33,8 @@ pytestmark = pytest.mark.slow
 CLI = [sys.executable, "-c", "import sys; from companion.cli import main; sys.exit(main())"]
 HOME = (-35.363261, 149.165230, 584.0)  # ArduPilot SITL home (CMAC)
 APP_SYSID, APP_COMPID = 245, 191
+# `forcedland run` sends as the vehicle's component (sysid_from_target): a GCS addresses (1, 191)
+RUN_SYSID = 1
 MAV_CMD_USER_1 = 31010
 
 
@@ -181,7 +183,7 @@ def test_ardupilot_operator_trigger_lands_on_site_over_tcp(
             if m is None:
                 continue
             t, src = m.get_type(), (m.get_srcSystem(), m.get_srcComponent())
-            if t == "HEARTBEAT" and src == (APP_SYSID, APP_COMPID):
+            if t == "HEARTBEAT" and src == (RUN_SYSID, APP_COMPID):
                 seen_app = True
             elif t == "HEARTBEAT" and src == (1, 1):
                 state["armed"] = bool(m.base_mode & 128)
@@ -210,7 +212,7 @@ def test_ardupilot_operator_trigger_lands_on_site_over_tcp(
     assert state["ack400"] == 0, f"arm refused: {state}\n{logs()}"
     gcs.mav.command_long_send(1, 1, 22, 0, 0, 0, 0, 0, 0, 0, 12.0)
     pump(lambda: state.get("rel_m", 0.0) > 11.0, 40, "takeoff to 12 m")
-    gcs.mav.command_long_send(APP_SYSID, APP_COMPID, MAV_CMD_USER_1, 0, 0, 0, 0, 0, 0, 0, 0)
+    gcs.mav.command_long_send(RUN_SYSID, APP_COMPID, MAV_CMD_USER_1, 0, 0, 0, 0, 0, 0, 0, 0)
 
     # the GCS sees the outcome first (routed STATUSTEXT); the journal is complete once the app
     # has stopped (it is flushed on exit)

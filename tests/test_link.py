@@ -252,6 +252,26 @@ def test_command_retries_use_confirmation_counter() -> None:
     vtime.run(main())
 
 
+def test_command_ack_to_the_vehicle_sysid_we_send_as_is_ours() -> None:
+    """sysid_from_target: we send as (1, 191), so the autopilot ACKs to (1, 191) — that ACK is
+    ours (it used to be dropped: the command timed out and `forcedland run` never landed)."""
+    async def main() -> None:
+        link, fake = await _pair(LinkConfig(sysid_from_target=True))
+        await link.wait_target(5.0)
+        await asyncio.sleep(1.1)  # a heartbeat as the vehicle's component
+        ack = await link.commands.command_long(mavlink.MAV_CMD_NAV_LAND, timeout_s=0.5,
+                                               retries=0)
+        assert ack.accepted and ack.attempts == 1
+        cmds = [m for m in fake.received if m.get_type() == "COMMAND_LONG"]
+        assert [(m.get_srcSystem(), m.get_srcComponent()) for m in cmds] == [(1, 191)]
+        hb_src = {m.get_srcSystem() for m in fake.received if m.get_type() == "HEARTBEAT"}
+        assert 1 in hb_src
+        await link.close()
+        fake.stop()
+
+    vtime.run(main())
+
+
 def test_command_in_progress_then_result_and_errors() -> None:
     async def main() -> None:
         link, fake = await _pair()

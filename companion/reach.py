@@ -21,11 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
-def _check(name: str, v: float, lo: float, hi: float) -> None:
-    if not (isinstance(v, (int, float)) and math.isfinite(v) and lo <= v <= hi):
-        raise ValueError(f"ThrustLossParams.{name} = {v!r} is not allowed: expected a number "
-                         f"in [{lo}, {hi}]")
+from flight.validation import check_range
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,15 +53,15 @@ class ThrustLossParams:
     dt_s: float = 0.05
 
     def __post_init__(self) -> None:
-        _check("prior_sink_mps", self.prior_sink_mps, 0.2, 20.0)
-        _check("drag_time_s", self.drag_time_s, 0.2, 60.0)
-        _check("max_sink_mps", self.max_sink_mps, 0.5, 60.0)
-        _check("max_drift_mps", self.max_drift_mps, 0.5, 60.0)
-        _check("saturated_speed_mps", self.saturated_speed_mps, 0.0, 20.0)
-        _check("speed_mps", self.speed_mps, 0.0, 20.0)
-        _check("base_radius_m", self.base_radius_m, 0.0, 50.0)
-        _check("drift_error_frac", self.drift_error_frac, 0.0, 2.0)
-        _check("dt_s", self.dt_s, 0.005, 0.5)
+        check_range("ThrustLossParams.prior_sink_mps", self.prior_sink_mps, 0.2, 20.0)
+        check_range("ThrustLossParams.drag_time_s", self.drag_time_s, 0.2, 60.0)
+        check_range("ThrustLossParams.max_sink_mps", self.max_sink_mps, 0.5, 60.0)
+        check_range("ThrustLossParams.max_drift_mps", self.max_drift_mps, 0.5, 60.0)
+        check_range("ThrustLossParams.saturated_speed_mps", self.saturated_speed_mps, 0.0, 20.0)
+        check_range("ThrustLossParams.speed_mps", self.speed_mps, 0.0, 20.0)
+        check_range("ThrustLossParams.base_radius_m", self.base_radius_m, 0.0, 50.0)
+        check_range("ThrustLossParams.drift_error_frac", self.drift_error_frac, 0.0, 2.0)
+        check_range("ThrustLossParams.dt_s", self.dt_s, 0.005, 0.5)
 
 
 @dataclass(frozen=True, slots=True)

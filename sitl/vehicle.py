@@ -17,16 +17,13 @@ import math
 import random
 from dataclasses import dataclass, field
 
+from flight.validation import check_range
+
 G_MPS2 = 9.80665
 
 
 def _clamp(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else x
-
-
-def _check(name: str, value: float, lo: float, hi: float) -> None:
-    if not (lo <= value <= hi) or value != value:
-        raise ValueError(f"{name}={value!r} out of range [{lo}, {hi}]")
 
 
 # --------------------------------------------------------------------------- wind
@@ -47,9 +44,9 @@ class WindParams:
 
     def __post_init__(self) -> None:
         for i, c in enumerate(self.mean_ned_mps):
-            _check(f"WindParams.mean_ned_mps[{i}]", c, -40.0, 40.0)
-        _check("WindParams.gust_std_mps", self.gust_std_mps, 0.0, 15.0)
-        _check("WindParams.gust_tau_s", self.gust_tau_s, 0.1, 60.0)
+            check_range(f"WindParams.mean_ned_mps[{i}]", c, -40.0, 40.0)
+        check_range("WindParams.gust_std_mps", self.gust_std_mps, 0.0, 15.0)
+        check_range("WindParams.gust_tau_s", self.gust_tau_s, 0.1, 60.0)
 
 
 class Wind:
@@ -99,13 +96,13 @@ class BatteryParams:
     hover_current_a: float = 28.0
 
     def __post_init__(self) -> None:
-        _check("BatteryParams.cells", self.cells, 1, 14)
-        _check("BatteryParams.capacity_mah", self.capacity_mah, 100.0, 100000.0)
-        _check("BatteryParams.v_full_cell", self.v_full_cell, 2.5, 4.5)
-        _check("BatteryParams.v_empty_cell", self.v_empty_cell, 2.5, self.v_full_cell)
-        _check("BatteryParams.r_internal_ohm", self.r_internal_ohm, 0.0, 1.0)
-        _check("BatteryParams.idle_current_a", self.idle_current_a, 0.0, 50.0)
-        _check("BatteryParams.hover_current_a", self.hover_current_a, 0.0, 500.0)
+        check_range("BatteryParams.cells", self.cells, 1, 14)
+        check_range("BatteryParams.capacity_mah", self.capacity_mah, 100.0, 100000.0)
+        check_range("BatteryParams.v_full_cell", self.v_full_cell, 2.5, 4.5)
+        check_range("BatteryParams.v_empty_cell", self.v_empty_cell, 2.5, self.v_full_cell)
+        check_range("BatteryParams.r_internal_ohm", self.r_internal_ohm, 0.0, 1.0)
+        check_range("BatteryParams.idle_current_a", self.idle_current_a, 0.0, 50.0)
+        check_range("BatteryParams.hover_current_a", self.hover_current_a, 0.0, 500.0)
 
 
 class Battery:
@@ -181,15 +178,15 @@ class CopterParams:
     vel_gain_per_s: float = 2.0
 
     def __post_init__(self) -> None:
-        _check("CopterParams.hover_throttle", self.hover_throttle, 0.1, 0.9)
-        _check("CopterParams.max_tilt_rad", self.max_tilt_rad, 0.1, 1.2)
-        _check("CopterParams.max_accel_h_mps2", self.max_accel_h_mps2, 0.5, 20.0)
-        _check("CopterParams.max_accel_v_mps2", self.max_accel_v_mps2, 0.5, 20.0)
-        _check("CopterParams.drag_per_s", self.drag_per_s, 0.0, 2.0)
-        _check("CopterParams.thrust_expo", self.thrust_expo, 1.0, 3.0)
-        _check("CopterParams.yaw_rate_max_rad_s", self.yaw_rate_max_rad_s, 0.1, 10.0)
-        _check("CopterParams.pos_gain_per_s", self.pos_gain_per_s, 0.1, 5.0)
-        _check("CopterParams.vel_gain_per_s", self.vel_gain_per_s, 0.2, 10.0)
+        check_range("CopterParams.hover_throttle", self.hover_throttle, 0.1, 0.9)
+        check_range("CopterParams.max_tilt_rad", self.max_tilt_rad, 0.1, 1.2)
+        check_range("CopterParams.max_accel_h_mps2", self.max_accel_h_mps2, 0.5, 20.0)
+        check_range("CopterParams.max_accel_v_mps2", self.max_accel_v_mps2, 0.5, 20.0)
+        check_range("CopterParams.drag_per_s", self.drag_per_s, 0.0, 2.0)
+        check_range("CopterParams.thrust_expo", self.thrust_expo, 1.0, 3.0)
+        check_range("CopterParams.yaw_rate_max_rad_s", self.yaw_rate_max_rad_s, 0.1, 10.0)
+        check_range("CopterParams.pos_gain_per_s", self.pos_gain_per_s, 0.1, 5.0)
+        check_range("CopterParams.vel_gain_per_s", self.vel_gain_per_s, 0.2, 10.0)
 
 
 @dataclass(slots=True)
@@ -249,7 +246,7 @@ class Multicopter:
         """Scale motor ``index0`` (0-based) command by ``mul`` in [0, 1] (1 = healthy)."""
         if not 0 <= index0 < 4:
             raise ValueError(f"motor index {index0 + 1} out of range [1, 4]")
-        _check("motor mul", mul, 0.0, 1.0)
+        check_range("motor mul", mul, 0.0, 1.0)
         self.motor_mul[index0] = mul
         self._fail_t_s = self._t_s
         self._fail_severity = self._imbalance()
@@ -442,15 +439,15 @@ class PlaneParams:
     min_airspeed_mps: float = 9.5
 
     def __post_init__(self) -> None:
-        _check("PlaneParams.cruise_airspeed_mps", self.cruise_airspeed_mps, 8.0, 60.0)
-        _check("PlaneParams.stall_airspeed_mps", self.stall_airspeed_mps, 4.0,
+        check_range("PlaneParams.cruise_airspeed_mps", self.cruise_airspeed_mps, 8.0, 60.0)
+        check_range("PlaneParams.stall_airspeed_mps", self.stall_airspeed_mps, 4.0,
                self.cruise_airspeed_mps)
-        _check("PlaneParams.best_glide_ld", self.best_glide_ld, 3.0, 40.0)
-        _check("PlaneParams.best_glide_airspeed_mps", self.best_glide_airspeed_mps,
+        check_range("PlaneParams.best_glide_ld", self.best_glide_ld, 3.0, 40.0)
+        check_range("PlaneParams.best_glide_airspeed_mps", self.best_glide_airspeed_mps,
                self.stall_airspeed_mps, self.cruise_airspeed_mps)
-        _check("PlaneParams.max_bank_rad", self.max_bank_rad, 0.1, 1.2)
-        _check("PlaneParams.max_thrust_accel_mps2", self.max_thrust_accel_mps2, 1.0, 20.0)
-        _check("PlaneParams.min_airspeed_mps", self.min_airspeed_mps, self.stall_airspeed_mps,
+        check_range("PlaneParams.max_bank_rad", self.max_bank_rad, 0.1, 1.2)
+        check_range("PlaneParams.max_thrust_accel_mps2", self.max_thrust_accel_mps2, 1.0, 20.0)
+        check_range("PlaneParams.min_airspeed_mps", self.min_airspeed_mps, self.stall_airspeed_mps,
                self.cruise_airspeed_mps)
 
 

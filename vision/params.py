@@ -9,20 +9,13 @@ the field, the value and the range.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+from flight.validation import check_range
+
 CLASS_NAMES: tuple[str, ...] = ("grass", "trees", "water", "road", "building", "bare_soil")
 """Coarse site classes (index order used by every array in vision/)."""
-
-
-def check_range(name: str, value: float, lo: float, hi: float) -> None:
-    """Raise ``ValueError`` unless ``lo <= value <= hi`` (and finite)."""
-    if not isinstance(value, (int, float)) or isinstance(value, bool):
-        raise ValueError(f"{name}: want a number in [{lo}, {hi}], got {value!r}")
-    if not math.isfinite(float(value)) or not lo <= value <= hi:
-        raise ValueError(f"{name}: want a value in [{lo}, {hi}], got {value!r}")
 
 
 @dataclass(frozen=True, slots=True)

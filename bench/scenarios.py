@@ -7,14 +7,15 @@ Usage: ``python bench/scenarios.py [--seeds 1,2] [--only NAME,...] [--autopilots
 Scores (see ``sitl/scenarios.py``): safe_rate = touchdown on ground-truth-safe ground over the
 scenarios in which the app should pick a site and land on it (battery, motor failure, autopilot
 LAND take-over, occupied site, search, ACK loss, link loss); touchdown_err_m_p50 = median
-distance from the touchdown (vehicle estimate) to the chosen site over landings on a site;
+distance from the touchdown (vehicle estimate) to the chosen site over every landing that went
+for a site (wherever it came down);
 trigger_to_cmd_s_p50 = median trigger → first reposition command: simulated time with the
 nominal vision charge (50 ms) replaced by the wall-clock CPU time the chain really took here; crashes = runs in which an app task raised (caught) or the run failed.
 trigger_to_cmd_scratch_s_p50 = the same over the runs in which no monitoring selection was
 reused (the site picked from a fresh frame after the trigger: battery_cold, the autopilot LAND
 take-over, stale pre-selections); safe_rate_steerable = safe rate without the motor failure
-(after it the simulated quad has no horizontal authority left: it drifts with the wind wherever
-the site is); cpu_cores / rss_mb / fps = the companion's own process monitoring (MAVLink decode
+(after it the quad spins and loops ≈10 m away as it sinks, like the real one in
+thrust_loss.tlog, whatever it is told; the app aims off for the predicted loop); cpu_cores / rss_mb / fps = the companion's own process monitoring (MAVLink decode
 of a real recording at its rate + trigger monitor) and selecting at 10 fps on 1280×720 frames,
 fps_capacity = frames per second one core would sustain at the measured CPU cost per frame.
 Last line: ``safe_rate=… touchdown_err_m_p50=… trigger_to_cmd_s_p50=… crashes=…`` followed by
@@ -85,12 +86,19 @@ def _cpu_worker(directory: Path, seconds: float = 8.0, fps: float = 10.0) -> dic
 
     cv2.setNumThreads(1)
     cfg = AppConfig()
+    # the frames are kept encoded (JPEG, as an MJPEG camera delivers them) and decoded when
+    # due: holding 20 decoded 1280x720 frames (53 MB) would be the bench's memory, not the app's
     frames = []
     for p in sorted(directory.glob("*.png")):
         _i, la, lo = p.stem.split("_")
         img = cv2.imread(str(p), cv2.IMREAD_COLOR)
         if img is not None:
-            frames.append((float(la), float(lo), np.asarray(img)))
+            ok, jpg = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+            if ok:
+                frames.append((float(la), float(lo), jpg))
+
+    def decode(jpg: np.ndarray) -> np.ndarray:
+        return np.asarray(cv2.imdecode(jpg, cv2.IMREAD_COLOR))
     intr = CameraIntrinsics.from_fov(1280, 720, cfg.camera.hfov_deg)
     finder = SiteFinder(cfg, intr, Mount(), overlays=False)
     shared = Path(__file__).resolve().parents[2] / "shared" / "data" / "sitl"
@@ -107,8 +115,8 @@ def _cpu_worker(directory: Path, seconds: float = 8.0, fps: float = 10.0) -> dic
     journal = Journal(tmp.name)
 
     for i in range(3):  # warm-up (first-call allocations, lazy imports), not measured
-        la, lo, img = frames[i % len(frames)]
-        finder.find(img, PoseAtCapture(0.0, la, lo, 614.0, 0.0, 0.0, 0.3, 584.0),
+        la, lo, jpg = frames[i % len(frames)]
+        finder.find(decode(jpg), PoseAtCapture(0.0, la, lo, 614.0, 0.0, 0.0, 0.3, 584.0),
                     lambda dn, de, a: True, overlay=False)
 
     async def loop() -> dict[str, float]:
@@ -141,7 +149,8 @@ def _cpu_worker(directory: Path, seconds: float = 8.0, fps: float = 10.0) -> dic
                     msgs += 1
                 k += 1
             mon.update(TriggerInputs(t0, tracker.state))
-            la, lo, img = frames[n % len(frames)]
+            la, lo, jpg = frames[n % len(frames)]
+            img = decode(jpg)  # the camera's decode is the companion's CPU too
             pose = PoseAtCapture(t0, la, lo, 584.0 + 30.0, 0.0, 0.0, 0.3, 584.0)
             res = finder.find(img, pose, lambda dn, de, a: True, overlay=False)
             journal.write("selection", t0, purpose="preselect", n_sites=len(res.sites),
@@ -264,6 +273,10 @@ def main() -> int:
     print(f"trigger → first reposition from scratch (no monitoring selection reused, "
           f"{s['scratch_runs']} runs): {s['trigger_to_cmd_scratch_s_p50']:.3f} s median; "
           f"safe rate where the aircraft could steer: {s['safe_rate_steerable']:.3f}")
+    print(f"touchdown error over every landing that went for a site: p50 "
+          f"{s['touchdown_err_m_p50']:.2f} m, p90 {s['touchdown_err_m_p90']:.2f} m; after a "
+          f"motor failure (the quad loops as it sinks): p50 "
+          f"{s['touchdown_err_motor_m_p50']:.2f} m")
     print(f"safe_rate={s['safe_rate']:.3f} touchdown_err_m_p50={s['touchdown_err_m_p50']:.3f} "
           f"trigger_to_cmd_s_p50={s['trigger_to_cmd_s_p50']:.3f} crashes={s['crashes']} "
           f"yield_ok={s['yield_ok']} "

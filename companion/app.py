@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import functools
 import logging
 import math
@@ -48,6 +49,8 @@ from collections.abc import Awaitable, Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import pymap3d
 
 from companion import statemachine as sm
 from companion.camera_source import Frame, FrameSource
@@ -159,7 +162,7 @@ class ForcedLandingApp:
         vc = cfg.vehicle
         self.reach_params = ThrustLossParams(
             prior_sink_mps=vc.motor_failure_sink_mps, drag_time_s=vc.drag_time_s,
-            saturated_speed_mps=vc.motor_failure_saturated_speed_mps,
+            saturated_lean_deg=vc.motor_failure_lean_deg,
             speed_mps=vc.motor_failure_speed_mps)
         self._vel_samples: deque[tuple[float, float, float, float]] = deque(maxlen=40)
         self._drift_cache: tuple[Any, DriftPrediction | None] | None = None
@@ -431,8 +434,10 @@ class ForcedLandingApp:
         if self._drift_cache is not None and self._drift_cache[0] == key:
             return self._drift_cache[1]
         k = estimate_kinematics(list(self._vel_samples), 0.6)
-        pred = None if k is None else predict_touchdown(k, v.agl_m, self._saturated(st),
-                                                        self.reach_params)
+        yaw_rate = st.attitude.rates_rps[2] if st.attitude is not None else 0.0
+        pred = None if k is None else predict_touchdown(
+            k, v.agl_m, self._saturated(st), self.reach_params,
+            yaw_rate if math.isfinite(yaw_rate) else 0.0)
         self._drift_cache = (key, pred)
         return pred
 
@@ -558,6 +563,8 @@ class ForcedLandingApp:
             self.stats.first_reposition_t_s = t
             self.stats.first_command_wall_s = time.perf_counter()
             self.stats.charged_at_command_s = self._charged_s
+        if kind == "reposition" and self._urgent() and self.cfg.vehicle.motor_failure_aim_off:
+            a = self._aim_off(a, t)
         if kind == "reposition" and self.machine.site is not None:
             self.stats.chosen_site = self.machine.site
             site = self.machine.site
@@ -574,6 +581,21 @@ class ForcedLandingApp:
                 self._response.start(t, sm.horizontal_m(v.lat_deg, v.lon_deg, a.lat_deg,
                                                         a.lon_deg))
         self._cmd_task = asyncio.create_task(self._run_command(kind, a), name=f"fl-cmd-{kind}")
+
+    def _aim_off(self, a: Any, t: float) -> Any:
+        """After a thrust loss the vehicle wanders while it sinks: send it to the site aimed
+        off by the predicted drift (:meth:`DriftPrediction.aim`), so that the drift carries it
+        onto the site; the machine's target stays the site itself."""
+        pred = self.drift_prediction()
+        v = self._vehicle(self.tracker.state)
+        if pred is None or v is None or not pred.saturated:
+            return a
+        dn, de, _ = pymap3d.geodetic2ned(a.lat_deg, a.lon_deg, 0.0, v.lat_deg, v.lon_deg, 0.0)
+        an, ae = pred.aim(float(dn), float(de))
+        la, lo = sm.offset_latlon(v.lat_deg, v.lon_deg, an, ae)
+        self.journal.write("aim", t, site_ne_m=(float(dn), float(de)), aim_ne_m=(an, ae),
+                           drift_ne_m=pred.drift_ne_m, spinning=pred.spinning)
+        return dataclasses.replace(a, lat_deg=la, lon_deg=lo)
 
     async def _run_command(self, kind: str, a: Any) -> None:
         from flight.errors import CommandRejected, LinkTimeout, NotSupported
@@ -892,19 +914,23 @@ class ForcedLandingApp:
                 img = frame.image_bgr
                 urgent = self._urgent()
                 prefer = None
+                clearance = 0.0
                 if urgent:
                     pred = self.drift_prediction()
                     if pred is not None:
                         prefer = pred.drift_ne_m
+                        clearance = pred.scatter_m
                         self.journal.write("drift", self.now(), lat_deg=pose.lat_deg,
                                            lon_deg=pose.lon_deg, t_air_s=pred.t_air_s,
                                            drift_ne_m=pred.drift_ne_m, radius_m=pred.radius_m,
-                                           sink_mps=pred.sink_mps, saturated=pred.saturated)
+                                           sink_mps=pred.sink_mps, saturated=pred.saturated,
+                                           scatter_m=pred.scatter_m, steer_m=pred.steer_m,
+                                           spinning=pred.spinning)
                         self._execute(sm.SendStatus(f"FL: {pred.words()}",
                                                     sm.MAV_SEVERITY_CRITICAL), self._ctx())
                 res = await self._compute(functools.partial(
                     self.finder.find, img, pose, self._reach, urgent=urgent,
-                    prefer_ne_m=prefer))
+                    prefer_ne_m=prefer, clearance_m=clearance))
                 self._record_selection(res, "select")
                 reason = res.reason if not res.sites else ""
                 if res.sites and not any(s.site.reachable for s in res.sites):
@@ -970,6 +996,7 @@ class ForcedLandingApp:
                   "risk": g.site.risk, "distance_m": g.site.distance_m,
                   "bearing_deg": g.site.bearing_deg, "ellipse_95_m": g.site.ellipse_95_m,
                   "reachable": g.site.reachable, "relaxed": g.site.relaxed,
+                  "free_margin_m": g.site.free_margin_m,
                   "polygon_latlon": [list(x) for x in g.polygon_latlon],
                   "purpose": purpose} for g in res.sites]
         t = self.now()

@@ -129,10 +129,14 @@ class VehicleConfig(_Section):
                                        "sink rate assumed after a motor/thrust failure")
     motor_failure_speed_mps: float = _f(1.0, 0.0, 20.0, "m/s",
                                         "horizontal speed still possible after a motor failure "
-                                        "(ArduPilot SITL drifted ≈5 m while sinking 30 m)")
-    motor_failure_saturated_speed_mps: float = _f(
-        0.0, 0.0, 20.0, "m/s", "horizontal speed still possible after a motor failure while "
-        "the motor outputs are saturated (0: it only drifts)")
+                                        "while the motor outputs are not saturated")
+    motor_failure_lean_deg: float = _f(
+        10.0, 0.0, 30.0, "deg", "tilt the autopilot still gives to steering while its motor "
+        "outputs are saturated: ArduCopter 10 (AC_ATTITUDE_CONTROL_ANGLE_LIMIT_MIN), PX4 17.5 "
+        "(MPC_THR_XY_MARG 0.3) — 10 for both (in the scenarios PX4's 17.5 picked farther "
+        "sites and landed farther off); 0: it only drifts")
+    motor_failure_aim_off: bool = _f(True, doc="after a motor failure send the vehicle to the "
+                                     "site aimed off by its predicted drift")
     drag_time_s: float = _f(4.0, 0.2, 60.0, "s", "time constant of the velocity levelling off "
                             "(mass / linear drag) used to predict the drift after a thrust loss")
 

@@ -282,17 +282,21 @@ class SiteFinder:
 
     def find(self, image_bgr: np.ndarray, pose: PoseAtCapture,
              reach: Callable[[float, float, float], bool], overlay: bool = True,
-             urgent: bool = False, prefer_ne_m: tuple[float, float] | None = None
-             ) -> FinderResult:
+             urgent: bool = False, prefer_ne_m: tuple[float, float] | None = None,
+             clearance_m: float = 0.0) -> FinderResult:
         """Sites from this frame and the memory, best first, geolocated;
         ``reach(north_m, east_m, agl_m)``; ``urgent``: rank sites near ``prefer_ne_m`` (the
-        predicted touchdown, north/east of the vehicle; default: below it) first."""
-        out_res, _, _ = self._find_raw(image_bgr, pose, reach, overlay, urgent, prefer_ne_m)
+        predicted touchdown, north/east of the vehicle; default: below it) first — after the
+        free margin around them up to ``clearance_m`` (how far the touchdown may scatter),
+        in whole metres."""
+        out_res, _, _ = self._find_raw(image_bgr, pose, reach, overlay, urgent, prefer_ne_m,
+                                       clearance_m)
         return out_res
 
     def reevaluate(self, res: FinderResult, lat_deg: float, lon_deg: float, agl_m: float,
                    reach: Callable[[float, float, float], bool], urgent: bool = False,
-                   prefer_ne_m: tuple[float, float] | None = None) -> FinderResult:
+                   prefer_ne_m: tuple[float, float] | None = None,
+                   clearance_m: float = 0.0) -> FinderResult:
         """The same ground sites seen from where the vehicle is now: distances, bearings and
         reachability recomputed (sites are fixed ground points), re-ranked."""
         n_v, e_v = self._local(lat_deg, lon_deg)
@@ -304,21 +308,25 @@ class SiteFinder:
                          bearing_deg=math.degrees(math.atan2(de, dn)) % 360.0,
                          reachable=bool(reach(dn, de, agl_m)))
             out.append(replace(g, site=s2))
-        return replace(res, sites=self._order(out, urgent, prefer_ne_m))
+        return replace(res, sites=self._order(out, urgent, prefer_ne_m, clearance_m))
 
     def _order(self, sites: list[GeoSite], urgent: bool,
-               prefer_ne_m: tuple[float, float] | None) -> tuple[GeoSite, ...]:
+               prefer_ne_m: tuple[float, float] | None,
+               clearance_m: float = 0.0) -> tuple[GeoSite, ...]:
         """Reachable first; then other sites before last-resort ones; then by score over
-        (1 + distance / ``distance_scale_m``) (urgent: by distance to the preferred point);
+        (1 + distance / ``distance_scale_m``) (urgent: by the free margin, capped at
+        ``clearance_m`` and in whole metres, then the distance to the preferred point);
         ranks 1..N; at most ``max_sites``."""
         if urgent:
             pn, pe = prefer_ne_m or (0.0, 0.0)
+            cap = max(0.0, clearance_m)
 
             def key(g: GeoSite) -> tuple[Any, ...]:
                 b = math.radians(g.site.bearing_deg)
                 dn = g.site.distance_m * math.cos(b) - pn
                 de = g.site.distance_m * math.sin(b) - pe
-                return (not g.site.reachable, g.site.last_resort, math.hypot(dn, de))
+                room = math.floor(min(g.site.free_margin_m, cap))
+                return (not g.site.reachable, g.site.last_resort, -room, math.hypot(dn, de))
         else:
             scale = self.cfg.selection.distance_scale_m
 
@@ -332,6 +340,7 @@ class SiteFinder:
                   reach: Callable[[float, float, float], bool] | None = None,
                   overlay_on: bool = True, urgent: bool = False,
                   prefer_ne_m: tuple[float, float] | None = None,
+                  clearance_m: float = 0.0,
                   ) -> tuple[FinderResult, np.ndarray | None, float]:
         """find() plus the obstacle map (analysis grid) and its scale (analysis px/frame px)."""
         from vision.selection import draw_overlay, select_sites
@@ -384,13 +393,13 @@ class SiteFinder:
                 suitability=float(s.suitability), risk=float(s.risk),
                 distance_m=math.hypot(dn, de), bearing_deg=math.degrees(math.atan2(de, dn)) % 360,
                 ellipse_95_m=semi if math.isfinite(semi) else 0.0, relaxed=bool(s.relaxed),
-                heading_deg=float(s.heading_deg))
+                heading_deg=float(s.heading_deg), free_margin_m=float(s.free_margin_m))
             obs.append((n_v + dn, e_v + de, s, GeoSite(cs, poly, (float(s.center_px[0]),
                                                                   float(s.center_px[1])))))
         t2 = time.perf_counter()
         timing["geolocate"] = (t2 - t1) * 1e3
         cands = self._remember(obs, pose, (n_v, e_v), reach, res.obstacle, float(res.scale))
-        out = self._order(cands, urgent, prefer_ne_m)
+        out = self._order(cands, urgent, prefer_ne_m, clearance_m)
         t3 = time.perf_counter()
         timing["memory"] = (t3 - t2) * 1e3
         overlay = png = None

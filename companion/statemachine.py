@@ -80,6 +80,7 @@ class CandidateSite:
     last_resort: bool = False
     confirmations: int = 1  # frames in which this ground site was found free
     score: float = 0.0  # the companion's ranking score (suitability x confirmation x safety)
+    free_margin_m: float = 0.0  # obstacle-free ground around the footprint (vision), m
 
 
 @dataclass(frozen=True, slots=True)

@@ -625,6 +625,10 @@ class ArduCopter(ArduPilotBase):
     MAV_TYPE = M.MAV_TYPE_QUADROTOR
     # LOITER braking seen in pilot_override.tlog: 8.7 m/s to rest in 13 m
     LOITER_BRAKE_MPS2 = 3.5
+    # AC_ATTITUDE_CONTROL_ANGLE_LIMIT_MIN: with the throttle saturated the lean angle limit
+    # shrinks (acos(throttle / 0.8 max)) but never below 10° "so that vehicle can maintain
+    # limited control" (libraries/AC_AttitudeControl)
+    SATURATED_MIN_TILT_RAD = math.radians(10.0)
 
     def __init__(self, sim: Any) -> None:
         super().__init__(sim)
@@ -818,6 +822,7 @@ class ArduCopter(ArduPilotBase):
             lost = max(range(4), key=lambda i: outs[i])
             self.statustext(M.MAV_SEVERITY_EMERGENCY, f"Potential Thrust Loss ({lost + 1})")
             self._thrust_boost = True  # motors' thrust boost on: no repeat until a ground hit
+            c.thrust_boost = True
             self.health_clear |= M.MAV_SYS_STATUS_SENSOR_PROPULSION
             self._prop_unhealthy_until = self.t + 4.5
 
@@ -943,7 +948,7 @@ class ArduCopter(ArduPilotBase):
         if s.impacts > self._hit_reported:
             self._hit_reported = s.impacts
             self.statustext(M.MAV_SEVERITY_INFO, f"SIM Hit ground at {s.last_impact_mps:f} m/s")
-            self._thrust_boost = False
+            self._thrust_boost = c.thrust_boost = False
         self.check_thrust_loss(dt)
         # land detector: ground contact with the controller not trying to climb, for 1.5 s
         wants_down = self.sp.kind == "land" or self.sp.kind == "idle" or (

@@ -10,6 +10,7 @@ dropped, never raised.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import logging
 import math
@@ -98,6 +99,9 @@ class Firmware:
     MAV_AUTOPILOT = M.MAV_AUTOPILOT_GENERIC
     MAV_TYPE = M.MAV_TYPE_QUADROTOR
     STREAM_BUILDERS: tuple[str, ...] = ()
+    # tilt the position controller still gets while the vertical thrust demand is saturated
+    # (see CopterVehicle.step); 0 = all thrust to height
+    SATURATED_MIN_TILT_RAD = 0.0
 
     def __init__(self, sim: Simulator) -> None:
         self.sim = sim
@@ -596,11 +600,11 @@ class Firmware:
                                              or self.glitch_ne[0] or self.glitch_ne[1]):
                 off_n = self.est_offset_ne[0] + self.glitch_ne[0]
                 off_e = self.est_offset_ne[1] + self.glitch_ne[1]
-                sp = CopterSetpoint(sp.kind, (sp.pos_ned_m[0] - off_n, sp.pos_ned_m[1] - off_e,
-                                              sp.pos_ned_m[2]), sp.vel_ned_mps,
-                                    sp.max_speed_h_mps, sp.max_climb_mps, sp.max_descent_mps,
-                                    sp.accel_h_mps2, sp.descent_mps, sp.yaw_rad)
-            c.step(dt, sp, wind.ned_mps, wind.params.mean_ned_mps)
+                sp = dataclasses.replace(sp, pos_ned_m=(sp.pos_ned_m[0] - off_n,
+                                                        sp.pos_ned_m[1] - off_e,
+                                                        sp.pos_ned_m[2]))
+            c.step(dt, sp, wind.ned_mps, wind.params.mean_ned_mps,
+                   sat_min_tilt_rad=self.SATURATED_MIN_TILT_RAD)
             bp = sim.battery.params
             cur = 0.0
             if self.armed:
@@ -682,8 +686,9 @@ class Firmware:
 
     def build_ATTITUDE_QUATERNION(self) -> Any:
         q = self.quaternion()
+        yr = self.sim.copter.s.yaw_rate_rad_s if self.sim.copter is not None else 0.0
         return self.mav.attitude_quaternion_encode(self.time_boot_ms, q[0], q[1], q[2], q[3],
-                                                   0.0, 0.0, 0.0, [0.0, 0.0, 0.0, 0.0])
+                                                   0.0, 0.0, yr, [0.0, 0.0, 0.0, 0.0])
 
     def gps_geo(self) -> tuple[float, float, float]:
         tr = self.truth_pos()

@@ -78,6 +78,9 @@ class PX4(Firmware):
     MAV_AUTOPILOT = M.MAV_AUTOPILOT_PX4
     MAV_TYPE = M.MAV_TYPE_QUADROTOR
     GPS_FIX_OK = 3
+    # MPC_THR_XY_MARG = 0.3: thrust kept for horizontal control when the vertical demand
+    # saturates (PositionControl: vertical first, then the margin) → tilt asin(0.3)
+    SATURATED_MIN_TILT_RAD = math.asin(0.3)
 
     def __init__(self, sim: Any) -> None:
         super().__init__(sim)

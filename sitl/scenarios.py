@@ -274,8 +274,10 @@ async def _fly_to(adapter: Any, autopilot: str, lat: float, lon: float, agl_m: f
 async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int = 1,
                              log_dir: str | Path | None = None,
                              camera_wh: tuple[int, int] = (1280, 720),
-                             world: Any = None) -> ScenarioResult:
-    """One closed-loop run (call under :func:`sitl.vtime.run`)."""
+                             world: Any = None,
+                             vehicle_config: dict[str, Any] | None = None) -> ScenarioResult:
+    """One closed-loop run (call under :func:`sitl.vtime.run`); ``vehicle_config``: fields of
+    the app's ``[vehicle]`` config to change (an A/B comparison)."""
     from companion.app import ForcedLandingApp
     from companion.camera_source import WorldSource
     from companion.config import AppConfig, CameraConfig, LogConfig, SelectionConfig
@@ -309,6 +311,9 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
     cfg = AppConfig(camera=CameraConfig(width_px=camera_wh[0], height_px=camera_wh[1]),
                     selection=SelectionConfig(preselect_hz=0.5 if spec.preselect else 0.0),
                     log=LogConfig(log_dir=str(log_path)))
+    if vehicle_config:
+        cfg = dataclasses.replace(cfg, vehicle=dataclasses.replace(cfg.vehicle,
+                                                                   **vehicle_config))
     fp = cfg.vehicle.footprint_length_m
     n0, e0 = choose_hover_point(world, spec, seed, fp, cfg.selection.buffer_m)
     hover_lat, hover_lon = (float(x) for x in world.ned_to_latlon(n0, e0))
@@ -643,11 +648,13 @@ def _outcome(app: Any, td: Any) -> str:
 
 def run_scenario(name: str, autopilot: str = "ardupilot", seed: int = 1,
                  log_dir: str | Path | None = None,
-                 camera_wh: tuple[int, int] = (1280, 720)) -> ScenarioResult:
+                 camera_wh: tuple[int, int] = (1280, 720),
+                 vehicle_config: dict[str, Any] | None = None) -> ScenarioResult:
     """One run on virtual time (synchronous wrapper)."""
     from sitl import vtime
 
-    return vtime.run(run_scenario_async(name, autopilot, seed, log_dir, camera_wh))
+    return vtime.run(run_scenario_async(name, autopilot, seed, log_dir, camera_wh,
+                                        vehicle_config=vehicle_config))
 
 
 def run_suite(names: list[str] | None = None, autopilots: tuple[str, ...] = ("ardupilot", "px4"),
@@ -664,10 +671,13 @@ def run_suite(names: list[str] | None = None, autopilots: tuple[str, ...] = ("ar
 
 def summarise(results: list[ScenarioResult]) -> dict[str, Any]:
     """The bench's headline numbers over a list of runs."""
-    landing = [r for r in results if r.landing and r.outcome == "landed"]
     landing_all = [r for r in results if r.landing]
     safe = [r for r in landing_all if r.touchdown_safe]
-    errs = [r.distance_to_site_m for r in landing if r.distance_to_site_m is not None]
+    # every landing that went for a site, wherever it came down ("landed" is within 2 m of
+    # it by definition: counting only those would cap the median)
+    errs = [r.distance_to_site_m for r in landing_all if r.distance_to_site_m is not None]
+    errs_mf = [r.distance_to_site_m for r in landing_all
+               if r.distance_to_site_m is not None and r.name == "motor_failure"]
     t2c = [r.trigger_to_reposition_real_s for r in results
            if r.trigger_to_reposition_real_s is not None]
     # the same, only where no monitoring selection was reused (site picked from a fresh frame
@@ -680,12 +690,14 @@ def summarise(results: list[ScenarioResult]) -> dict[str, Any]:
         "ok": sum(r.ok for r in results),
         "safe_rate": (len(safe) / len(landing_all)) if landing_all else float("nan"),
         "touchdown_err_m_p50": float(np.median(errs)) if errs else float("nan"),
+        "touchdown_err_m_p90": float(np.percentile(errs, 90)) if errs else float("nan"),
+        "touchdown_err_motor_m_p50": float(np.median(errs_mf)) if errs_mf else float("nan"),
         "trigger_to_cmd_s_p50": float(np.median(t2c)) if t2c else float("nan"),
         "trigger_to_cmd_scratch_s_p50": (float(np.median(t2c_scratch)) if t2c_scratch
                                          else float("nan")),
         "scratch_runs": len(t2c_scratch),
-        # landings in which the aircraft could still steer (all but the motor failure, after
-        # which the simulated quad has no horizontal authority left and drifts with the wind)
+        # landings in which the aircraft steers normally (all but the motor failure, after
+        # which the quad spins and loops ~10 m away as it sinks, like the real one)
         "safe_rate_steerable": (sum(bool(r.touchdown_safe) for r in steer) / len(steer)
                                 if steer else float("nan")),
         "crashes": sum(r.crashed for r in results),

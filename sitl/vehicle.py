@@ -161,7 +161,9 @@ class CopterParams:
     hover_throttle: throttle fraction to hover with all motors healthy, [0.1, 0.9].
     max_tilt_rad: [0.1, 1.2]. max_accel_h_mps2: horizontal acceleration limit, [0.5, 20].
     max_accel_v_mps2: vertical acceleration limit, [0.5, 20].
-    drag_per_s: linear air drag coefficient (accel = -k * v_air), [0, 2].
+    drag_per_s: linear air drag coefficient (accel = -k * v_air), horizontal, 1/s [0, 2].
+    drag_v_per_s: the same, vertical, 1/s [0, 2] (fitted: the free sink after a motor
+      failure in thrust_loss.tlog levels off at ≈ 5.4 m/s with τ ≈ 2 s).
     thrust_expo: thrust ~ command^expo for a scaled motor command, [1, 3].
     yaw_rate_max_rad_s: [0.1, 10]. pos_gain_per_s: position-loop gain, [0.1, 5].
     vel_gain_per_s: velocity-loop gain, [0.2, 10].
@@ -172,6 +174,7 @@ class CopterParams:
     max_accel_h_mps2: float = 5.0
     max_accel_v_mps2: float = 5.0
     drag_per_s: float = 0.25
+    drag_v_per_s: float = 0.45
     thrust_expo: float = 2.0
     yaw_rate_max_rad_s: float = math.radians(90.0)
     pos_gain_per_s: float = 1.0
@@ -183,6 +186,7 @@ class CopterParams:
         check_range("CopterParams.max_accel_h_mps2", self.max_accel_h_mps2, 0.5, 20.0)
         check_range("CopterParams.max_accel_v_mps2", self.max_accel_v_mps2, 0.5, 20.0)
         check_range("CopterParams.drag_per_s", self.drag_per_s, 0.0, 2.0)
+        check_range("CopterParams.drag_v_per_s", self.drag_v_per_s, 0.0, 2.0)
         check_range("CopterParams.thrust_expo", self.thrust_expo, 1.0, 3.0)
         check_range("CopterParams.yaw_rate_max_rad_s", self.yaw_rate_max_rad_s, 0.1, 10.0)
         check_range("CopterParams.pos_gain_per_s", self.pos_gain_per_s, 0.1, 5.0)
@@ -238,6 +242,7 @@ class Multicopter:
         self._fail_t_s = 0.0
         self._fail_severity = 0.0
         self._t_s = 0.0
+        self.thrust_boost = False  # set by the firmware (ArduCopter after its thrust-loss text)
         self.ground_d_m = 0.0  # ground height as NED down coordinate under the vehicle
 
     # --- motors ---------------------------------------------------------------------------
@@ -267,12 +272,63 @@ class Multicopter:
         authority sacrificed (unbalanced pairs leak thrust into a yaw spin)."""
         c = self._capacity()
         pa, pb = 2.0 * min(c[0], c[1]), 2.0 * min(c[2], c[3])
-        return (2.0 * min(pa, pb) + 0.05 * abs(pa - pb)) / 4.0
+        cap = (2.0 * min(pa, pb) + 0.05 * abs(pa - pb)) / 4.0
+        if self.thrust_boost:
+            cap = min(1.0, cap * self.BOOST_GAIN)
+        return cap
+
+    # Motor-failure disturbance, fitted to thrust_loss.tlog (ArduCopter SITL '+' quad, motor 2
+    # at 50 %, holding a point in GUIDED): the body stays tilted toward the weak motor (8–29°,
+    # swinging) while the torque imbalance spins it at ≈ -50°/s, so the push turns with the
+    # heading and the vehicle loops away: 11.7 m off at most, 9.6 m at touchdown 7 s later.
+    # Tilt = DIST_TILT_RAD x severity x (1 + DIST_SWING cos(2π (age - DIST_PEAK_S) / period));
+    # the four constants are a grid fit of the simulated path to the recorded one (path RMS +
+    # touchdown miss = 6.1 m, touchdown 7.8 m off, 14.5 m at most: the simulated loop is
+    # wider than the real one; tests/test_sitl_signatures.py::test_thrust_loss_trajectory).
+    DIST_TILT_RAD = math.radians(34.0)  # x imbalance severity (0.75 for one motor at 50 %)
+    DIST_SWING = 0.5  # relative swing of the tilt
+    DIST_PERIOD_S = 5.0
+    DIST_PEAK_S = 1.2  # first peak of the swing after the failure
+    SPIN_RAD_S = 1.15  # yaw rate per unit of pair-capacity difference
+    # ArduCopter's motor thrust boost (on at "Potential Thrust Loss": yaw given up for lift):
+    # the sink in thrust_loss.tlog levels off at ≈ 5.3 m/s after the text
+    BOOST_GAIN = 1.16
+
+    def _weak_dir_body(self) -> tuple[float, float]:
+        """Unit (forward, right) direction toward the weak side: '+' frame motors 1 right,
+        2 left, 3 front, 4 back, weighted by each one's lost capacity."""
+        c = self._capacity()
+        fwd = (1.0 - c[2]) - (1.0 - c[3])
+        right = (1.0 - c[0]) - (1.0 - c[1])
+        n = math.hypot(fwd, right)
+        return (0.0, 0.0) if n < 1e-9 else (fwd / n, right / n)
+
+    def _disturbed(self, tn: float, te: float, tu: float) -> tuple[float, float, float]:
+        """The specific-force vector (north, east, up) tilted toward the weak motor by the
+        disturbance angle, magnitude kept."""
+        age = self._t_s - self._fail_t_s
+        th = self.DIST_TILT_RAD * self._fail_severity * (1.0 - math.exp(-age / 0.2)) * (
+            1.0 + self.DIST_SWING * math.cos(2.0 * math.pi * (age - self.DIST_PEAK_S)
+                                              / self.DIST_PERIOD_S))
+        bf, br = self._weak_dir_body()
+        if th <= 0.0 or (bf == 0.0 and br == 0.0) or tu <= 1e-6:
+            return tn, te, tu
+        cy, sy = math.cos(self.s.yaw_rad), math.sin(self.s.yaw_rad)
+        push = tu * math.tan(th)
+        mag = math.sqrt(tn * tn + te * te + tu * tu)
+        n2, e2 = tn + push * (bf * cy - br * sy), te + push * (bf * sy + br * cy)
+        k = mag / math.sqrt(n2 * n2 + e2 * e2 + tu * tu)
+        return n2 * k, e2 * k, tu * k
 
     # --- stepping -------------------------------------------------------------------------
 
     def step(self, dt_s: float, sp: CopterSetpoint, wind_ned_mps: tuple[float, float, float],
-             wind_mean_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+             wind_mean_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0),
+             sat_min_tilt_rad: float = 0.0) -> None:
+        """Advance ``dt_s``. ``sat_min_tilt_rad``: tilt the flight controller still allows
+        for horizontal control while its vertical thrust demand is saturated (after a motor
+        failure): ArduCopter's AC_ATTITUDE_CONTROL_ANGLE_LIMIT_MIN = 10°, PX4's
+        MPC_THR_XY_MARG = 0.3 of full thrust ≈ asin(0.3) = 17.5°; 0 = vertical only."""
         p, s = self.p, self.s
         self._t_s += dt_s
         pos, vel = s.pos_ned_m, s.vel_ned_mps
@@ -328,7 +384,7 @@ class Multicopter:
             k = p.drag_per_s
             fn = an + k * (vel[0] - wind_mean_ned_mps[0])
             fe = ae + k * (vel[1] - wind_mean_ned_mps[1])
-            fup = G_MPS2 - ad - k * (vel[2] - wind_mean_ned_mps[2])  # specific force up
+            fup = G_MPS2 - ad - p.drag_v_per_s * (vel[2] - wind_mean_ned_mps[2])  # force up
             fup = max(fup, 0.0)
             # tilt limit
             fh = math.hypot(fn, fe)
@@ -336,16 +392,21 @@ class Multicopter:
             if fh > max_h and fh > 1e-9:
                 fn, fe = fn * max_h / fh, fe * max_h / fh
                 fh = max_h
-            s.target_tilt_rad = math.atan2(fh, max(fup, 1e-6))
-            # thrust limit: vertical first
+            # thrust limit: vertical first, but a horizontal share is kept for steering when
+            # the vertical demand saturates (the firmware's ``sat_min_tilt_rad``)
             tmax = twr * G_MPS2 * cap
-            thrust_up = min(fup, tmax)
+            h_keep = min(fh, tmax * math.sin(sat_min_tilt_rad))
+            thrust_up = min(fup, math.sqrt(max(tmax * tmax - h_keep * h_keep, 0.0)))
             hmax = math.sqrt(max(tmax * tmax - thrust_up * thrust_up, 0.0))
             if fh > hmax and fh > 1e-9:
                 fn, fe = fn * hmax / fh, fe * hmax / fh
+            # the tilt the controller gets (ArduCopter's thrust-loss check reads this target)
+            s.target_tilt_rad = math.atan2(math.hypot(fn, fe), max(thrust_up, 1e-6))
             thrust_n, thrust_e = fn, fe
             total = math.sqrt(thrust_up * thrust_up + thrust_n * thrust_n + thrust_e * thrust_e)
             s.throttle = _clamp(total / (twr * G_MPS2 * max(cap, 1e-6)), 0.0, 1.0)
+            if self._fail_severity > 0.0 and not s.on_ground:
+                thrust_n, thrust_e, thrust_up = self._disturbed(thrust_n, thrust_e, thrust_up)
             # grounded and not enough lift: stays put
         # dynamics
         wn, we, wd = wind_ned_mps
@@ -353,7 +414,7 @@ class Multicopter:
         acc = [
             thrust_n - k * (vel[0] - wn),
             thrust_e - k * (vel[1] - we),
-            G_MPS2 - thrust_up - k * (vel[2] - wd),
+            G_MPS2 - thrust_up - p.drag_v_per_s * (vel[2] - wd),
         ]
         if s.on_ground:
             if acc[2] >= 0.0:
@@ -371,24 +432,21 @@ class Multicopter:
             pos[2] = self.ground_d_m
             vel[0] = vel[1] = vel[2] = 0.0
             s.on_ground = True
-        # attitude from the thrust vector (+ disturbance after a motor failure)
+        # attitude from the thrust vector (the motor-failure disturbance included)
         cy, sy = math.cos(s.yaw_rad), math.sin(s.yaw_rad)
         fwd = thrust_n * cy + thrust_e * sy
         right = -thrust_n * sy + thrust_e * cy
         up = max(thrust_up, 1e-3)
-        pitch = -math.atan2(fwd, up)
-        roll = math.atan2(right, math.hypot(up, fwd))
-        dist = 0.0
+        s.pitch_rad = -math.atan2(fwd, up)
+        s.roll_rad = math.atan2(right, math.hypot(up, fwd))
         if self._fail_severity > 0.0 and sp.kind != "idle" and not s.on_ground:
+            # attitude-controller error, fitted to the thrust-loss text timing of
+            # thrust_loss.tlog (ArduCopter's check waits for it to fall below 30°)
             age = self._t_s - self._fail_t_s
             env = math.radians(64.0) * self._fail_severity * (1.0 - math.exp(-age / 0.15))
-            env *= math.exp(-age / 4.0)
-            s.att_error_rad = env
-            dist = env * (0.7 + 0.3 * math.sin(2.0 * math.pi * 0.6 * age))
+            s.att_error_rad = env * math.exp(-age / 4.0)
         else:
             s.att_error_rad = 0.0
-        s.roll_rad = roll + dist
-        s.pitch_rad = pitch + 0.3 * dist
         # yaw
         yaw_rate = 0.0
         if sp.kind != "idle" and not s.on_ground:
@@ -396,7 +454,7 @@ class Multicopter:
                 err = (sp.yaw_rad - s.yaw_rad + math.pi) % (2 * math.pi) - math.pi
                 yaw_rate = _clamp(2.0 * err, -p.yaw_rate_max_rad_s, p.yaw_rate_max_rad_s)
             c = self._capacity()
-            spin = (min(c[0], c[1]) - min(c[2], c[3])) * 1.5
+            spin = (min(c[0], c[1]) - min(c[2], c[3])) * self.SPIN_RAD_S
             yaw_rate += spin
         s.yaw_rate_rad_s = yaw_rate
         s.yaw_rad = (s.yaw_rad + yaw_rate * dt_s) % (2 * math.pi)

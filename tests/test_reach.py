@@ -10,8 +10,10 @@ import pytest
 from companion.reach import (
     Kinematics,
     ThrustLossParams,
+    _rotating_push,
     estimate_kinematics,
     predict_touchdown,
+    steer_distance_m,
 )
 
 
@@ -31,7 +33,7 @@ def test_steady_sink_and_drift_give_exact_touchdown() -> None:
     # already at the steady state (no acceleration): 20 m at 4 m/s = 5 s; 2 m/s east → 10 m E
     k = Kinematics(0.0, (0.0, 2.0, 4.0), (0.0, 0.0, 0.0), 10)
     p = ThrustLossParams(prior_sink_mps=1.0, base_radius_m=1.0, drift_error_frac=0.25,
-                         saturated_speed_mps=0.0, speed_mps=1.0)
+                         saturated_lean_deg=0.0, speed_mps=1.0)
     sat = predict_touchdown(k, 20.0, saturated=True, p=p)
     assert sat.t_air_s == pytest.approx(5.0, abs=1e-6)
     assert sat.drift_ne_m == pytest.approx((0.0, 10.0), abs=1e-6)
@@ -61,3 +63,55 @@ def test_params_are_validated() -> None:
         ThrustLossParams(drag_time_s=0.0)
     with pytest.raises(ValueError, match="base_radius_m"):
         ThrustLossParams(base_radius_m=math.nan)
+
+
+def test_saturated_steering_is_the_lean_accel_against_drag() -> None:
+    # 20 m at 4 m/s = 5 s in the air; 10° of lean: a = g tan 10° against drag tau 4 s
+    k = Kinematics(0.0, (0.0, 0.0, 4.0), (0.0, 0.0, 0.0), 10)
+    p = ThrustLossParams(prior_sink_mps=1.0, base_radius_m=1.0, drift_error_frac=0.25,
+                         saturated_lean_deg=10.0, steer_frac=0.5, drag_time_s=4.0)
+    pred = predict_touchdown(k, 20.0, saturated=True, p=p)
+    a = 9.80665 * math.tan(math.radians(10.0))
+    d = a * 4.0 * (5.0 - 4.0 * (1.0 - math.exp(-5.0 / 4.0)))
+    assert steer_distance_m(5.0, a, 4.0) == pytest.approx(d)
+    assert pred.steer_m == pytest.approx(0.5 * d, rel=1e-6)
+    assert pred.radius_m == pytest.approx(1.0 + 0.5 * d, rel=1e-6)
+    assert not pred.spinning and pred.scatter_m == pytest.approx(1.0)
+    # aimed off by the drift (none here): the site itself
+    assert pred.aim(3.0, -4.0) == pytest.approx((3.0, -4.0))
+
+
+def test_rotating_push_matches_numerical_integration() -> None:
+    v0, a0, w, tau, t_end = complex(1.0, -0.5), complex(2.0, 1.0), -0.9, 4.0, 6.0
+    n = 60000
+    dt = t_end / n
+    v, pos = v0, 0j
+    for i in range(n):
+        t = (i + 0.5) * dt
+        acc = a0 * complex(math.cos(w * t), math.sin(w * t)) - v / tau
+        v_mid = v + acc * dt / 2
+        pos += v_mid * dt
+        v += acc * dt
+    dn, de = _rotating_push(v0, a0, w, tau, t_end)
+    assert (dn, de) == pytest.approx((pos.real, pos.imag), abs=2e-3)
+    # a vehicle already circling (v0 = a0 / (i w), no drag to speak of) closes its loop
+    w2 = 1.0
+    dn2, de2 = _rotating_push(a0 / complex(0.0, w2), a0, w2, 1e6, 2 * math.pi / w2)
+    assert math.hypot(dn2, de2) < 1e-3
+
+
+def test_a_spinning_vehicle_is_predicted_to_loop_and_aimed_off() -> None:
+    # 4 m/s sink from 20 m: 5 s; pushed east at 3 m/s², spinning at -0.9 rad/s
+    k = Kinematics(0.0, (0.0, 0.0, 4.0), (0.0, 3.0, 0.0), 10)
+    p = ThrustLossParams(prior_sink_mps=1.0, base_radius_m=1.0, drift_error_frac=0.25,
+                         drag_time_s=4.0, spin_rad_s=0.4, dt_s=0.005)
+    pred = predict_touchdown(k, 20.0, saturated=True, p=p, yaw_rate_rad_s=-0.9)
+    assert pred.spinning
+    dn, de = _rotating_push(0j, complex(0.0, 3.0), -0.9, 4.0, pred.t_air_s)
+    assert pred.drift_ne_m == pytest.approx((dn, de))
+    d = math.hypot(dn, de)
+    assert pred.scatter_m == pytest.approx(1.0 + 0.25 * d + 3.0 / 0.81)
+    # the same push not spinning is extrapolated: v_inf = a tau east
+    flat = predict_touchdown(k, 20.0, saturated=True, p=p, yaw_rate_rad_s=0.1)
+    assert not flat.spinning and flat.drift_ne_m[1] > 2.0 * abs(de)
+    assert pred.aim(dn + 2.0, de - 1.0) == pytest.approx((2.0, -1.0))

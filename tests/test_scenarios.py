@@ -78,24 +78,36 @@ def test_summarise() -> None:
     assert s["crashes"] == 1 and s["yield_ok"] is True
 
 
-def test_motor_failure_predicts_the_drift_and_lands_in_place(tmp_path) -> None:
+def test_motor_failure_aims_off_for_the_loop_and_lands_nearer(tmp_path) -> None:
+    """After a motor failure the quad spins and loops away as it sinks (sitl fitted to
+    thrust_loss.tlog): the app predicts the loop from the telemetry, picks a site within
+    steering reach and sends the vehicle to it aimed off by the predicted drift. Aiming off
+    brings the touchdown nearer the site than sending it straight there (same seed)."""
     from companion.journal import read_journal
-    from companion.statemachine import offset_latlon
-
-    r = run_scenario("motor_failure", "ardupilot", 2, tmp_path)
-    assert not r.crashed and r.ok, r.notes
-    drift = [x for x in read_journal(tmp_path) if x["kind"] == "drift"]
-    assert drift and any(t.startswith("FL: touchdown in ") for t in r.statustexts)
-    d = drift[0]
-    assert d["saturated"] is True and 2.0 < d["t_air_s"] < 10.0
-    # the touchdown (ground truth) lies within the predicted reach circle
-    lat, lon = offset_latlon(d["lat_deg"], d["lon_deg"], *d["drift_ne_m"])
-    assert r.touchdown_lat_deg is not None and r.touchdown_lon_deg is not None
     from companion.statemachine import horizontal_m
 
-    assert horizontal_m(lat, lon, r.touchdown_lat_deg, r.touchdown_lon_deg) <= d["radius_m"]
+    r = run_scenario("motor_failure", "ardupilot", 2, tmp_path / "aim")
+    assert not r.crashed and r.ok, r.notes
+    assert r.first_command == "reposition" and r.site is not None
+    assert any(t.startswith("FL: touchdown in ") for t in r.statustexts)
+    j = read_journal(tmp_path / "aim")
+    d = next(x for x in j if x["kind"] == "drift")
+    assert d["saturated"] is True and d["spinning"] is True and 2.0 < d["t_air_s"] < 10.0
+    aim = next(x for x in j if x["kind"] == "aim")
+    # the command goes to the site minus the predicted drift
+    assert aim["aim_ne_m"][0] == pytest.approx(aim["site_ne_m"][0] - aim["drift_ne_m"][0])
+    assert aim["aim_ne_m"][1] == pytest.approx(aim["site_ne_m"][1] - aim["drift_ne_m"][1])
+    cmd = next(x for x in j if x["kind"] == "command" and x["cmd"] == "reposition")
+    sent = (cmd["action"]["lat_deg"], cmd["action"]["lon_deg"])
+    assert horizontal_m(*sent, r.site["lat_deg"], r.site["lon_deg"]) == pytest.approx(
+        math.hypot(*aim["drift_ne_m"]), abs=0.5)
+    straight = run_scenario("motor_failure", "ardupilot", 2, tmp_path / "straight",
+                            vehicle_config={"motor_failure_aim_off": False})
+    assert not any(x["kind"] == "aim" for x in read_journal(tmp_path / "straight"))
+    assert r.distance_to_site_m is not None and straight.distance_to_site_m is not None
+    assert r.distance_to_site_m < 0.75 * straight.distance_to_site_m
     # ArduPilot never reports ON_GROUND with saturated motors: the app's own land detector
-    assert r.statustexts[-1] == "FL: landed" and r.states[-1] == "LANDED"
+    assert r.statustexts[-1].startswith("FL: landed") and r.states[-1] == "LANDED"
 
 
 def test_cold_selection_from_scratch(tmp_path) -> None:

@@ -116,10 +116,17 @@ def test_replayed_gcs_gets_the_real_answers(sitl_data: Path, name: str, autopilo
         assert match, f"text {text!r} sev {sev} at {tr:.2f} s missing; sim said {got['texts']}"
     assert [s for _, s in got["landed"]][-1] == [s for _, s in real["landed"]][-1]
     fs, fr = got["final"], real["final"]
+    if name.startswith("thrust"):
+        # where it first hit the ground: the real quad hops metres about afterwards
+        def at_crash(ev: dict) -> object:
+            t_hit = next(t for t, _, x in ev["texts"] if x.startswith("SIM Hit ground at"))
+            return min(ev["track"], key=lambda tm: abs(tm[0] - t_hit))[1]
+        fs, fr = at_crash(got), at_crash(real)
     d_n = (fs.lat - fr.lat) * 1e-7 * 111320.0
     d_e = (fs.lon - fr.lon) * 1e-7 * 111320.0 * math.cos(math.radians(fr.lat * 1e-7))
-    # a quad that lost a motor tumbles and a GPS-less estimate random-walks: in those two
-    # the real end point is itself a few metres of chance (7 m truth-vs-estimate in gps_loss)
+    # a quad that lost a motor loops away as it sinks and a GPS-less estimate random-walks: in
+    # those two the real end point is itself a few metres of chance (7 m truth-vs-estimate in
+    # gps_loss)
     # px4_offboard ends after 18 s of PX4's uncontrolled POSCTL sink (real drift 4 m W, 2 m S)
     tol_m = 6.0 if name.startswith(("thrust", "gps")) or "offboard" in name else 2.5
     assert math.hypot(d_n, d_e) < tol_m, f"ended {d_n:.1f} m N, {d_e:.1f} m E of the real one"

@@ -110,6 +110,61 @@ def test_thrust_loss_signature(sitl_data: Path) -> None:
     assert sim.truth.mode_name == "GUIDED" and sim.truth.armed
 
 
+def _ne_m(lat0: float, lon0: float, lat: float, lon: float) -> tuple[float, float]:
+    return ((lat - lat0) * 111_320.0,
+            (lon - lon0) * 111_320.0 * math.cos(math.radians(lat0)))
+
+
+def test_thrust_loss_trajectory(sitl_data: Path) -> None:
+    """After the motor failure the real quad (holding a point in GUIDED) spins, stays tilted
+    toward the weak motor and loops away while it sinks: the simulated one must come down
+    at the same heights over time, as far off, spinning as fast (all read from SIMSTATE)."""
+    rec = load(sitl_data / "thrust_loss.tlog")
+    t_fail = param_set_time(rec, "SIM_ENGINE_FAIL")
+    t_hit = text_time(rec, t_fail, "SIM Hit ground").t_s
+    ss = [r for r in rec if r.type == "SIMSTATE" and t_fail - 0.6 <= r.t_s <= t_hit]
+    gp = [r for r in rec if r.type == "GLOBAL_POSITION_INT" and t_fail <= r.t_s <= t_hit]
+    la0, lo0 = ss[0].msg.lat * 1e-7, ss[0].msg.lng * 1e-7
+    real_off = [math.hypot(*_ne_m(la0, lo0, r.msg.lat * 1e-7, r.msg.lng * 1e-7)) for r in ss]
+    yaw = [r.msg.yaw for r in ss if r.t_s > t_fail + 0.5]
+    spin = sum((b - a + math.pi) % (2 * math.pi) - math.pi
+               for a, b in zip(yaw, yaw[1:], strict=False))
+    real_spin = spin / (ss[-1].t_s - next(r.t_s for r in ss if r.t_s > t_fail + 0.5))
+
+    def real_alt(dt: float) -> float:
+        return min(gp, key=lambda r: abs(r.t_s - t_fail - dt)).msg.relative_alt / 1000.0
+
+    sim, link = _ardu_hover(30.0, 40.0)
+    mul = next(v for _, n, v in param_sets(rec) if n == "SIM_ENGINE_MUL")
+    fail = next(v for _, n, v in param_sets(rec) if n == "SIM_ENGINE_FAIL")
+    p0 = tuple(sim.truth.pos_ned_m[:2])
+    link.param_set("SIM_ENGINE_MUL", mul)
+    link.param_set("SIM_ENGINE_FAIL", fail)
+    t0 = sim.t_s
+    alts: dict[int, float] = {}
+    off_max = 0.0
+    yaw_sim: list[tuple[float, float]] = []
+    while not sim.copter.s.on_ground and sim.t_s - t0 < 15.0:
+        link.run(0.1)
+        dt = sim.t_s - t0
+        off_max = max(off_max, math.dist(sim.truth.pos_ned_m[:2], p0))
+        if abs(dt - round(dt)) < 0.05:
+            alts[round(dt)] = sim.truth.alt_rel_m
+        if dt > 0.5:
+            yaw_sim.append((dt, sim.copter.s.yaw_rad))
+    t_sim_hit = sim.t_s - t0
+    off_hit = math.dist(sim.truth.pos_ned_m[:2], p0)
+    assert abs(t_sim_hit - (t_hit - t_fail)) < 0.6
+    for k in range(1, 7):
+        assert abs(alts[k] - real_alt(k)) < 1.5, (k, alts[k], real_alt(k))
+    assert 0.7 * max(real_off) <= off_max <= 1.3 * max(real_off)
+    assert 0.7 * real_off[-1] <= off_hit <= 1.3 * real_off[-1]
+    s_spin = sum((b[1] - a[1] + math.pi) % (2 * math.pi) - math.pi
+                 for a, b in zip(yaw_sim, yaw_sim[1:], strict=False)) / (
+        yaw_sim[-1][0] - yaw_sim[0][0])
+    assert s_spin * real_spin > 0 and 0.75 < s_spin / real_spin < 1.25
+
+
 def test_battery_failsafe_signature(sitl_data: Path) -> None:
     rec = load(sitl_data / "battery_failsafe.tlog")
     sets = param_sets(rec)

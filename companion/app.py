@@ -166,6 +166,8 @@ class ForcedLandingApp:
             speed_mps=vc.motor_failure_speed_mps)
         self._vel_samples: deque[tuple[float, float, float, float]] = deque(maxlen=40)
         self._drift_cache: tuple[Any, DriftPrediction | None] | None = None
+        self._site_reposition: Any = None  # the site (not aimed-off) reposition, thrust loss
+        self._last_aim_t = -math.inf
         self.machine = sm.Machine()
         self.vtime = vtime
         # on virtual time: the vision CPU time charged to the simulated clock — a fixed nominal
@@ -563,7 +565,8 @@ class ForcedLandingApp:
             self.stats.first_reposition_t_s = t
             self.stats.first_command_wall_s = time.perf_counter()
             self.stats.charged_at_command_s = self._charged_s
-        if kind == "reposition" and self._urgent() and self.cfg.vehicle.motor_failure_aim_off:
+        if (kind == "reposition" and a.purpose == "site" and self._urgent()
+                and self.cfg.vehicle.motor_failure_aim_off):
             a = self._aim_off(a, t)
         if kind == "reposition" and self.machine.site is not None:
             self.stats.chosen_site = self.machine.site
@@ -582,10 +585,39 @@ class ForcedLandingApp:
                                                         a.lon_deg))
         self._cmd_task = asyncio.create_task(self._run_command(kind, a), name=f"fl-cmd-{kind}")
 
+    def _best_effort(self, res: FinderResult, prefer: tuple[float, float] | None
+                     ) -> FinderResult:
+        """After a thrust loss with no site within the predicted reach: landing in place is
+        where the drift goes anyway, so go for the ordinary site nearest the predicted
+        touchdown instead (aimed off and re-aimed like any other) and say so."""
+        pn, pe = prefer or (0.0, 0.0)
+
+        def miss(g: Any) -> float:
+            b = math.radians(g.site.bearing_deg)
+            return math.hypot(g.site.distance_m * math.cos(b) - pn,
+                              g.site.distance_m * math.sin(b) - pe)
+
+        ordinary = [g for g in res.sites if not g.site.last_resort]
+        if not ordinary:
+            return res
+        best = min(ordinary, key=miss)
+        rest = [g for g in res.sites if g is not best]
+        chosen = dataclasses.replace(best, site=dataclasses.replace(best.site, reachable=True))
+        sites = tuple(dataclasses.replace(g, site=dataclasses.replace(g.site, rank=i + 1))
+                      for i, g in enumerate([chosen, *rest]))
+        self.journal.write("note", self.now(), text=(
+            f"no site within the predicted reach: best effort toward the {best.site.class_name} "
+            f"site {miss(best):.1f} m from the predicted touchdown"))
+        self._execute(sm.SendStatus("FL: no site in reach — best effort to nearest",
+                                    sm.MAV_SEVERITY_CRITICAL), self._ctx())
+        return dataclasses.replace(res, sites=sites)
+
     def _aim_off(self, a: Any, t: float) -> Any:
         """After a thrust loss the vehicle wanders while it sinks: send it to the site aimed
         off by the predicted drift (:meth:`DriftPrediction.aim`), so that the drift carries it
         onto the site; the machine's target stays the site itself."""
+        self._site_reposition = a
+        self._last_aim_t = t
         pred = self.drift_prediction()
         v = self._vehicle(self.tracker.state)
         if pred is None or v is None or not pred.saturated:
@@ -678,8 +710,24 @@ class ForcedLandingApp:
         self._watch_response(st, now)
         self._watch_touchdown(st, now)
         self._maybe_recheck(now)
+        self._maybe_reaim(now)
         self._maybe_preselect(now)
         self._dispatch(sm.Tick())
+
+    def _maybe_reaim(self, now: float) -> None:
+        """After a thrust loss, while going for a site: every ``motor_failure_reaim_s`` the
+        drift is predicted afresh from the latest telemetry and the aimed-off reposition sent
+        again (closed loop: in the sitl runs the touchdown lands 1.6 m from the site p50
+        instead of 5.3 m with a single aim)."""
+        vc = self.cfg.vehicle
+        if (vc.motor_failure_reaim_s <= 0.0 or not vc.motor_failure_aim_off or self._silenced
+                or not self._urgent() or self.machine.state != sm.State.REPOSITIONING
+                or self._site_reposition is None or now - self._last_aim_t < vc.motor_failure_reaim_s):
+            return
+        v = self._vehicle(self.tracker.state)
+        if v is None or v.landed or v.agl_m < 1.0 or not self._ctx().link_ok:
+            return
+        self._command(self._site_reposition, now)
 
     def _track(self, st: VehicleState, now: float) -> None:
         p = st.position
@@ -933,6 +981,8 @@ class ForcedLandingApp:
                     prefer_ne_m=prefer, clearance_m=clearance))
                 self._record_selection(res, "select")
                 reason = res.reason if not res.sites else ""
+                if urgent and res.sites and not any(s.site.reachable for s in res.sites):
+                    res = self._best_effort(res, prefer)
                 if res.sites and not any(s.site.reachable for s in res.sites):
                     reason = "no reachable site"
                 self.post(sm.Sites(res.candidates(), reason))

@@ -133,10 +133,13 @@ class VehicleConfig(_Section):
     motor_failure_lean_deg: float = _f(
         10.0, 0.0, 30.0, "deg", "tilt the autopilot still gives to steering while its motor "
         "outputs are saturated: ArduCopter 10 (AC_ATTITUDE_CONTROL_ANGLE_LIMIT_MIN), PX4 17.5 "
-        "(MPC_THR_XY_MARG 0.3) — 10 for both (in the scenarios PX4's 17.5 picked farther "
-        "sites and landed farther off); 0: it only drifts")
+        "(MPC_THR_XY_MARG 0.3) — 10 for both: with PX4's 17.5 the sitl runs picked farther "
+        "sites and landed farther from them; 0: it only drifts")
     motor_failure_aim_off: bool = _f(True, doc="after a motor failure send the vehicle to the "
                                      "site aimed off by its predicted drift")
+    motor_failure_reaim_s: float = _f(0.5, 0.0, 10.0, "s", "after a motor failure re-predict "
+                                      "the drift and re-send the aimed-off reposition this "
+                                      "often (0: aim once)")
     drag_time_s: float = _f(4.0, 0.2, 60.0, "s", "time constant of the velocity levelling off "
                             "(mass / linear drag) used to predict the drift after a thrust loss")
 

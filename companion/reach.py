@@ -201,10 +201,12 @@ def predict_touchdown(k: Kinematics, agl_m: float, saturated: bool,
         f = math.exp(-t / tau)
         sink = vinf_d + (vd - vinf_d) * f
         sink = max(sink, 0.05)
-        step = min(dt, h / sink) if sink > 0 else dt
+        if h <= sink * dt:  # the last step ends on the ground exactly (no Zeno tail)
+            step, h = h / sink, 0.0
+        else:
+            step, h = dt, h - sink * dt
         dn += (vinf_n + (vn - vinf_n) * f) * step
         de += (vinf_e + (ve - vinf_e) * f) * step
-        h -= sink * step
         t += step
     if spinning:
         dn, de = _rotating_push(complex(vn, ve), complex(an, ae), yaw_rate_rad_s, tau, t)

@@ -377,15 +377,21 @@ class Multicopter:
             an = _clamp(kv * (vsp[0] - vel[0]), -1e3, 1e3)
             ae = _clamp(kv * (vsp[1] - vel[1]), -1e3, 1e3)
             ah = math.hypot(an, ae)
+            ad = _clamp(kv * (vsp[2] - vel[2]), -p.max_accel_v_mps2, p.max_accel_v_mps2)
+            fup = G_MPS2 - ad - p.drag_v_per_s * (vel[2] - wind_mean_ned_mps[2])  # force up
+            fup = max(fup, 0.0)
             amax = min(p.max_accel_h_mps2, sp.accel_h_mps2)
+            if fup > twr * G_MPS2 * cap and sat_min_tilt_rad > 0.0:
+                # vertically saturated: the velocity loop's demand is bounded by the tilt the
+                # firmware keeps for it, not by the path's acceleration limit (that shapes the
+                # trajectory; PX4's MPC_ACC_HOR 1.6 m/s² would otherwise cap the pull below
+                # its own MPC_THR_XY_MARG)
+                amax = max(amax, G_MPS2 * math.tan(sat_min_tilt_rad))
             if ah > amax:
                 an, ae = an * amax / ah, ae * amax / ah
-            ad = _clamp(kv * (vsp[2] - vel[2]), -p.max_accel_v_mps2, p.max_accel_v_mps2)
             k = p.drag_per_s
             fn = an + k * (vel[0] - wind_mean_ned_mps[0])
             fe = ae + k * (vel[1] - wind_mean_ned_mps[1])
-            fup = G_MPS2 - ad - p.drag_v_per_s * (vel[2] - wind_mean_ned_mps[2])  # force up
-            fup = max(fup, 0.0)
             # tilt limit
             fh = math.hypot(fn, fe)
             max_h = fup * math.tan(p.max_tilt_rad)

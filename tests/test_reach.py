@@ -115,3 +115,11 @@ def test_a_spinning_vehicle_is_predicted_to_loop_and_aimed_off() -> None:
     flat = predict_touchdown(k, 20.0, saturated=True, p=p, yaw_rate_rad_s=0.1)
     assert not flat.spinning and flat.drift_ne_m[1] > 2.0 * abs(de)
     assert pred.aim(dn + 2.0, de - 1.0) == pytest.approx((2.0, -1.0))
+
+
+def test_prediction_ends_for_any_height() -> None:
+    # heights whose last step used to leave a rounding remainder (an endless tail of steps)
+    k = Kinematics(0.0, (0.3, -0.2, 1.7), (0.1, 0.0, 0.4), 10)
+    for agl in (1e-12, 0.01, 0.1, 0.7, 1.0000000001, 3.3, math.nan):
+        pred = predict_touchdown(k, agl, True)
+        assert 0.0 <= pred.t_air_s < 120.0

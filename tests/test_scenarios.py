@@ -97,6 +97,10 @@ def test_motor_failure_aims_off_for_the_loop_and_lands_nearer(tmp_path) -> None:
     # the command goes to the site minus the predicted drift
     assert aim["aim_ne_m"][0] == pytest.approx(aim["site_ne_m"][0] - aim["drift_ne_m"][0])
     assert aim["aim_ne_m"][1] == pytest.approx(aim["site_ne_m"][1] - aim["drift_ne_m"][1])
+    # closed loop: the drift is re-predicted and the aim re-sent every 0.5 s on the way down
+    aims = [x["t_s"] for x in j if x["kind"] == "aim"]
+    assert len(aims) >= 4 and all(b - a >= 0.5 - 1e-6 for a, b in zip(aims, aims[1:],
+                                                                      strict=False))
     cmd = next(x for x in j if x["kind"] == "command" and x["cmd"] == "reposition")
     sent = (cmd["action"]["lat_deg"], cmd["action"]["lon_deg"])
     assert horizontal_m(*sent, r.site["lat_deg"], r.site["lon_deg"]) == pytest.approx(
@@ -108,6 +112,16 @@ def test_motor_failure_aims_off_for_the_loop_and_lands_nearer(tmp_path) -> None:
     assert r.distance_to_site_m < 0.75 * straight.distance_to_site_m
     # ArduPilot never reports ON_GROUND with saturated motors: the app's own land detector
     assert r.statustexts[-1].startswith("FL: landed") and r.states[-1] == "LANDED"
+
+
+def test_motor_failure_with_no_site_in_reach_goes_for_the_nearest(tmp_path) -> None:
+    # seed 4: nothing within the predicted reach; landing in place would go where the drift
+    # goes anyway, so the app heads for the site nearest the predicted touchdown and says so
+    r = run_scenario("motor_failure", "ardupilot", 4, tmp_path)
+    assert not r.crashed and r.ok, r.notes
+    assert "FL: no site in reach — best effort to nearest" in r.statustexts
+    assert r.first_command == "reposition" and r.site is not None and r.site["rank"] == 1
+    assert "LANDING_IN_PLACE" not in r.states
 
 
 def test_cold_selection_from_scratch(tmp_path) -> None:

@@ -717,8 +717,8 @@ class ForcedLandingApp:
     def _maybe_reaim(self, now: float) -> None:
         """After a thrust loss, while going for a site: every ``motor_failure_reaim_s`` the
         drift is predicted afresh from the latest telemetry and the aimed-off reposition sent
-        again (closed loop: in the sitl runs the touchdown lands 1.6 m from the site p50
-        instead of 5.3 m with a single aim)."""
+        again (closed loop; bench/thrust_loss.py: touchdown 2.2 m from the goal p50, 5.2 m
+        with a single aim, 8.2 m sent straight there, 6.9 m holding where it was)."""
         vc = self.cfg.vehicle
         if (vc.motor_failure_reaim_s <= 0.0 or not vc.motor_failure_aim_off or self._silenced
                 or not self._urgent() or self.machine.state != sm.State.REPOSITIONING

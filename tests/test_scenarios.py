@@ -140,3 +140,21 @@ def test_car_on_the_site_during_the_landing_aborts_and_climbs(tmp_path) -> None:
     assert r.statustexts[i + 1].startswith("FL: descending to 15 m")  # climbed back up
     assert r.outcome == "landed" and r.touchdown_safe
     assert r.site is not None and r.site["rank"] != 1
+
+
+def test_the_whole_suite_meets_the_issue(tmp_path) -> None:
+    """Every scenario, both autopilot flavours, seed 1 (what bench/scenarios.py runs by
+    default, without its CPU/RSS part; the wall-clock trigger → command figure is the
+    bench's): each ends as its spec expects, none crashed, the pilot override is yielded within
+    one control cycle, ≥ 95 % of the landings on ground-truth-safe ground, median touchdown
+    error ≤ 1.5 m over every landing that went for a site."""
+    from sitl.scenarios import run_suite
+
+    results = run_suite(seeds=(1,), log_root=tmp_path)
+    assert len(results) == 2 * len(SCENARIOS)
+    assert [(r.name, r.autopilot, r.outcome) for r in results if not r.ok] == []
+    s = summarise(results)
+    assert s["crashes"] == 0 and s["yield_ok"] is True
+    assert s["safe_rate"] >= 0.95, [(r.name, r.autopilot, r.touchdown_class)
+                                    for r in results if r.landing and not r.touchdown_safe]
+    assert s["touchdown_err_m_p50"] <= 1.5

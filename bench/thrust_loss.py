@@ -32,7 +32,6 @@ _BENCH = os.path.join(_ROOT, "bench")
 sys.path[:] = [_ROOT] + [p for p in sys.path if os.path.abspath(p or ".") not in (_ROOT, _BENCH)]
 
 import numpy as np  # noqa: E402
-from pymavlink.dialects.v20 import all as M  # noqa: E402
 
 from companion.reach import ThrustLossParams, estimate_kinematics, predict_touchdown  # noqa: E402
 from sitl.harness import DirectLink  # noqa: E402
@@ -46,21 +45,11 @@ def _hover(alt_m: float, north_m: float) -> tuple[Simulator, DirectLink]:
     link = DirectLink(sim, keep=False)
     link.hb_period_s = 1.0
     link.run(1.0)
-    link.command_long(M.MAV_CMD_DO_SET_MODE, 1, 4)
-    link.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    link.run(0.5)
-    link.command_long(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m)
-    link.run(60, until=lambda: sim.truth.alt_rel_m > alt_m - 0.05)
-    _goto(sim, link, north_m, 0.0, alt_m)
+    link.guided_takeoff(alt_m)
+    link.reposition(north_m, 0.0, alt_m)
     link.run(40, until=lambda: math.dist(sim.truth.pos_ned_m[:2], (north_m, 0.0)) < 0.2)
     link.run(3.0)
     return sim, link
-
-
-def _goto(sim: Simulator, link: DirectLink, n: float, e: float, alt_m: float) -> None:
-    lat, lon, _ = sim.frame.to_geodetic(n, e, 0.0)
-    link.command_int(M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, -1, 1, 0, 0,
-                     int(lat * 1e7), int(lon * 1e7), alt_m)
 
 
 def trial(seed: int, strategy: str, radius_m: float) -> float:
@@ -95,11 +84,11 @@ def trial(seed: int, strategy: str, radius_m: float) -> float:
             goal = (n + pred.drift_ne_m[0] + r * math.cos(b),
                     e + pred.drift_ne_m[1] + r * math.sin(b))
         if strategy == "hold":
-            _goto(sim, link, n, e, agl)
+            link.reposition(n, e, agl)
         elif strategy == "straight":
-            _goto(sim, link, goal[0], goal[1], agl)
+            link.reposition(goal[0], goal[1], agl)
         else:
-            _goto(sim, link, goal[0] - pred.drift_ne_m[0], goal[1] - pred.drift_ne_m[1], agl)
+            link.reposition(goal[0] - pred.drift_ne_m[0], goal[1] - pred.drift_ne_m[1], agl)
         next_aim = sim.t_s + 0.5 if strategy == "reaim" else math.inf
     assert goal is not None
     return math.dist(sim.truth.pos_ned_m[:2], goal)

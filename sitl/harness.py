@@ -174,6 +174,23 @@ class DirectLink:
                 break
         return out
 
+    def guided_takeoff(self, alt_m: float, timeout_s: float = 60.0) -> None:
+        """ArduCopter flavour: GUIDED, arm, NAV_TAKEOFF to ``alt_m`` (relative), and step
+        until the vehicle is within 5 cm of it."""
+        m = self.mavlink
+        self.command_long(m.MAV_CMD_DO_SET_MODE, 1, 4)
+        self.command_long(m.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        self.run(0.5)
+        self.command_long(m.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m)
+        self.run(timeout_s, until=lambda: self.sim.truth.alt_rel_m > alt_m - 0.05)
+
+    def reposition(self, north_m: float, east_m: float, alt_rel_m: float) -> None:
+        """DO_REPOSITION (COMMAND_INT, relative altitude) to a point of the local frame."""
+        m = self.mavlink
+        lat, lon, _ = self.sim.frame.to_geodetic(north_m, east_m, 0.0)
+        self.command_int(m.MAV_CMD_DO_REPOSITION, m.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, -1, 1, 0,
+                         0, int(lat * 1e7), int(lon * 1e7), alt_rel_m)
+
     def acks(self, since_s: float = 0.0) -> list[object]:
         return [r.msg for r in self.log
                 if r.t_s >= since_s and r.msg.get_type() == "COMMAND_ACK"]  # type: ignore[attr-defined]

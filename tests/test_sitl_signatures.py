@@ -56,14 +56,8 @@ def _ardu_hover(alt_m: float, north_m: float, params: list[tuple[str, float]] = 
                           getattr(M, f"MAVLINK_MSG_ID_{name}"), 1e6 / hz)
     for name, value in params:
         link.param_set(name, value)
-    link.command_long(M.MAV_CMD_DO_SET_MODE, 1, 4)
-    link.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-    link.run(0.5)
-    link.command_long(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, alt_m)
-    link.run(60, until=lambda: sim.truth.alt_rel_m > alt_m - 0.05)
-    lat, lon, _ = sim.frame.to_geodetic(north_m, 0.0, 0.0)
-    link.command_int(M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, -1, 1, 0, 0,
-                     int(lat * 1e7), int(lon * 1e7), alt_m)
+    link.guided_takeoff(alt_m)
+    link.reposition(north_m, 0.0, alt_m)
     link.run(40, until=lambda: math.dist(sim.truth.pos_ned_m[:2], (north_m, 0.0)) < 0.2)
     link.run(3.0)
     return sim, link

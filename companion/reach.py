@@ -10,11 +10,13 @@ samples (least squares); :func:`predict_touchdown` propagates a first-order drag
 velocity relaxing exponentially with time constant ``drag_time_s`` toward ``v + a ·
 drag_time_s`` — until the height above ground is used up. A spinning vehicle (|yaw rate| ≥
 ``spin_rad_s``; thrust_loss.tlog: ≈ 50°/s) pushes where its weak motor points, and that turns
-with the heading: the push averages out, so the acceleration is not extrapolated; instead it
-loops, and the touchdown scatters by the loop's diameter 2 |a| / ω² (``scatter_m``). The
+with the heading: the acceleration is not extrapolated but turned with the yaw rate — the
+vehicle loops (:func:`_rotating_push`, closed form) — and, as the push also swings in
+strength, the touchdown scatters by about one loop radius |a| / ω² (``scatter_m``). The
 result is the predicted touchdown offset from the vehicle, its scatter, and a radius around it
 that the vehicle can still reach by steering with the saturated tilt (``steer_m``) — a site is
-reachable when it lies within that (:meth:`DriftPrediction.reaches`).
+reachable when it lies within that (:meth:`DriftPrediction.reaches`); :meth:`~DriftPrediction.
+aim` is where to send it so that the drift carries it onto a site.
 """
 
 from __future__ import annotations
@@ -177,9 +179,11 @@ def predict_touchdown(k: Kinematics, agl_m: float, saturated: bool,
     Each axis: v(t) = v_inf + (v0 - v_inf) exp(-t / tau), v_inf = v0 + a0 tau (tau =
     ``drag_time_s``): the measured acceleration is where the velocity is heading, drag makes
     it level off — unless the vehicle spins (|``yaw_rate_rad_s``| ≥ ``spin_rad_s``): then the
-    horizontal acceleration turns with it, v_inf = 0 and the loop goes into ``scatter_m``. The
-    sink is never below ``prior_sink_mps`` (a vehicle that just lost thrust and has not started
-    to sink yet will).
+    horizontal acceleration turns with it at that rate (:func:`_rotating_push`) and one loop
+    radius goes into ``scatter_m``. The sink is never below ``prior_sink_mps`` (a vehicle that
+    just lost thrust and has not started to sink yet will). Steering (``steer_m``): with the
+    outputs saturated ``steer_frac`` x :func:`steer_distance_m` at g tan(``saturated_lean_deg``),
+    otherwise ``speed_mps`` x the time in the air.
     """
     tau = p.drag_time_s
     vn, ve, vd = k.vel_ned_mps

@@ -47,6 +47,7 @@ import numpy as np
 import numpy.typing as npt
 
 from flight.camera import CameraIntrinsics
+from flight.validation import check_range
 
 log = logging.getLogger(__name__)
 
@@ -135,12 +136,7 @@ class DepthMetricParams:
 
     def __post_init__(self) -> None:
         def rng(name: str, lo: float, hi: float, lo_open: bool = False) -> None:
-            v = getattr(self, name)
-            ok = isinstance(v, (int, float)) and math.isfinite(v) and v <= hi
-            ok = ok and (v > lo if lo_open else v >= lo)
-            if not ok:
-                lb = "(" if lo_open else "["
-                raise ValueError(f"DepthMetricParams.{name} must be in {lb}{lo}, {hi}], got {v!r}")
+            check_range(f"DepthMetricParams.{name}", getattr(self, name), lo, hi, lo_open)
 
         rng("stride_px", 1, 8)
         for name, lo, hi in (("smooth_px", 1, 31), ("window_px", 3, 63), ("normal_window_px", 3, 31)):

@@ -38,6 +38,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from flight.validation import check_range
+
 log = logging.getLogger(__name__)
 
 F32 = npt.NDArray[np.float32]
@@ -98,11 +100,7 @@ class TerrainParams:
 
     def __post_init__(self) -> None:
         def rng(name: str, lo: float, hi: float, lo_open: bool = False) -> None:
-            v = getattr(self, name)
-            ok = isinstance(v, (int, float)) and math.isfinite(v) and v <= hi
-            ok = ok and (v > lo if lo_open else v >= lo)
-            if not ok:
-                raise ValueError(f"TerrainParams.{name} must be in {'(' if lo_open else '['}{lo}, {hi}], got {v!r}")
+            check_range(f"TerrainParams.{name}", getattr(self, name), lo, hi, lo_open)
 
         rng("footprint_length_m", 0.0, 200.0, True)
         rng("footprint_width_m", 0.0, 200.0, True)

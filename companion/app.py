@@ -63,7 +63,7 @@ from companion.reach import (
     estimate_kinematics,
     predict_touchdown,
 )
-from companion.sites import FinderResult, PoseAtCapture, SiteFinder
+from companion.sites import FinderResult, PoseAtCapture, SiteFinder, miss_m
 from companion.triggers import (
     _PILOT_MODES,
     Cause,
@@ -590,24 +590,17 @@ class ForcedLandingApp:
         """After a thrust loss with no site within the predicted reach: landing in place is
         where the drift goes anyway, so go for the ordinary site nearest the predicted
         touchdown instead (aimed off and re-aimed like any other) and say so."""
-        pn, pe = prefer or (0.0, 0.0)
-
-        def miss(g: Any) -> float:
-            b = math.radians(g.site.bearing_deg)
-            return math.hypot(g.site.distance_m * math.cos(b) - pn,
-                              g.site.distance_m * math.sin(b) - pe)
-
         ordinary = [g for g in res.sites if not g.site.last_resort]
         if not ordinary:
             return res
-        best = min(ordinary, key=miss)
+        best = min(ordinary, key=lambda g: miss_m(g.site, prefer))
         rest = [g for g in res.sites if g is not best]
         chosen = dataclasses.replace(best, site=dataclasses.replace(best.site, reachable=True))
         sites = tuple(dataclasses.replace(g, site=dataclasses.replace(g.site, rank=i + 1))
                       for i, g in enumerate([chosen, *rest]))
         self.journal.write("note", self.now(), text=(
             f"no site within the predicted reach: best effort toward the {best.site.class_name} "
-            f"site {miss(best):.1f} m from the predicted touchdown"))
+            f"site {miss_m(best.site, prefer):.1f} m from the predicted touchdown"))
         self._execute(sm.SendStatus("FL: no site in reach — best effort to nearest",
                                     sm.MAV_SEVERITY_CRITICAL), self._ctx())
         return dataclasses.replace(res, sites=sites)

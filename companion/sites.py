@@ -28,6 +28,14 @@ from flight.camera import CameraIntrinsics, Mount
 log = logging.getLogger(__name__)
 
 
+def miss_m(site: CandidateSite, point_ne_m: tuple[float, float] | None) -> float:
+    """Distance (m) from ``site`` to a ground point ``point_ne_m`` (north, east of the vehicle
+    the site's distance and bearing are from; None: the vehicle itself)."""
+    pn, pe = point_ne_m or (0.0, 0.0)
+    b = math.radians(site.bearing_deg)
+    return math.hypot(site.distance_m * math.cos(b) - pn, site.distance_m * math.sin(b) - pe)
+
+
 @dataclass(frozen=True, slots=True)
 class GeoSite:
     site: CandidateSite
@@ -318,15 +326,12 @@ class SiteFinder:
         ``clearance_m`` and in whole metres, then the distance to the preferred point);
         ranks 1..N; at most ``max_sites``."""
         if urgent:
-            pn, pe = prefer_ne_m or (0.0, 0.0)
             cap = max(0.0, clearance_m)
 
             def key(g: GeoSite) -> tuple[Any, ...]:
-                b = math.radians(g.site.bearing_deg)
-                dn = g.site.distance_m * math.cos(b) - pn
-                de = g.site.distance_m * math.sin(b) - pe
                 room = math.floor(min(g.site.free_margin_m, cap))
-                return (not g.site.reachable, g.site.last_resort, -room, math.hypot(dn, de))
+                return (not g.site.reachable, g.site.last_resort, -room,
+                        miss_m(g.site, prefer_ne_m))
         else:
             scale = self.cfg.selection.distance_scale_m
 

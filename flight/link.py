@@ -55,6 +55,7 @@ from flight.errors import BadConnectionUrl, LinkError, LinkTimeout
 from flight.telemetry import Autopilot
 from flight.tlog import TlogWriter
 from flight.transport import Transport
+from flight.validation import check_range
 
 log = logging.getLogger(__name__)
 
@@ -542,8 +543,8 @@ class LinkConfig:
 
     def __post_init__(self) -> None:
         def rng(name: str, v: float, lo: float, hi: float, zero_ok: bool = False) -> None:
-            if not (zero_ok and v == 0) and not lo <= v <= hi:
-                raise ValueError(f"LinkConfig.{name} = {v!r} outside {lo}..{hi}")
+            if not (zero_ok and v == 0):
+                check_range(f"LinkConfig.{name}", v, lo, hi)
 
         rng("sysid", self.sysid, 1, 255)
         rng("compid", self.compid, 1, 255)

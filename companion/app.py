@@ -9,7 +9,9 @@ the app never dies mid-flight):
 - ``control``: every ``1/control_hz`` s runs the trigger monitor over the latest state and ticks
   the state machine; in between it handles events at once (vision results, command outcomes,
   mode changes — a pilot mode change is handled the moment its HEARTBEAT is decoded);
-- ``modes``: mode changes from the tracker, classified ours / autopilot failsafe / pilot;
+- ``modes``: mode changes as the adapter's one :class:`flight.modes.ModeAttributor` attributes
+  them (ours / the autopilot's failsafe / a pilot); after a pilot's the adapter itself refuses
+  every command until an operator asks again;
 - ``gcs`` and ``operator``: GCS heartbeat age, MAV_CMD_USER_1 to our component;
 - one vision worker (frames at capture-time pose → sites → geolocation → reachability);
 - one command task at a time (a new motion command cancels the one in flight).
@@ -57,6 +59,7 @@ from companion.camera_source import Frame, FrameSource
 from companion.config import AppConfig
 from companion.controllability import ControllabilityParams, ResponseCheck, assess
 from companion.journal import Journal
+from companion.observe import ground_alt_m, observe, position_ok
 from companion.reach import (
     DriftPrediction,
     ThrustLossParams,
@@ -65,25 +68,24 @@ from companion.reach import (
 )
 from companion.sites import FinderResult, PoseAtCapture, SiteFinder, miss_m
 from companion.triggers import (
-    _PILOT_MODES,
     Cause,
-    ModeWatch,
     Severity,
     TriggerEvent,
     TriggerInputs,
     TriggerMonitor,
 )
 from flight.camera import CameraIntrinsics, Mount
-from flight.telemetry import Autopilot, FlightMode, LandedState, VehicleState
+from flight.modes import CommandKind, ModeAttribution, ModeAttributor, ModeCause, command_modes
+from flight.telemetry import FlightMode, LandedState, VehicleState
 
 log = logging.getLogger(__name__)
 
+_COMMAND_KINDS = {sm.Reposition: CommandKind.REPOSITION, sm.LandHere: CommandKind.LAND,
+                  sm.DeployParachute: CommandKind.PARACHUTE}
 ERROR_TEXT_PERIOD_S = 30.0  # at most one "internal error" STATUSTEXT per place per period
 
 MAV_CMD_USER_1 = 31010
 MAV_TYPE_GCS = 6
-_MAV_STATE_CRITICAL = (5, 6)
-_FAILSAFE_WORDS = ("failsafe", "fail-safe", "ekf variance")
 
 
 def camera_from_config(cfg: AppConfig) -> tuple[CameraIntrinsics, Mount]:
@@ -188,13 +190,12 @@ class ForcedLandingApp:
         self._vision_pending: sm.RequestSelection | None = None
         self._gcs_t_s: float | None = None
         self._operator: str | None = None
-        self._expected: frozenset[FlightMode] = frozenset()
+        self._failsafe_attr: ModeAttribution | None = None  # for the trigger monitor
         self._last_track_t = -math.inf
         self._last_recheck_t = -math.inf
         self._recheck_fails = 0
         self._response: ResponseCheck | None = None
         self._link_ok = True
-        self._fs_text_t = -math.inf
         self._silenced = False
         self._tasks: list[asyncio.Task[Any]] = []
         self._site_ids: dict[tuple[float, float], int] = {}  # journal id of each site listed
@@ -296,11 +297,10 @@ class ForcedLandingApp:
                     self._error("tick", e)
 
     async def _modes(self) -> None:
-        sub = self.tracker.subscribe_mode_changes(maxsize=32)
+        sub = self.adapter.modes.subscribe(maxsize=32)
         try:
             while True:
-                ch = await sub.get()
-                self._on_mode_change(ch)
+                self._on_mode_change(await sub.get())
         finally:
             sub.close()
 
@@ -333,24 +333,10 @@ class ForcedLandingApp:
 
     # ------------------------------------------------------------------ context
     def _ground_alt(self, st: VehicleState) -> float | None:
-        if st.home is not None:
-            return st.home.alt_amsl_m
-        if st.position is not None:
-            return st.position.alt_amsl_m - st.position.alt_rel_m
-        return None
+        return ground_alt_m(st)
 
     def _vehicle(self, st: VehicleState) -> sm.Vehicle | None:
-        p = st.position
-        if p is None:
-            return None
-        g = self._ground_alt(st)
-        agl = p.alt_amsl_m - g if g is not None else p.alt_rel_m
-        gs = st.groundspeed_mps
-        if gs is None or not math.isfinite(gs):
-            gs = math.hypot(p.vel_ned_mps[0], p.vel_ned_mps[1])
-        landed = st.landed_state == LandedState.ON_GROUND or self._own_landed
-        return sm.Vehicle(p.lat_deg, p.lon_deg, p.alt_amsl_m, agl, gs, st.mode, st.armed,
-                          landed, self._position_ok(st))
+        return observe(st, self.cfg, self._own_landed)
 
     def _watch_touchdown(self, st: VehicleState, now: float) -> None:
         """Our own land detector for the landing phases: still (vertical < 0.15 m/s, ground
@@ -383,11 +369,7 @@ class ForcedLandingApp:
                 f"autopilot reports {st.landed_state.name if st.landed_state else 'nothing'}"))
 
     def _position_ok(self, st: VehicleState) -> bool:
-        if st.position is None:
-            return False
-        if st.gps is not None and st.gps.fix_type < self.cfg.triggers.gps_min_fix:
-            return False
-        return not (st.estimator is not None and not st.estimator.pos_horiz_ok)
+        return position_ok(st, self.cfg)
 
     def _time_left(self, now: float) -> float:
         tr = self.machine.trigger
@@ -474,7 +456,6 @@ class ForcedLandingApp:
         self.stats.states.append((t, new.value))
         self.journal.write("state", t, old=old, new=new, note=self.machine.note)
         if new == sm.State.TRIGGERED:
-            self._expected = frozenset({self.tracker.state.mode})
             self._silenced = False
             self._response = None
         if new == sm.State.LANDED:
@@ -534,6 +515,11 @@ class ForcedLandingApp:
             self._vision_pending = None
             self.journal.write("yield", ctx.t_s, reason=a.reason)
             return None
+        if isinstance(a, sm.ResumeCommanding):
+            self._silenced = False
+            self.adapter.release_to_companion(a.reason)
+            self.journal.write("resume", ctx.t_s, reason=a.reason)
+            return None
         if isinstance(a, (sm.Reposition, sm.LandHere, sm.DeployParachute)):
             if self._silenced:
                 self.stats.commands_after_yield += 1
@@ -544,18 +530,9 @@ class ForcedLandingApp:
         log.warning("unknown action %r", a)
         return None
 
-    def _modes_for(self, a: Any) -> frozenset[FlightMode]:
-        px4 = self.tracker.state.autopilot == Autopilot.PX4
-        if isinstance(a, sm.Reposition):
-            return frozenset({FlightMode.HOLD}) if px4 else frozenset({FlightMode.GUIDED})
-        if isinstance(a, sm.LandHere):
-            return frozenset({FlightMode.LAND})
-        return frozenset(FlightMode)
-
     def _command(self, a: Any, t: float) -> None:
         if self._cmd_task is not None and not self._cmd_task.done():
             self._cmd_task.cancel()
-        self._expected = self._expected | self._modes_for(a)
         kind = {sm.Reposition: "reposition", sm.LandHere: "land",
                 sm.DeployParachute: "parachute"}[type(a)]
         if self.stats.first_command_t_s is None:
@@ -653,23 +630,18 @@ class ForcedLandingApp:
         self.post(sm.CommandDone(kind, ok, result, detail))
 
     # ------------------------------------------------------------------ mode changes
-    def _on_mode_change(self, ch: Any) -> None:
-        t = self.now()
+    def _on_mode_change(self, att: ModeAttribution) -> None:
+        """One attributed mode change (decided in the adapter; this only routes it)."""
+        t, ch = self.now(), att.change
         self.journal.write("mode", t, old=ch.old, new=ch.new, name=ch.new_name,
-                           system_status=ch.system_status)
-        if self.machine.state not in sm.ACTIVE or not ch.armed:
+                           system_status=ch.system_status, who=att.cause.value, why=att.why)
+        if att.cause is ModeCause.FAILSAFE:
+            self._failsafe_attr = att
+        if self.machine.state not in sm.ACTIVE or att.cause is ModeCause.OURS:
             return
-        if ch.new in self._expected:
-            return
-        texts = [s for s in self.tracker.state.statustexts if t - s.t_s <= 2.0]
-        fs_text = any(any(w in s.text.lower() for w in _FAILSAFE_WORDS) for s in texts)
-        if ch.new in _PILOT_MODES:
-            who = "failsafe" if fs_text else "pilot"
-        else:
-            who = "failsafe" if (fs_text or ch.system_status in _MAV_STATE_CRITICAL) else "pilot"
-        if who == "pilot":
+        if att.cause is ModeCause.PILOT:
             self.stats.pilot_change_t_s = t
-        self.post(sm.ModeChange(who, ch.new))
+        self.post(sm.ModeChange(att.cause, ch.new))
 
     # ------------------------------------------------------------------ the tick
     def _tick(self) -> None:
@@ -681,7 +653,8 @@ class ForcedLandingApp:
             if all(math.isfinite(x) for x in (p.t_s, vn, ve, vd)):
                 self._vel_samples.append((p.t_s, vn, ve, vd))
         op, self._operator = self._operator, None
-        events = self.monitor.update(TriggerInputs(now, st, self._gcs_t_s, op))
+        fs, self._failsafe_attr = self._failsafe_attr, None
+        events = self.monitor.update(TriggerInputs(now, st, self._gcs_t_s, op, fs))
         for e in events:
             self.journal.write("trigger", now, cause=e.cause, severity=e.severity,
                                detail=e.detail)
@@ -1167,43 +1140,44 @@ def replay_tlog_open_loop(path: str | Path, cfg: AppConfig) -> Iterator[dict[str
     """Open loop over a recording: the real decoder, trigger monitor and state machine. There
     is no camera: a selection is answered "no camera in replay", so what follows is the
     fallback the app would fly. Yields dicts (kind trigger / state / action / mode)."""
-    from flight.state import replay_tlog
+    from flight.state import StateTracker, replay_tlog
     from flight.tlog import iter_tlog
 
     t0 = next(iter(iter_tlog(path))).t_s
     mon = TriggerMonitor(cfg.triggers, cfg.vehicle.motor_count, cfg.vehicle.battery_cells)
     params = sm.MachineParams.from_config(cfg)
     m = sm.Machine()
-    watch = ModeWatch()
+    tracker = StateTracker()
+    modes = ModeAttributor().attach(tracker)
+    attributed: list[ModeAttribution] = []
+    modes.add_listener(attributed.append)
     gcs_t: float | None = None
     last_tick = -math.inf
     period = 1.0 / cfg.autopilot.control_hz
+    fs_pending: ModeAttribution | None = None
 
-    def vehicle(st: VehicleState) -> sm.Vehicle | None:
-        p = st.position
-        if p is None:
-            return None
-        g = st.home.alt_amsl_m if st.home else p.alt_amsl_m - p.alt_rel_m
-        ok = p is not None and not (st.gps is not None and st.gps.fix_type < 3) and not (
-            st.estimator is not None and not st.estimator.pos_horiz_ok)
-        gs = st.groundspeed_mps if st.groundspeed_mps is not None else 0.0
-        return sm.Vehicle(p.lat_deg, p.lon_deg, p.alt_amsl_m, p.alt_amsl_m - g, gs, st.mode,
-                          st.armed, st.landed_state == LandedState.ON_GROUND, ok)
-
-    for t, msg, st in replay_tlog(path):
+    for t, msg, st in replay_tlog(path, tracker):
         if msg.get_type() == "HEARTBEAT" and getattr(msg, "type", None) == MAV_TYPE_GCS:
             gcs_t = t
-        if t - last_tick < period:
+        mode_evs: list[Any] = []
+        for att in attributed:  # at once, as the live app's ``modes`` task does
+            if att.cause is ModeCause.FAILSAFE:
+                fs_pending = att
+            if att.cause is not ModeCause.OURS and m.state in sm.ACTIVE:
+                mode_evs.append(sm.ModeChange(att.cause, att.change.new))
+                yield {"t_s": t, "t_rel_s": round(t - t0, 2), "kind": "mode",
+                       "who": att.cause.value, "mode": att.change.new.value, "why": att.why}
+        attributed.clear()
+        if t - last_tick < period and not mode_evs:
             continue
-        last_tick = t
-        ctx = sm.Context(t, params, vehicle(st))
-        evs: list[Any] = [sm.Trigger(e) for e in mon.update(TriggerInputs(t, st, gcs_t))]
-        who = watch.update(st, t)
-        if who is not None and m.state in sm.ACTIVE:
-            evs.append(sm.ModeChange(who, st.mode))
-            yield {"t_s": t, "t_rel_s": round(t - t0, 2), "kind": "mode", "who": who,
-                   "mode": st.mode.value}
-        evs.append(sm.Tick())
+        ctx = sm.Context(t, params, observe(st, cfg))
+        evs: list[Any] = list(mode_evs)
+        if t - last_tick >= period:
+            last_tick = t
+            evs += [sm.Trigger(e) for e in mon.update(TriggerInputs(t, st, gcs_t, None,
+                                                                    fs_pending))]
+            fs_pending = None
+            evs.append(sm.Tick())
         queue = deque(evs)
         while queue:
             ev = queue.popleft()
@@ -1226,9 +1200,10 @@ def replay_tlog_open_loop(path: str | Path, cfg: AppConfig) -> Iterator[dict[str
                 if isinstance(a, sm.RequestSelection):
                     queue.append(sm.Sites((), "no camera in replay") if a.purpose == "select"
                                  else sm.Verify(True, "no camera in replay"))
-                if isinstance(a, sm.Reposition):
-                    watch.expected = watch.expected | {FlightMode.GUIDED, FlightMode.HOLD}
-                if isinstance(a, sm.LandHere):
-                    watch.expected = watch.expected | {FlightMode.LAND}
+                kind = _COMMAND_KINDS.get(type(a))
+                if kind is not None:  # what the adapter would expect of this command
+                    modes.expect(command_modes(st.autopilot, kind) | {st.mode})
+                if isinstance(a, sm.ResumeCommanding):
+                    modes.release(a.reason)
                 d = sm.action_to_dict(a)
                 yield {"t_s": t, "t_rel_s": round(t - t0, 2), "kind": "action", **d}

@@ -30,6 +30,7 @@ from typing import Any
 import pymap3d
 
 from companion.triggers import CAUSE_WORDS, Cause, Severity, TriggerEvent
+from flight.modes import ModeCause
 from flight.telemetry import FlightMode
 
 
@@ -190,7 +191,9 @@ class CommandDone:
 
 @dataclass(frozen=True, slots=True)
 class ModeChange:
-    who: str  # "pilot" or "failsafe"
+    """An armed mode change we did not command, attributed (:mod:`flight.modes`)."""
+
+    cause: ModeCause  # FAILSAFE or PILOT
     mode: FlightMode
 
 
@@ -243,8 +246,15 @@ class StopCommanding:
     reason: str = ""
 
 
+@dataclass(frozen=True, slots=True)
+class ResumeCommanding:
+    """Lift the pilot latch (an operator asked again, or the next flight)."""
+
+    reason: str = ""
+
+
 Action = (SendStatus | Reposition | LandHere | DeployParachute | CheckControllability
-          | RequestSelection | StopCommanding)
+          | RequestSelection | StopCommanding | ResumeCommanding)
 
 
 # --------------------------------------------------------------------------------- memory
@@ -457,16 +467,21 @@ def g_verify_ok(m: Machine, ctx: Context, ev: Verify) -> bool:
 
 
 def g_pilot(m: Machine, ctx: Context, ev: ModeChange) -> bool:
-    return ev.who == "pilot"
+    return ev.cause is ModeCause.PILOT
+
+
+def g_operator(m: Machine, ctx: Context, ev: Trigger) -> bool:
+    """An operator asks for a forced landing (MAV_CMD_USER_1, ``forcedland trigger``)."""
+    return ev.event.cause == Cause.OPERATOR and ev.event.severity >= Severity.CRITICAL
 
 
 def g_failsafe_resume(m: Machine, ctx: Context, ev: ModeChange) -> bool:
-    return (ev.who == "failsafe" and ctx.params.take_over_failsafe and m.target is not None
+    return (ev.cause is ModeCause.FAILSAFE and ctx.params.take_over_failsafe and m.target is not None
             and not g_no_position(m, ctx, ev))
 
 
 def g_failsafe_mode(m: Machine, ctx: Context, ev: ModeChange) -> bool:
-    return ev.who == "failsafe"
+    return ev.cause is ModeCause.FAILSAFE
 
 
 def g_needs_position(m: Machine, ctx: Context, ev: CommandDone) -> bool:
@@ -762,9 +777,24 @@ def h_landed(m: Machine, ctx: Context, ev: Tick) -> Result:
 
 
 def h_yield(m: Machine, ctx: Context, ev: ModeChange) -> Result:
+    """For good: nothing is sent until an operator asks again (or the next flight)."""
     return replace(m, target=None, awaiting=""), [
         StopCommanding(f"pilot selected {ev.mode.value}"),
-        _status("FL: pilot override — standing down", MAV_SEVERITY_CRITICAL)]
+        _status("FL: pilot override — standing down", MAV_SEVERITY_CRITICAL),
+        _status("FL: no commands until operator re-trigger", MAV_SEVERITY_WARNING)]
+
+
+def h_operator_again(m: Machine, ctx: Context, ev: Trigger) -> Result:
+    """After a yield, an operator's request is the only thing that hands control back."""
+    m2, actions = h_trigger(m, ctx, ev)
+    return m2, [ResumeCommanding(f"operator: {ev.event.detail}"), *actions]
+
+
+def h_pilot_has_control(m: Machine, ctx: Context, ev: Trigger) -> Result:
+    te = ev.event
+    if te.severity < Severity.CRITICAL or te.cause == Cause.AUTOPILOT_FAILSAFE:
+        return m, []
+    return m, [_status(f"FL: {CAUSE_WORDS[te.cause]} — pilot has control", MAV_SEVERITY_CRITICAL)]
 
 
 def h_failsafe_resume(m: Machine, ctx: Context, ev: ModeChange) -> Result:
@@ -838,7 +868,8 @@ def h_stalled_give_up(m: Machine, ctx: Context, ev: Tick) -> Result:
 
 
 def h_reset(m: Machine, ctx: Context, ev: Any) -> Result:
-    return Machine(state=m.state, since_t_s=ctx.t_s), []
+    """The next flight: a new mission, and a pilot latch of the last one lifted."""
+    return Machine(state=m.state, since_t_s=ctx.t_s), [ResumeCommanding("disarmed")]
 
 
 def h_reselect_periodic(m: Machine, ctx: Context, ev: Tick) -> Result:
@@ -938,6 +969,9 @@ TABLE: tuple[Row, ...] = (
     # --- back to monitoring for the next flight
     Row(S.LANDED, Tick, "airborne_again", S.MONITORING, "reset"),
     Row(S.YIELDED, Tick, "disarmed", S.MONITORING, "reset"),
+    # --- after a pilot took over: only an operator hands control back
+    Row(S.YIELDED, Trigger, "operator", S.TRIGGERED, "operator_again"),
+    Row(S.YIELDED, Trigger, "always", None, "pilot_has_control"),
     Row(S.AUTOPILOT_LANDING, Tick, "disarmed", S.LANDED, "landed"),
     # --- progress bookkeeping (no transition)
     Row(COMMANDING, Tick, "always", None, "progress"),

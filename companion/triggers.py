@@ -21,9 +21,10 @@ Rules (each debounced; a rule fires once, then re-arms after its condition has b
 - **geofence**: distance from home / height above home beyond the configured fence, or the
   autopilot's fence breach text.
 - **operator request**: MAV_CMD_USER_1 to our component or ``forcedland trigger``.
-- **autopilot failsafe**: the autopilot switched to LAND/RTL on its own (a failsafe text or
-  MAV_STATE_CRITICAL with the mode change). LAND is CRITICAL (it will land wherever it is),
-  RTL is WARNING (it flies home).
+- **autopilot failsafe**: the autopilot switched to LAND/RTL on its own, as the one mode
+  attribution (:mod:`flight.modes`) decided from the firmware's evidence and passed in
+  ``inputs.autopilot_failsafe``. LAND is CRITICAL (it will land wherever it is), RTL is
+  WARNING (it flies home).
 """
 
 from __future__ import annotations
@@ -36,11 +37,10 @@ from dataclasses import dataclass
 import pymap3d
 
 from companion.config import TriggerConfig
+from flight.modes import ModeAttribution
 from flight.telemetry import BatteryChargeState, FlightMode, LandedState, VehicleState
 
 REARM_S = 5.0  # a fired rule re-arms after its condition has been clear this long
-_MAV_STATE_CRITICAL = 5
-_MAV_STATE_EMERGENCY = 6
 
 
 class Cause(enum.Enum):
@@ -92,6 +92,9 @@ class TriggerInputs:
     state: VehicleState
     gcs_heartbeat_t_s: float | None = None  # None = the companion does not see a GCS
     operator_request: str | None = None  # reason text when a request arrived since last time
+    # the last armed mode change the one attribution (flight.modes) gave to the autopilot's
+    # failsafe, since the previous update (None: none)
+    autopilot_failsafe: ModeAttribution | None = None
 
 
 _BATT_CRIT_TEXT = re.compile(
@@ -101,7 +104,6 @@ _THRUST_TEXT = re.compile(r"thrust loss|motor\s*\d*\s*fail|esc\s*\d*\s*fail|moto
 _EKF_TEXT = re.compile(r"ekf variance|ekf failsafe", re.I)
 _GCS_TEXT = re.compile(r"gcs failsafe(?! cleared)", re.I)
 _FENCE_TEXT = re.compile(r"fence breach|geofence (violated|breach)|outside fence", re.I)
-_FAILSAFE_TEXT = re.compile(r"failsafe(?! cleared)", re.I)
 
 
 class _Debounce:
@@ -165,9 +167,6 @@ class TriggerMonitor:
             "fence": _Debounce(0.5),
         }
         self._seen_texts: dict[tuple[float, str], float] = {}
-        self._last_mode: FlightMode | None = None
-        self._recent_failsafe_text: tuple[float, str] | None = None
-        self._pending_failsafe: tuple[float, FlightMode] | None = None
         self.events: list[TriggerEvent] = []  # every event fired so far (bounded by use)
 
     # -- helpers -------------------------------------------------------------------------
@@ -216,14 +215,7 @@ class TriggerMonitor:
             fire(Cause.LINK_LOST, Severity.WARNING,
                  f"no autopilot heartbeat for {hb_age:.1f} s")
 
-        for _sev, text, _ in texts:
-            if _FAILSAFE_TEXT.search(text) or _EKF_TEXT.search(text) or (
-                _BATT_CRIT_TEXT.search(text) or _BATT_LOW_TEXT.search(text)
-            ):
-                self._recent_failsafe_text = (t, text)
-
         if not air:
-            self._last_mode = s.mode
             return self._done(out)
 
         # battery
@@ -310,10 +302,11 @@ class TriggerMonitor:
             fire(Cause.OPERATOR, Severity.CRITICAL, inp.operator_request or "operator request")
 
         # the autopilot's own failsafe mode change
-        fs = self._autopilot_failsafe(s, t)
-        if fs is not None:
-            fire(Cause.AUTOPILOT_FAILSAFE, *fs)
-        self._last_mode = s.mode
+        fs = inp.autopilot_failsafe
+        if fs is not None and fs.change.new in (FlightMode.LAND, FlightMode.RTL):
+            sev = Severity.CRITICAL if fs.change.new == FlightMode.LAND else Severity.WARNING
+            fire(Cause.AUTOPILOT_FAILSAFE, sev,
+                 f"autopilot switched to {fs.change.new.value} ({fs.why})")
         return self._done(out)
 
     def _done(self, out: list[TriggerEvent]) -> list[TriggerEvent]:
@@ -353,59 +346,3 @@ class TriggerMonitor:
             if d > c.fence_radius_m:
                 return f"{d:.0f} m from home > fence {c.fence_radius_m:.0f} m"
         return None
-
-    def _autopilot_failsafe(self, s: VehicleState, t: float) -> tuple[Severity, str] | None:
-        prev = self._last_mode
-        changed = prev is not None and s.mode != prev
-        if changed and s.mode in (FlightMode.LAND, FlightMode.RTL):
-            self._pending_failsafe = (t, s.mode)
-        pend = self._pending_failsafe
-        if pend is None:
-            return None
-        if s.mode != pend[1] or t - pend[0] > 1.5:
-            self._pending_failsafe = None
-            return None
-        txt = self._recent_failsafe_text
-        has_text = txt is not None and abs(t - txt[0]) <= 1.5
-        if has_text or s.system_status in (_MAV_STATE_CRITICAL, _MAV_STATE_EMERGENCY):
-            self._pending_failsafe = None
-            why = f' ("{txt[1]}")' if has_text and txt else " (MAV_STATE_CRITICAL)"
-            sev = Severity.CRITICAL if pend[1] == FlightMode.LAND else Severity.WARNING
-            return sev, f"autopilot switched to {pend[1].value}{why}"
-        return None
-
-
-class ModeWatch:
-    """Who changed the mode: us, the autopilot's failsafe, or a pilot.
-
-    ``expected`` is the set of modes our own commands may put the vehicle in (set by the
-    orchestrator each time it commands). A change to a mode outside it is the autopilot's
-    failsafe when it comes with a failsafe text or MAV_STATE_CRITICAL, else a pilot.
-    """
-
-    def __init__(self) -> None:
-        self.expected: frozenset[FlightMode] = frozenset()
-        self._last: FlightMode | None = None
-        self._last_text_t: float = -1e9
-
-    def update(self, s: VehicleState, t_s: float) -> str | None:
-        """Returns None (no change / ours), ``"failsafe"`` or ``"pilot"``."""
-        for st in s.statustexts[-4:]:
-            if _FAILSAFE_TEXT.search(st.text) or _EKF_TEXT.search(st.text):
-                self._last_text_t = max(self._last_text_t, st.t_s)
-        prev, self._last = self._last, s.mode
-        if prev is None or s.mode == prev or s.mode in self.expected:
-            return None
-        if s.mode == FlightMode.UNKNOWN:
-            return None
-        recent_text = t_s - self._last_text_t <= 2.0
-        if s.mode in _PILOT_MODES:
-            return "failsafe" if recent_text else "pilot"
-        critical = s.system_status in (_MAV_STATE_CRITICAL, _MAV_STATE_EMERGENCY)
-        if critical or recent_text:
-            return "failsafe"
-        return "pilot"
-
-
-_PILOT_MODES = frozenset({FlightMode.MANUAL, FlightMode.STABILIZED, FlightMode.ACRO,
-                          FlightMode.ALT_HOLD, FlightMode.POSITION})

@@ -52,6 +52,16 @@ class CommandRejected(FlightError):
         super().__init__(msg)
 
 
+class PilotInControl(CommandRejected):
+    """Refused by the adapter itself, never sent: a pilot took over (``got`` is the mode the
+    pilot selected). Result ``PILOT_OVERRIDE``."""
+
+    def __init__(self, want: str, got: str, detail: str = "") -> None:
+        self.got = got
+        super().__init__("PILOT_OVERRIDE", "companion command", want,
+                         f"pilot selected {got}" + (f" ({detail})" if detail else ""))
+
+
 class NotSupported(FlightError):
     """The selected autopilot adapter cannot do this on this firmware."""
 

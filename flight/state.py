@@ -276,6 +276,9 @@ class ModeChange:
     new_name: str
     system_status: int
     armed: bool
+    old_system_status: int = -1  # MAV_STATE of the heartbeat before (-1: none)
+    autopilot: Autopilot = Autopilot.UNKNOWN
+    vehicle_type: int = 0  # MAV_TYPE
 
 
 class StateTracker:
@@ -302,6 +305,8 @@ class StateTracker:
         self._text_subs: list[Any] = []
         self._mode_subs: list[Any] = []
         self._mode_listeners: list[Callable[[ModeChange], None]] = []
+        self._text_listeners: list[Callable[[StatusText], None]] = []
+        self._update_listeners: list[Callable[[float], None]] = []
         self._waiters: list[tuple[Callable[[VehicleState], bool], asyncio.Future[VehicleState]]] = []
         self._link: Any = None
         self._hb_count = 0
@@ -378,6 +383,23 @@ class StateTracker:
     def add_mode_listener(self, fn: Callable[[ModeChange], None]) -> None:
         """Call ``fn(ModeChange)`` synchronously at the HEARTBEAT that shows a new mode."""
         self._mode_listeners.append(fn)
+
+    def add_text_listener(self, fn: Callable[[StatusText], None]) -> None:
+        """Call ``fn(StatusText)`` synchronously for each complete STATUSTEXT of the autopilot
+        component itself (not a companion's or a gimbal's that shares its system id)."""
+        self._text_listeners.append(fn)
+
+    def add_update_listener(self, fn: Callable[[float], None]) -> None:
+        """Call ``fn(t_s)`` after every decoded message (a clock for time-outs that follows
+        the messages: the same live and in replay)."""
+        self._update_listeners.append(fn)
+
+    def _notify(self, fns: list[Callable[[Any], None]], arg: Any) -> None:
+        for fn in fns:
+            try:
+                fn(arg)
+            except Exception:  # noqa: BLE001 - a listener must not break decoding
+                log.exception("tracker listener failed")
 
     async def wait_for(
         self, pred: Callable[[VehicleState], bool], timeout_s: float, want: str = "state"
@@ -460,6 +482,8 @@ class StateTracker:
             return False
         self.decoded += 1
         self._changed()
+        if self._update_listeners:
+            self._notify(self._update_listeners, t_s)
         return True
 
     def _changed(self) -> None:
@@ -502,6 +526,7 @@ class StateTracker:
         armed = bool(msg.base_mode & 0x80)
         f = self._f
         old_mode, old_raw = f.get("mode", FlightMode.UNKNOWN), f.get("mode_raw", 0)
+        old_status = int(f.get("system_status", -1) if self._hb_count else -1)
         self._set(
             t_s, autopilot=ap, vehicle_type=msg.type, sysid=msg.get_srcSystem(),
             compid=msg.get_srcComponent(), heartbeat_t_s=t_s, armed=armed, mode=mode,
@@ -510,15 +535,11 @@ class StateTracker:
         )
         if self._hb_count and old_raw != msg.custom_mode:
             ch = ModeChange(t_s, old_mode, mode, old_raw, int(msg.custom_mode), name,
-                            int(msg.system_status), armed)
+                            int(msg.system_status), armed, old_status, ap, int(msg.type))
             self.mode_changes.append(ch)
             for sub in self._mode_subs:
                 sub.put(ch)
-            for fn in self._mode_listeners:
-                try:
-                    fn(ch)
-                except Exception:  # noqa: BLE001
-                    log.exception("mode-change listener failed")
+            self._notify(self._mode_listeners, ch)
         self._hb_count += 1
 
     def _global_position(self, msg: Any, t_s: float) -> None:
@@ -704,6 +725,8 @@ class StateTracker:
         for sub in self._text_subs:
             sub.put(st)
         self._set(t_s, last_statustext=st)
+        if self._text_listeners and msg.get_srcComponent() == self._f.get("compid"):
+            self._notify(self._text_listeners, st)
 
     def _system_time(self, msg: Any, t_s: float) -> None:
         self._stamp(msg.time_boot_ms, t_s)

@@ -111,6 +111,8 @@ class PX4(Firmware):
         self._fs_action_active = False
         self._of_loss_fs = False
         self._dl_fs = False
+        self._rc_fs = False
+        self._rc_lost_t: float | None = None
         self._pos_fs = False
         defaults: dict[str, tuple[float, bool]] = {
             "SYS_FAILURE_EN": (1, True), "COM_LOW_BAT_ACT": (3, True),
@@ -243,6 +245,8 @@ class PX4(Firmware):
             self.failsafe_active = False
         if self._of_loss_fs:
             self._of_loss_fs = False
+            self.failsafe_active = False
+        if self._rc_fs:  # stays latched (no second RC-loss action) until RC is back
             self.failsafe_active = False
 
     # ------------------------------------------------------------ input
@@ -623,6 +627,32 @@ class PX4(Firmware):
                   5: "AUTO.LOITER"}.get(act, "POSCTL")
         self.schedule_mode(target, 0.68, user=False)
 
+    def rc_lost(self) -> None:
+        """The pilot's manual control (RC or the ground station's joystick MANUAL_CONTROL)
+        stops: after COM_RC_LOSS_T, "Failsafe activated" and NAV_RCL_ACT (default 2: Return),
+        MAV_STATE_CRITICAL — like PX4's other failsafes here."""
+        super().rc_lost()
+        self._rc_lost_t = self.t
+
+    def rc_regained(self) -> None:
+        super().rc_regained()
+        self._rc_lost_t = None
+        if self._rc_fs:
+            self._rc_fs = False
+            self.failsafe_active = self._fs_action_active or self._dl_fs or self._of_loss_fs
+
+    def check_rc_loss(self) -> None:
+        act = int(self.p("NAV_RCL_ACT"))
+        if not act or self._rc_fs or self._rc_lost_t is None or not self.armed or self.landed:
+            return
+        if self.t - self._rc_lost_t > self.p("COM_RC_LOSS_T"):
+            self._rc_fs = True
+            self.failsafe_active = True
+            self.had_failsafe = True
+            self.statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe activated")
+            target = {1: "AUTO.LOITER", 2: "AUTO.RTL", 3: "AUTO.LAND"}.get(act, "AUTO.RTL")
+            self.schedule_mode(target, 0.1, user=False)
+
     def check_datalink(self) -> None:
         act = int(self.p("NAV_DLL_ACT"))
         if not act or self._dl_fs or self.last_gcs_hb_t is None or not self.armed or self.landed:
@@ -652,7 +682,7 @@ class PX4(Firmware):
         if self.t >= self._hb_next:
             self._hb_next = self.t + 1.0
             self.emit_once("HEARTBEAT")
-        if self.pilot_rc:
+        if self.pilot_rc and self.rc_ok:
             self.manual_t = self.t
         if self._pending_mode is not None and self.t >= self._pending_mode[0]:
             name = self._pending_mode[1]
@@ -664,6 +694,7 @@ class PX4(Firmware):
         self._failsafe_action()
         self.check_offboard()
         self.check_datalink()
+        self.check_rc_loss()
         self.check_position()
         self.vehicle_update(dt)
 

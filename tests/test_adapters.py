@@ -120,7 +120,7 @@ def test_pilot_mode_change_reported_within_one_heartbeat(autopilot: str, rc_mode
                 await ad.wait_arrival(lat1, lon1, 1.0, timeout_s=5.0)
             if autopilot == "px4":
                 stick.cancel()
-            out = {"dt": t_seen - t_switch, "cause": ov.cause, "new": ov.change.new,
+            out = {"dt": t_seen - t_switch, "cause": ov.cause.value, "new": ov.change.new,
                    "result": ei.value.result, "truth_mode": tr.mode_name}
             await link.close()
             return out
@@ -181,7 +181,7 @@ def test_ardupilot_gps_loss_guided_refused() -> None:
             await ad.takeoff(15.0)
             s.inject(Failure("gps_loss", s.truth.t_s + 0.1))
             await ad.tracker.wait_for(lambda st: st.mode is FlightMode.LAND, 30.0, "EKF failsafe LAND")
-            assert ad.last_override is not None and ad.last_override.cause == "failsafe"
+            assert ad.last_override is not None and ad.last_override.cause.value == "failsafe"
             assert not ad.is_pilot_in_control()
             with pytest.raises(CommandRejected) as ei:
                 await ad.set_mode(FlightMode.GUIDED)
@@ -233,7 +233,7 @@ def test_override_classifier_on_recordings(
             taken = True
         if name == "pilot_override" and first_hb_after is None and ad.overrides:
             first_hb_after = t
-    got = [(o.cause, o.change.new_name) for o in ad.overrides]
+    got = [(o.cause.value, o.change.new_name) for o in ad.overrides]
     assert got == want
     if name == "pilot_override":  # reported at the heartbeat that shows LOITER (t = 32.45 s)
         t0 = next(iter(iter_tlog(path))).t_s
@@ -289,7 +289,7 @@ def test_take_over_from_autopilot_battery_failsafe_and_land_at_site(autopilot: s
             await ad.land_at(*site, alt_amsl_m=p0.alt_amsl_m)
             await ad.wait_disarmed(120.0)
             t = s.truth
-            out = {"cause": None if ov is None else ov.cause, "pilot": ad.is_pilot_in_control(),
+            out = {"cause": None if ov is None else ov.cause.value, "pilot": ad.is_pilot_in_control(),
                    "err": distance_m(t.lat_deg, t.lon_deg, *site), "armed": t.armed}
             await link.close()
             return out

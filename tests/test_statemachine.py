@@ -21,6 +21,7 @@ from companion.statemachine import (
     ModeChange,
     Reposition,
     RequestSelection,
+    ResumeCommanding,
     SendStatus,
     Sites,
     State,
@@ -36,6 +37,7 @@ from companion.statemachine import (
     step,
 )
 from companion.triggers import Cause, Severity, TriggerEvent
+from flight.modes import ModeCause
 from flight.telemetry import FlightMode
 
 LAT, LON, GROUND = -35.36, 149.16, 584.0
@@ -123,14 +125,36 @@ def test_full_forced_landing_sequence() -> None:
 def test_pilot_override_yields_from_every_active_state() -> None:
     for st in ACTIVE:
         m = replace(Machine(state=st), target=Reposition(LAT, LON, 600.0))
-        m2, a = step(m, ctx(1.0), ModeChange("pilot", FlightMode.POSITION))
+        m2, a = step(m, ctx(1.0), ModeChange(ModeCause.PILOT, FlightMode.POSITION))
         assert m2.state == State.YIELDED, st
         assert isinstance(a[0], StopCommanding)
-        assert texts(a) == ["FL: pilot override — standing down"]
+        assert texts(a) == ["FL: pilot override — standing down",
+                            "FL: no commands until operator re-trigger"]
         assert not any(isinstance(x, (Reposition, LandHere)) for x in a)
     # not active: a mode change while monitoring is nobody's business
-    m2, a = step(Machine(), ctx(1.0), ModeChange("pilot", FlightMode.POSITION))
+    m2, a = step(Machine(), ctx(1.0), ModeChange(ModeCause.PILOT, FlightMode.POSITION))
     assert m2.state == State.MONITORING and a == []
+
+
+def test_after_a_yield_only_an_operator_hands_control_back() -> None:
+    y = Machine(state=State.YIELDED)
+    # another trigger (battery critical): said on the GCS, nothing commanded, still YIELDED
+    m2, a = step(y, ctx(2.0), trig())
+    assert m2.state == State.YIELDED
+    assert texts(a) == ["FL: battery critical — pilot has control"]
+    assert all(isinstance(x, SendStatus) for x in a)
+    # the autopilot's own failsafe while the pilot flies: not ours to resume
+    m2, a = step(y, ctx(2.0), ModeChange(ModeCause.FAILSAFE, FlightMode.RTL))
+    assert m2.state == State.YIELDED and a == []
+    # an operator asks again: the latch is lifted first, then a forced landing as usual
+    m3, a = step(y, ctx(3.0), Trigger(TriggerEvent(3.0, Cause.OPERATOR, Severity.CRITICAL,
+                                          "MAV_CMD_USER_1 from 255/190")))
+    assert m3.state == State.TRIGGERED
+    assert isinstance(a[0], ResumeCommanding) and "MAV_CMD_USER_1" in a[0].reason
+    assert isinstance(a[-1], CheckControllability)
+    # the next flight (disarmed on the ground) lifts it too
+    m4, a = step(y, Context(4.0, P, veh(armed=False)), Tick())
+    assert m4.state == State.MONITORING and a == [ResumeCommanding("disarmed")]
 
 
 def test_warning_does_not_start_a_landing() -> None:
@@ -235,11 +259,11 @@ def test_autopilot_failsafe_takeover_and_resume() -> None:
     m4, a = step(m3, ctx(3.1), Sites((site(1, 10, 10),)))
     assert m4.state == State.REPOSITIONING and any(isinstance(x, Reposition) for x in a)
     # the autopilot switches to LAND again while we fly: resume
-    m5, a = step(m4, ctx(4.0), ModeChange("failsafe", FlightMode.LAND))
+    m5, a = step(m4, ctx(4.0), ModeChange(ModeCause.FAILSAFE, FlightMode.LAND))
     assert m5.state == State.REPOSITIONING and a[-1] == m4.target
     # config forbids take-over: stand aside
     p2 = replace(P, take_over_failsafe=False)
-    m6, a = step(m4, Context(4.0, p2, veh()), ModeChange("failsafe", FlightMode.LAND))
+    m6, a = step(m4, Context(4.0, p2, veh()), ModeChange(ModeCause.FAILSAFE, FlightMode.LAND))
     assert m6.state == State.AUTOPILOT_LANDING and isinstance(a[0], StopCommanding)
 
 

@@ -10,13 +10,15 @@ import pytest
 from companion.config import TriggerConfig
 from companion.triggers import (
     Cause,
-    ModeWatch,
     Severity,
     TriggerInputs,
     TriggerMonitor,
     infer_cells,
 )
+from flight.modes import ModeAttribution, ModeAttributor, ModeCause
+from flight.state import ModeChange
 from flight.telemetry import (
+    Autopilot,
     Battery,
     BatteryChargeState,
     EstimatorHealth,
@@ -167,32 +169,26 @@ def test_operator_request() -> None:
         (Cause.OPERATOR, Severity.CRITICAL, "forcedland trigger")]
 
 
+def _fs(t: float, mode: FlightMode) -> ModeAttribution:
+    ch = ModeChange(t, FlightMode.GUIDED, mode, 4, 0, mode.value, 5, True, 4,
+                    Autopilot.ARDUPILOT, 2)
+    return ModeAttribution(t, ch, ModeCause.FAILSAFE, "system_status rose to CRITICAL")
+
+
 def test_autopilot_failsafe_land_vs_rtl() -> None:
+    """The monitor takes the one attribution's failsafe verdict: RTL warns, LAND is critical;
+    a change without one (a pilot's LAND by switch) fires nothing."""
     mon = TriggerMonitor(TriggerConfig())
-    sts = [flying(0.0), flying(0.1, mode=FlightMode.RTL, system_status=5)]
-    ev = run(mon, sts)
-    assert [(e.cause, e.severity) for e in ev] == [(Cause.AUTOPILOT_FAILSAFE, Severity.WARNING)]
-    sts = [flying(0.2, mode=FlightMode.LAND, system_status=5)]
-    ev = run(mon, sts)
+    st = flying(0.1, mode=FlightMode.RTL, system_status=5)
+    ev = mon.update(TriggerInputs(0.1, st, autopilot_failsafe=_fs(0.1, FlightMode.RTL)))
+    assert [(e.cause, e.severity, e.detail) for e in ev] == [
+        (Cause.AUTOPILOT_FAILSAFE, Severity.WARNING,
+         "autopilot switched to RTL (system_status rose to CRITICAL)")]
+    st = flying(0.2, mode=FlightMode.LAND, system_status=5)
+    ev = mon.update(TriggerInputs(0.2, st, autopilot_failsafe=_fs(0.2, FlightMode.LAND)))
     assert [(e.cause, e.severity) for e in ev] == [(Cause.AUTOPILOT_FAILSAFE, Severity.CRITICAL)]
-    # a pilot's LAND by switch (no failsafe text, system ACTIVE) is not an autopilot failsafe
     mon = TriggerMonitor(TriggerConfig())
     assert run(mon, [flying(0.0), flying(0.1, mode=FlightMode.LAND)]) == []
-
-
-def test_mode_watch() -> None:
-    w = ModeWatch()
-    w.expected = frozenset({FlightMode.GUIDED})
-    assert w.update(flying(0.0), 0.0) is None
-    assert w.update(flying(0.1), 0.1) is None
-    assert w.update(flying(0.2, mode=FlightMode.POSITION), 0.2) == "pilot"
-    w = ModeWatch()
-    w.expected = frozenset({FlightMode.GUIDED})
-    w.update(flying(0.0), 0.0)
-    assert w.update(flying(0.1, mode=FlightMode.LAND, system_status=5), 0.1) == "failsafe"
-    w = ModeWatch()
-    w.update(flying(0.0), 0.0)
-    assert w.update(flying(0.1, mode=FlightMode.LAND), 0.1) == "pilot"
 
 
 # ---------------------------------------------------------------- the real recordings
@@ -201,13 +197,20 @@ def _replay(path):
     from flight.tlog import iter_tlog
 
     t0 = next(iter(iter_tlog(path))).t_s
+    from flight.state import StateTracker
+
     mon = TriggerMonitor(TriggerConfig())
+    tracker = StateTracker()
+    fs: list[ModeAttribution] = []
+    ModeAttributor().attach(tracker).add_listener(
+        lambda a: fs.append(a) if a.cause is ModeCause.FAILSAFE else None)
     gcs_t = None
     out = []
-    for t, m, st in replay_tlog(path):
+    for t, m, st in replay_tlog(path, tracker):
         if m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 255 and m.get_srcComponent() == 190:
             gcs_t = t
-        for e in mon.update(TriggerInputs(t, st, gcs_heartbeat_t_s=gcs_t)):
+        att = fs.pop() if fs else None
+        for e in mon.update(TriggerInputs(t, st, gcs_heartbeat_t_s=gcs_t, autopilot_failsafe=att)):
             out.append((round(e.t_s - t0, 2), e.cause, e.severity, e.detail))
     return out
 

@@ -12,14 +12,14 @@ from __future__ import annotations
 from typing import Any
 
 from flight.adapters.ardupilot import ArduPilotCopter, ArduPilotPlane
-from flight.adapters.base import AdapterBase, AutopilotAdapter, Override, distance_m
+from flight.adapters.base import AdapterBase, AutopilotAdapter, distance_m
 from flight.adapters.px4 import Px4
 from flight.errors import NotSupported
 from flight.state import StateTracker
 from flight.telemetry import Autopilot
 
 __all__ = [
-    "AdapterBase", "AutopilotAdapter", "ArduPilotCopter", "ArduPilotPlane", "Override", "Px4",
+    "AdapterBase", "AutopilotAdapter", "ArduPilotCopter", "ArduPilotPlane", "Px4",
     "distance_m", "make_adapter",
 ]
 

@@ -20,7 +20,7 @@ import logging
 import math
 
 from flight.adapters.base import AdapterBase
-from flight.errors import CommandRejected, LinkTimeout, NotSupported
+from flight.errors import CommandRejected, LinkTimeout, NotSupported, PilotInControl
 from flight.link import mavlink
 from flight.state import ardupilot_custom_mode
 from flight.telemetry import FlightMode
@@ -124,8 +124,10 @@ class ArduPilotCopter(AdapterBase):
 
     def goto_setpoint(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> None:
         """SET_POSITION_TARGET_GLOBAL_INT (position only, type_mask 0x0FF8). Honoured only in
-        GUIDED; no ACK (watch the position)."""
+        GUIDED; no ACK (watch the position). Refused after a pilot took over."""
         self._check_target(lat_deg, lon_deg, alt_amsl_m)
+        if self.modes.commands_blocked:
+            raise PilotInControl("position setpoint", self.state.mode_name)
         frame, z = self._rel_frame(alt_amsl_m)
         sysid, compid = self.link.target_ids()
         self.link.send(self.link.mav.set_position_target_global_int_encode(

@@ -6,14 +6,13 @@ An adapter turns intentions ("land at this lat/lon") into what the firmware real
 raise typed errors: :class:`CommandRejected` (the autopilot said no), :class:`LinkTimeout`
 (nothing, or not the expected state, came back in time), :class:`NotSupported`.
 
-Pilot override: every mode we command is remembered (``last_commanded_mode``); a HEARTBEAT mode
-change we did not command while armed is classified at that very heartbeat as
-
-- ``"failsafe"`` — the autopilot's own action: system_status CRITICAL/EMERGENCY, or a failsafe
-  STATUSTEXT in the last 2 s (ArduPilot "Battery Failsafe", "GCS Failsafe", "EKF Failsafe…",
-  "Radio Failsafe"; PX4 "Failsafe activated"); the companion may take over from it;
-- ``"pilot"`` — anything else (RC mode switch, GCS): ``is_pilot_in_control()`` is True from that
-  heartbeat on, until we command again (the companion must stand down).
+Pilot override: the modes each command leads to are expected (:func:`flight.modes.command_modes`);
+every other armed mode change is attributed by the one :class:`flight.modes.ModeAttributor`
+(the autopilot's failsafe only with the firmware's own evidence; otherwise a pilot). After a
+pilot change ``is_pilot_in_control()`` stays True and **every command is refused here**
+(:class:`flight.errors.PilotInControl`) — whatever the caller asks — until
+:meth:`AdapterBase.release_to_companion` (an operator asked again, or the next flight). While
+a change is still being attributed (its failsafe text may follow), commands wait for it.
 """
 
 from __future__ import annotations
@@ -22,20 +21,18 @@ import asyncio
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import pymap3d
 
-from flight.errors import CommandRejected, LinkTimeout, NotSupported
+from flight.errors import CommandRejected, LinkTimeout, NotSupported, PilotInControl
 from flight.link import MavLink, mavlink
-from flight.state import ModeChange, StateTracker
+from flight.modes import ModeAttribution, ModeAttributor, ModeCause
+from flight.state import StateTracker
 from flight.telemetry import FlightMode, LandedState, VehicleState
 
 log = logging.getLogger(__name__)
 
-_FAILSAFE_WORDS = ("failsafe", "fail-safe")
-_CRITICAL_STATES = (mavlink.MAV_STATE_CRITICAL, mavlink.MAV_STATE_EMERGENCY)
 
 
 @runtime_checkable
@@ -69,18 +66,10 @@ class AutopilotAdapter(Protocol):
     async def deploy_parachute(self) -> None: ...
     async def wait_disarmed(self, timeout_s: float = 120.0) -> VehicleState: ...
     def is_pilot_in_control(self) -> bool: ...
+    def release_to_companion(self, reason: str) -> None: ...
 
     @property
     def last_commanded_mode(self) -> FlightMode | None: ...
-
-
-@dataclass(frozen=True, slots=True)
-class Override:
-    """An uncommanded mode change, classified (see module docstring)."""
-
-    t_s: float
-    cause: str  # "pilot" | "failsafe"
-    change: ModeChange
 
 
 def distance_m(lat1_deg: float, lon1_deg: float, lat2_deg: float, lon2_deg: float) -> float:
@@ -98,13 +87,10 @@ class AdapterBase:
         self.link = link
         self.tracker = tracker or StateTracker().attach(link)
         self.cmd = link.commands
-        self._expected: set[FlightMode] = set()
         self._last_commanded: FlightMode | None = None
-        self._override: Override | None = None
-        self.overrides: list[Override] = []
+        self.modes = ModeAttributor().attach(self.tracker)
         self.acks: list[Any] = []  # every CommandAck, for reports
         self.stream_acks: dict[str, str] = {}
-        self.tracker.add_mode_listener(self._on_mode_change)
         # set by make_adapter once the streams are configured: a link that comes back (the
         # autopilot rebooted, the TCP/serial link was reopened) gets them requested again —
         # a rebooted ArduPilot streams nothing on a port until asked
@@ -149,31 +135,43 @@ class AdapterBase:
         return self._last_commanded
 
     @property
-    def last_override(self) -> Override | None:
-        return self._override
+    def overrides(self) -> list[ModeAttribution]:
+        """Every armed mode change we did not command, attributed, since we first commanded."""
+        return [a for a in self.modes.history if a.engaged and a.cause is not ModeCause.OURS]
+
+    @property
+    def last_override(self) -> ModeAttribution | None:
+        ov = self.overrides
+        return ov[-1] if ov else None
 
     def is_pilot_in_control(self) -> bool:
-        """True once a mode change we did not command (and not an autopilot failsafe) was seen
-        after our last command. Cleared by our next command."""
-        return self._override is not None and self._override.cause == "pilot"
+        """True from a pilot's mode change on, until :meth:`release_to_companion`."""
+        return self.modes.pilot is not None
+
+    def release_to_companion(self, reason: str) -> None:
+        """An operator asked the companion again (or the vehicle disarmed): commands may go."""
+        self.modes.release(reason)
 
     def _expect(self, *modes: FlightMode, commanded: FlightMode | None = None) -> None:
-        self._expected = set(modes)
+        """The modes the command about to go (or gone) may lead to; never clears a pilot's
+        latch."""
+        self.modes.expect(modes)
         self._last_commanded = commanded if commanded is not None else (modes[0] if modes else None)
-        self._override = None
 
-    def _on_mode_change(self, ch: ModeChange) -> None:
-        if self._last_commanded is None or not ch.armed:
-            return  # we have not taken control (or on the ground): nothing to override
-        if ch.new in self._expected:
-            return
-        recent = [s for s in self.tracker.statustexts if ch.t_s - s.t_s <= 2.0]
-        fs_text = any(any(w in s.text.lower() for w in _FAILSAFE_WORDS) for s in recent)
-        cause = "failsafe" if (ch.system_status in _CRITICAL_STATES or fs_text) else "pilot"
-        ov = Override(ch.t_s, cause, ch)
-        self._override = ov
-        self.overrides.append(ov)
-        log.warning("uncommanded mode change %s -> %s (%s)", ch.old.value, ch.new_name, cause)
+    async def _gate(self, want: str) -> None:
+        """Refuse every command after a pilot took over; wait while a mode change is still
+        being attributed (its failsafe text may be a few hundred ms behind)."""
+        m = self.modes
+        if m.pending is not None and m.pilot is None:
+            wait_s = m.params.text_after_s + 1.0
+            try:
+                await self.tracker.wait_for(lambda _s: m.pending is None, wait_s,
+                                            "mode change attributed")
+            except LinkTimeout:
+                raise PilotInControl(want, self.state.mode_name,
+                                     "mode change not attributed: assumed the pilot's") from None
+        if m.pilot is not None:
+            raise PilotInControl(want, m.pilot.change.new_name, m.pilot.why)
 
     # -- waiting -----------------------------------------------------------------------------
 
@@ -238,12 +236,14 @@ class AdapterBase:
     # -- common commands ---------------------------------------------------------------------
 
     async def _long(self, cmd: int, params: tuple[float, ...], want: str, **kw: Any) -> Any:
+        await self._gate(want)
         ack = await self.cmd.command_long(cmd, params, want=want, **kw)
         self.acks.append(ack)
         return ack
 
     async def _int(self, cmd: int, frame: int, params: tuple[float, ...], x: int, y: int,
                    z: float, want: str, **kw: Any) -> Any:
+        await self._gate(want)
         ack = await self.cmd.command_int(cmd, frame, params, x, y, z, want=want, **kw)
         self.acks.append(ack)
         return ack

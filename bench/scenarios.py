@@ -19,7 +19,7 @@ thrust_loss.tlog, whatever it is told; the app aims off for the predicted loop);
 of a real recording at its rate + trigger monitor) and selecting at 10 fps on 1280×720 frames,
 fps_capacity = frames per second one core would sustain at the measured CPU cost per frame.
 Last line: ``safe_rate=… touchdown_err_m_p50=… trigger_to_cmd_s_p50=… crashes=…`` followed by
-``yield_ok=… trigger_to_cmd_scratch_s_p50=… safe_rate_steerable=… cpu_cores=… rss_mb=… fps=…
+``yield_ok=… commands_after_yield=… trigger_to_cmd_scratch_s_p50=… safe_rate_steerable=… cpu_cores=… rss_mb=… fps=…
 fps_capacity=…``.
 """
 
@@ -279,7 +279,7 @@ def main() -> int:
           f"{s['touchdown_err_motor_m_p50']:.2f} m")
     print(f"safe_rate={s['safe_rate']:.3f} touchdown_err_m_p50={s['touchdown_err_m_p50']:.3f} "
           f"trigger_to_cmd_s_p50={s['trigger_to_cmd_s_p50']:.3f} crashes={s['crashes']} "
-          f"yield_ok={s['yield_ok']} "
+          f"yield_ok={s['yield_ok']} commands_after_yield={s['commands_after_yield']} "
           f"trigger_to_cmd_scratch_s_p50={s['trigger_to_cmd_scratch_s_p50']:.3f} "
           f"safe_rate_steerable={s['safe_rate_steerable']:.3f} "
           f"cpu_cores={cpu['cpu_cores']:.2f} rss_mb={cpu['rss_mb']:.0f} fps={cpu['fps']:.1f} "

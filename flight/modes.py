@@ -238,7 +238,8 @@ class ModeAttributor:
         if cause is ModeCause.PILOT and self.engaged and self.pilot is None:
             self.pilot = att
         if cause is not ModeCause.OURS:
-            log.warning("mode %s -> %s: %s (%s)", ch.old.value, ch.new_name, cause.value, why)
+            log.log(logging.WARNING if self.engaged else logging.INFO, "mode %s -> %s: %s (%s)",
+                    ch.old.value, ch.new_name, cause.value, why)
         for fn in self._listeners:
             try:
                 fn(att)

@@ -254,6 +254,11 @@ class ArduPilotBase(Firmware):
                 self._check_mode_switch()
                 return
 
+    @property
+    def rc_failsafe_active(self) -> bool:
+        """The firmware's RC-loss failsafe is on (for scenario directors)."""
+        return self._rc_failsafe
+
     def rc_lost(self, throttle_950: bool = False) -> None:
         super().rc_lost()
         self._rc_lost_t = self.t - (0.99 if throttle_950 else 0.0)

@@ -522,6 +522,10 @@ class Firmware:
         self.sim.battery.forced_voltage_v = self.sim.battery.params.cells * \
             self.sim.battery.params.v_empty_cell
 
+    @property
+    def rc_failsafe_active(self) -> bool:
+        return False
+
     def rc_lost(self) -> None:
         self.rc_ok = False
 

@@ -627,6 +627,11 @@ class PX4(Firmware):
                   5: "AUTO.LOITER"}.get(act, "POSCTL")
         self.schedule_mode(target, 0.68, user=False)
 
+    @property
+    def rc_failsafe_active(self) -> bool:
+        """The firmware's RC-loss failsafe is on (for scenario directors)."""
+        return self._rc_fs
+
     def rc_lost(self) -> None:
         """The pilot's manual control (RC or the ground station's joystick MANUAL_CONTROL)
         stops: after COM_RC_LOSS_T, "Failsafe activated" and NAV_RCL_ACT (default 2: Return),

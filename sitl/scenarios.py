@@ -76,6 +76,9 @@ SCENARIOS: dict[str, ScenarioSpec] = {s.name: s for s in (
                  "take over to a safe site"),
     ScenarioSpec("pilot_override", "pilot flips the mode switch mid-reposition", landing=False,
                  expect=("yielded",), site_dist_m=(10.0, 16.0)),
+    ScenarioSpec("pilot_after_rc_failsafe", "RC lost mid-reposition (the autopilot's RTL, taken "
+                 "over), RC back ('Radio Failsafe Cleared'), the pilot's mode switch 0.5 s later: "
+                 "yield for good", landing=False, expect=("yielded",), site_dist_m=(10.0, 16.0)),
     ScenarioSpec("site_occupied", "a car parks on the chosen site: re-plan",
                  site_dist_m=(8.0, 16.0)),
     ScenarioSpec("occupied_on_landing", "a car drives onto the site during the final landing "
@@ -216,6 +219,13 @@ class _TwoLinks:
         self.comp, self._comp_sim = memory_pipe()
         self.tasks: list[asyncio.Task[None]] = []
         self.comp_cut = False  # the companion's radio only (not the GCS)
+        # (loop time, name) of every command from the companion that moves the vehicle or
+        # changes its mode, as the vehicle received it
+        self.comp_commands: list[tuple[float, str]] = []
+        from pymavlink.dialects.v20 import ardupilotmega as _m
+
+        self._parser = _m.MAVLink(None)
+        self._parser.robust_parsing = True
 
     async def __aenter__(self) -> _TwoLinks:
         self.tasks = [asyncio.create_task(self._out()),
@@ -239,8 +249,27 @@ class _TwoLinks:
             data = await end.read()
             if not data:
                 return
+            if end is self._comp_sim:
+                self._log_commands(data)
             self.sim.receive(data)
             other.write(data)
+
+    _MOVING = frozenset({"DO_REPOSITION", "NAV_LAND", "DO_SET_MODE", "COMPONENT_ARM_DISARM",
+                         "NAV_TAKEOFF", "DO_CHANGE_SPEED", "DO_PARACHUTE"})
+
+    def _log_commands(self, data: bytes) -> None:
+        from pymavlink.dialects.v20 import ardupilotmega as _m
+
+        now = asyncio.get_running_loop().time()
+        for msg in self._parser.parse_buffer(data) or []:
+            name = msg.get_type()
+            if name in ("COMMAND_LONG", "COMMAND_INT"):
+                cmd = _m.enums["MAV_CMD"].get(msg.command)
+                short = cmd.name.removeprefix("MAV_CMD_") if cmd else str(msg.command)
+                if short in self._MOVING:
+                    self.comp_commands.append((now, short))
+            elif name == "SET_MODE" or name.startswith("SET_POSITION_TARGET"):
+                self.comp_commands.append((now, name))
 
     async def _out(self) -> None:
         loop = asyncio.get_running_loop()
@@ -447,7 +476,10 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
                 res.site = {"rank": site.rank, "class": site.class_name,
                             "lat_deg": site.lat_deg, "lon_deg": site.lon_deg}
             res.ok = res.outcome in spec.expect and not res.crashed
-            if name == "pilot_override":
+            if s.pilot_change_t_s is not None:  # on the wire: what the vehicle received
+                res.commands_after_yield = max(res.commands_after_yield, sum(
+                    1 for t, _ in links.comp_commands if t > s.pilot_change_t_s))
+            if name in ("pilot_override", "pilot_after_rc_failsafe"):
                 res.ok = res.ok and res.commands_after_yield == 0 and (
                     res.yield_latency_s is not None
                     and res.yield_latency_s <= 1.0 / cfg.autopilot.control_hz + 1e-6)
@@ -526,7 +558,8 @@ def _failure_for(name: str, autopilot: str, t: float, sim: Any) -> list[Any]:
     from sitl.failures import Failure
 
     cells = sim.battery.params.cells
-    if name in ("battery_critical", "battery_cold", "pilot_override", "site_occupied",
+    if name in ("battery_critical", "battery_cold", "pilot_override", "pilot_after_rc_failsafe",
+                "site_occupied",
                 "occupied_on_landing", "ack_lost",
                 "link_loss_landing", "camera_dead", "no_site_in_view"):
         out = [Failure.make("battery", t, volt=round(3.40 * cells, 2))]
@@ -561,12 +594,28 @@ async def _director(name: str, autopilot: str, app: Any, sim: Any, world: Any, l
     """Scenario events that depend on what the app does."""
     from companion.statemachine import State, horizontal_m
     from sitl.failures import Failure
+    from flight.telemetry import FlightMode
     from sitl.world import MovingObject
 
     loop = asyncio.get_running_loop()
     if name == "pilot_override":
         await _wait(lambda: app.stats.first_reposition_t_s is not None, 60)
         await asyncio.sleep(3.0)
+        mode = "LOITER" if autopilot == "ardupilot" else "POSCTL"
+        sim.inject(Failure.make("rc_mode", sim.t_s, mode=mode))
+        res.notes.append(f"pilot switched to {mode} at sim t={sim.t_s:.1f} s")
+    elif name == "pilot_after_rc_failsafe":
+        # as seen beside a real ArduCopter: RC lost → the firmware's RTL (taken over), RC back
+        # ("Radio Failsafe Cleared"), the pilot's switch 0.5 s after the failsafe cleared
+        await _wait(lambda: app.stats.first_reposition_t_s is not None, 60)
+        await asyncio.sleep(2.0)
+        fs_mode = FlightMode.RTL
+        sim.inject(Failure.make("rc_loss", sim.t_s, dur=4.0))
+        res.notes.append(f"RC lost at sim t={sim.t_s:.1f} s for 4 s")
+        await _wait(lambda: app.tracker.state.mode is fs_mode, 10)
+        res.notes.append(f"autopilot {fs_mode.value} at sim t={sim.t_s:.1f} s")
+        await _wait(lambda: not sim.fw.rc_failsafe_active, 10)
+        await asyncio.sleep(0.5)
         mode = "LOITER" if autopilot == "ardupilot" else "POSCTL"
         sim.inject(Failure.make("rc_mode", sim.t_s, mode=mode))
         res.notes.append(f"pilot switched to {mode} at sim t={sim.t_s:.1f} s")
@@ -703,5 +752,8 @@ def summarise(results: list[ScenarioResult]) -> dict[str, Any]:
         "crashes": sum(r.crashed for r in results),
         "yield_ok": all((r.yield_latency_s is not None and r.yield_latency_s <= 0.1 + 1e-6
                          and r.commands_after_yield == 0)
-                        for r in results if r.name == "pilot_override"),
+                        for r in results if r.name in ("pilot_override",
+                                                        "pilot_after_rc_failsafe")),
+        # commands that move the vehicle or change its mode, sent after a pilot's change
+        "commands_after_yield": sum(r.commands_after_yield for r in results),
     }

@@ -15,7 +15,22 @@ def test_pilot_override_yields_within_one_control_cycle(tmp_path) -> None:
     assert r.outcome == "yielded", r.notes
     assert r.yield_latency_s is not None and r.yield_latency_s <= 0.1 + 1e-9
     assert r.commands_after_yield == 0
-    assert r.statustexts[-1] == "FL: pilot override — standing down"
+    assert r.statustexts[-2:] == ["FL: pilot override — standing down",
+                                  "FL: no commands until operator re-trigger"]
+    assert not r.crashed and r.ok
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_pilot_after_rc_failsafe_yields_for_good(tmp_path, autopilot) -> None:
+    """Issue 11 in the simulator: RC lost mid-reposition (the firmware's RTL, taken over),
+    RC back ("Radio Failsafe Cleared" on ArduPilot), the pilot's switch 0.5 s later: YIELDED
+    within a control cycle and not one command on the wire after the pilot's change."""
+    r = run_scenario("pilot_after_rc_failsafe", autopilot, 1, tmp_path)
+    assert r.outcome == "yielded", r.notes
+    assert "FL: autopilot RTL — resuming" in r.statustexts  # the failsafe was taken over
+    assert r.statustexts[-1] == "FL: no commands until operator re-trigger"
+    assert r.commands_after_yield == 0
+    assert r.yield_latency_s is not None and r.yield_latency_s <= 0.1 + 1e-9
     assert not r.crashed and r.ok
 
 

@@ -593,8 +593,8 @@ async def _director(name: str, autopilot: str, app: Any, sim: Any, world: Any, l
                     res: ScenarioResult) -> None:
     """Scenario events that depend on what the app does."""
     from companion.statemachine import State, horizontal_m
-    from sitl.failures import Failure
     from flight.telemetry import FlightMode
+    from sitl.failures import Failure
     from sitl.world import MovingObject
 
     loop = asyncio.get_running_loop()

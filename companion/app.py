@@ -521,16 +521,20 @@ class ForcedLandingApp:
             self.journal.write("resume", ctx.t_s, reason=a.reason)
             return None
         if isinstance(a, (sm.Reposition, sm.LandHere, sm.DeployParachute)):
-            if self._silenced:
-                self.stats.commands_after_yield += 1
-                self.journal.write("suppressed", ctx.t_s, action=sm.action_to_dict(a))
-                return None
             self._command(a, ctx.t_s)
             return None
         log.warning("unknown action %r", a)
         return None
 
     def _command(self, a: Any, t: float) -> None:
+        """The one way out for a motion command. Nothing goes after a yield, nor once the
+        adapter has attributed a change to a pilot (its latch is set at the heartbeat itself,
+        before the state machine hears of it)."""
+        if self._silenced or self.adapter.is_pilot_in_control():
+            self.stats.commands_after_yield += int(self._silenced)
+            self.journal.write("suppressed", t, action=sm.action_to_dict(a),
+                               why="yielded" if self._silenced else "pilot in control")
+            return
         if self._cmd_task is not None and not self._cmd_task.done():
             self._cmd_task.cancel()
         kind = {sm.Reposition: "reposition", sm.LandHere: "land",

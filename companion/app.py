@@ -537,19 +537,18 @@ class ForcedLandingApp:
             return
         if self._cmd_task is not None and not self._cmd_task.done():
             self._cmd_task.cancel()
-        kind = {sm.Reposition: "reposition", sm.LandHere: "land",
-                sm.DeployParachute: "parachute"}[type(a)]
+        kind = _COMMAND_KINDS[type(a)]
         if self.stats.first_command_t_s is None:
             self.stats.first_command_t_s = t
             self.stats.first_command = kind
-        if kind == "reposition" and self.stats.first_reposition_t_s is None:
+        if kind is CommandKind.REPOSITION and self.stats.first_reposition_t_s is None:
             self.stats.first_reposition_t_s = t
             self.stats.first_command_wall_s = time.perf_counter()
             self.stats.charged_at_command_s = self._charged_s
-        if (kind == "reposition" and a.purpose == "site" and self._urgent()
+        if (kind is CommandKind.REPOSITION and a.purpose is sm.MotionPurpose.SITE and self._urgent()
                 and self.cfg.vehicle.motor_failure_aim_off):
             a = self._aim_off(a, t)
-        if kind == "reposition" and self.machine.site is not None:
+        if kind is CommandKind.REPOSITION and self.machine.site is not None:
             self.stats.chosen_site = self.machine.site
             site = self.machine.site
             sid = self._site_ids.get((round(site.lat_deg, 7), round(site.lon_deg, 7)))
@@ -557,7 +556,7 @@ class ForcedLandingApp:
                 self.journal.mark_chosen(sid)
         self.journal.write("command", t, cmd=kind, action=sm.action_to_dict(a),
                            state=self.machine.state)
-        if kind == "reposition" and self._response is None and not self._urgent():
+        if kind is CommandKind.REPOSITION and self._response is None and not self._urgent():
             # (after a thrust loss the vehicle is sluggish by nature: no response check)
             self._response = ResponseCheck(self.ctl_params)
             v = self._vehicle(self.tracker.state)
@@ -603,7 +602,7 @@ class ForcedLandingApp:
                            drift_ne_m=pred.drift_ne_m, spinning=pred.spinning)
         return dataclasses.replace(a, lat_deg=la, lon_deg=lo)
 
-    async def _run_command(self, kind: str, a: Any) -> None:
+    async def _run_command(self, kind: CommandKind, a: Any) -> None:
         from flight.errors import CommandRejected, LinkTimeout, NotSupported
 
         ap = self.cfg.autopilot
@@ -611,9 +610,9 @@ class ForcedLandingApp:
         t0 = self.now()
         ok, result, detail = True, "ACCEPTED", ""
         try:
-            if kind == "reposition":
+            if kind is CommandKind.REPOSITION:
                 coro = self.adapter.reposition(a.lat_deg, a.lon_deg, a.alt_amsl_m)
-            elif kind == "land":
+            elif kind is CommandKind.LAND:
                 coro = self.adapter.land_here()
             else:
                 coro = self.adapter.deploy_parachute()
@@ -761,7 +760,7 @@ class ForcedLandingApp:
             if now - self._last_recheck_t < 2.0:
                 return
             self._last_recheck_t = now
-            self._request_vision(sm.RequestSelection("recheck", m.site))
+            self._request_vision(sm.RequestSelection(sm.Purpose.RECHECK, m.site))
             return
         if m.state != sm.State.DESCENDING or m.target is not None:
             return  # between re-check heights the re-checks themselves do the job
@@ -771,10 +770,10 @@ class ForcedLandingApp:
         if now - self._last_recheck_t < 1.0:
             return
         self._last_recheck_t = now
-        self._request_vision(sm.RequestSelection("watch", m.site))
+        self._request_vision(sm.RequestSelection(sm.Purpose.WATCH, m.site))
 
     def _request_vision(self, req: sm.RequestSelection) -> None:
-        if req.purpose == "select" and self._use_preselect():
+        if req.purpose is sm.Purpose.SELECT and self._use_preselect():
             return
         if self._vision_task is not None and not self._vision_task.done():
             if self._vision_task.get_name() == "fl-vision-preselect":
@@ -783,7 +782,7 @@ class ForcedLandingApp:
                 self._vision_task = asyncio.create_task(self._vision(req),
                                                         name=f"fl-vision-{req.purpose}")
                 return
-            if req.purpose in ("recheck", "watch"):
+            if req.purpose in (sm.Purpose.RECHECK, sm.Purpose.WATCH):
                 return
             self._vision_pending = req
             return
@@ -806,7 +805,7 @@ class ForcedLandingApp:
         if not res.sites:
             return False
         self._preselect = None
-        self._record_selection(res, "select", preselected_age_s=now - pre[0])
+        self._record_selection(res, sm.Purpose.SELECT, preselected_age_s=now - pre[0])
         self.journal.write("note", now, text=(
             f"trigger answered from the monitoring selection ({now - pre[0]:.1f} s old, "
             "re-evaluated from the current position); fresh frames re-check the site on the "
@@ -834,7 +833,7 @@ class ForcedLandingApp:
         if v is None or v.agl_m < self.cfg.selection.min_agl_m + 2.0:
             return
         self._last_preselect_t = now
-        self._vision_task = asyncio.create_task(self._vision(sm.RequestSelection("preselect")),
+        self._vision_task = asyncio.create_task(self._vision(sm.RequestSelection(sm.Purpose.PRESELECT)),
                                                 name="fl-vision-preselect")
 
     def _pose_at(self, t_s: float) -> PoseAtCapture | None:
@@ -861,9 +860,9 @@ class ForcedLandingApp:
             raise
         except Exception as e:  # noqa: BLE001 - a vision fault must not stop the landing
             self._error(f"vision {req.purpose}", e)
-            if req.purpose == "select":
+            if req.purpose is sm.Purpose.SELECT:
                 self.post(sm.Sites((), f"vision error: {type(e).__name__}"))
-            elif req.purpose == "verify":
+            elif req.purpose is sm.Purpose.VERIFY:
                 self.post(sm.Verify(True, "vision error — unverified"))
         finally:
             nxt, self._vision_pending = self._vision_pending, None
@@ -898,28 +897,28 @@ class ForcedLandingApp:
         return await asyncio.get_running_loop().run_in_executor(None, fn)
 
     async def _vision_once(self, req: sm.RequestSelection) -> None:
-        tries = 2 if req.purpose == "verify" else 1
+        tries = 2 if req.purpose is sm.Purpose.VERIFY else 1
         for attempt in range(tries):
             frame = await self._frame()
             if frame is None:
-                if req.purpose == "select":
+                if req.purpose is sm.Purpose.SELECT:
                     self.post(sm.Sites((), "camera dead"))
-                elif req.purpose == "verify":
+                elif req.purpose is sm.Purpose.VERIFY:
                     self.post(sm.Verify(True, "camera dead — unverified"))
                 return
             pose = self._pose_at(frame.t_s)
             if pose is None:
-                if req.purpose == "select":
+                if req.purpose is sm.Purpose.SELECT:
                     self.post(sm.Sites((), "no pose for the frame"))
-                elif req.purpose == "verify":
+                elif req.purpose is sm.Purpose.VERIFY:
                     self.post(sm.Verify(True, "no pose — unverified"))
                 return
-            if pose.agl_m < self.cfg.selection.min_agl_m and req.purpose != "select":
-                if req.purpose != "watch":
+            if pose.agl_m < self.cfg.selection.min_agl_m and req.purpose is not sm.Purpose.SELECT:
+                if req.purpose is not sm.Purpose.WATCH:
                     self.post(sm.Verify(True,
                                         f"below {self.cfg.selection.min_agl_m:g} m — no check"))
                 return
-            if req.purpose == "preselect":
+            if req.purpose is sm.Purpose.PRESELECT:
                 img = frame.image_bgr
                 res = await self._compute(functools.partial(
                     self.finder.find, img, pose, self._reach, overlay=False))
@@ -928,7 +927,7 @@ class ForcedLandingApp:
                 if res.usable:
                     self._preselect = (frame.t_s, res)
                 return
-            if req.purpose == "select":
+            if req.purpose is sm.Purpose.SELECT:
                 img = frame.image_bgr
                 urgent = self._urgent()
                 prefer = None
@@ -949,7 +948,7 @@ class ForcedLandingApp:
                 res = await self._compute(functools.partial(
                     self.finder.find, img, pose, self._reach, urgent=urgent,
                     prefer_ne_m=prefer, clearance_m=clearance))
-                self._record_selection(res, "select")
+                self._record_selection(res, sm.Purpose.SELECT)
                 reason = res.reason if not res.sites else ""
                 if urgent and res.sites and not any(s.site.reachable for s in res.sites):
                     res = self._best_effort(res, prefer)
@@ -967,7 +966,7 @@ class ForcedLandingApp:
                                        detail=detail)
             self.journal.write("verify", self.now(), purpose=req.purpose, ok=ok, detail=detail,
                                site_rank=site.rank, agl_m=pose.agl_m)
-            if req.purpose == "watch":
+            if req.purpose is sm.Purpose.WATCH:
                 # the final descent: only an obstacle matters (an OK would re-send the land)
                 if ok is None:
                     return
@@ -979,7 +978,7 @@ class ForcedLandingApp:
                     self._recheck_fails = 0
                     self.post(sm.Verify(False, f"{detail} during the landing"))
                 return
-            if req.purpose == "recheck":
+            if req.purpose is sm.Purpose.RECHECK:
                 if ok is None:
                     return
                 if ok:
@@ -1008,7 +1007,7 @@ class ForcedLandingApp:
                 return
             await asyncio.sleep(0.3)
 
-    def _record_selection(self, res: FinderResult, purpose: str, **extra: Any) -> None:
+    def _record_selection(self, res: FinderResult, purpose: sm.Purpose, **extra: Any) -> None:
         self.stats.selections += 1
         self.stats.vision_wall_s.append(res.wall_s)
         sites = [{"rank": g.site.rank, "lat_deg": g.site.lat_deg, "lon_deg": g.site.lon_deg,
@@ -1202,7 +1201,7 @@ def replay_tlog_open_loop(path: str | Path, cfg: AppConfig) -> Iterator[dict[str
                     queue.append(sm.Controllability(v.ok, v.detail))
                     continue
                 if isinstance(a, sm.RequestSelection):
-                    queue.append(sm.Sites((), "no camera in replay") if a.purpose == "select"
+                    queue.append(sm.Sites((), "no camera in replay") if a.purpose is sm.Purpose.SELECT
                                  else sm.Verify(True, "no camera in replay"))
                 kind = _COMMAND_KINDS.get(type(a))
                 if kind is not None:  # what the adapter would expect of this command

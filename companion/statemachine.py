@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -30,8 +31,13 @@ from typing import Any
 import pymap3d
 
 from companion.triggers import CAUSE_WORDS, Cause, Severity, TriggerEvent
-from flight.modes import ModeCause
+from flight.modes import CommandKind, ModeCause, Word
 from flight.telemetry import FlightMode
+
+log = logging.getLogger(__name__)
+
+# (handler, from, to) of every transition a handler chose that its row did not declare
+UNDECLARED: list[tuple[str, State, State]] = []
 
 
 class State(enum.Enum):
@@ -46,6 +52,35 @@ class State(enum.Enum):
     LANDING_IN_PLACE = "LANDING_IN_PLACE"
     SECONDARY = "SECONDARY"
     AUTOPILOT_LANDING = "AUTOPILOT_LANDING"
+
+
+class Awaiting(Word):
+    """What the machine waits for (str-valued: equal to its journal word)."""
+
+    NOTHING = ""
+    SELECT = "select"
+    VERIFY = "verify"
+    COMMAND = "command"
+
+
+class Purpose(Word):
+    """What a frame is asked for: the machine's ``SELECT`` / ``VERIFY``; the supervisor's own
+    ``PRESELECT`` (while monitoring), ``RECHECK`` (on the way) and ``WATCH`` (final metres)."""
+
+    SELECT = "select"
+    VERIFY = "verify"
+    PRESELECT = "preselect"
+    RECHECK = "recheck"
+    WATCH = "watch"
+
+
+class MotionPurpose(Word):
+    """Why a reposition is flown."""
+
+    SITE = "site"
+    DESCEND = "descend"
+    CLIMB = "climb"
+    SEARCH = "search"
 
 
 # Phases in which a pilot mode change means "stand down".
@@ -183,7 +218,7 @@ class Verify:
 class CommandDone:
     """Outcome of a command the orchestrator ran (``ok`` = ACCEPTED / sent)."""
 
-    kind: str  # "reposition", "land", "parachute", "hold"
+    kind: CommandKind
     ok: bool
     result: str = "ACCEPTED"  # MAV_RESULT name or TIMEOUT / ERROR
     detail: str = ""
@@ -217,7 +252,7 @@ class Reposition:
     lat_deg: float
     lon_deg: float
     alt_amsl_m: float
-    purpose: str = "site"  # site / descend / climb / search
+    purpose: MotionPurpose = MotionPurpose.SITE
 
 
 @dataclass(frozen=True, slots=True)
@@ -237,7 +272,7 @@ class CheckControllability:
 
 @dataclass(frozen=True, slots=True)
 class RequestSelection:
-    purpose: str = "select"  # "select" or "verify"
+    purpose: Purpose = Purpose.SELECT
     site: CandidateSite | None = None
 
 
@@ -271,7 +306,7 @@ class Machine:
     best_dist_m: float = math.inf  # progress watch
     best_dist_t_s: float = 0.0
     verify_level: int = 0  # index into reverify heights of the next re-check
-    awaiting: str = ""  # "select" / "verify" / "command" / "" — what we wait for
+    awaiting: Awaiting = Awaiting.NOTHING  # what we wait for
     await_t_s: float = 0.0
     retries: int = 0
     search_try: int = 0
@@ -322,7 +357,7 @@ def _goto(m: Machine, ctx: Context, cmd: Reposition, **kw: Any) -> Machine:
     d += abs(v.alt_amsl_m - cmd.alt_amsl_m) if v else 0.0
     first = m.first_command_t_s if m.first_command_t_s is not None else ctx.t_s
     return replace(m, target=cmd, target_sent_t_s=ctx.t_s, best_dist_m=d, best_dist_t_s=ctx.t_s,
-                   awaiting="command", await_t_s=ctx.t_s, first_command_t_s=first, **kw)
+                   awaiting=Awaiting.COMMAND, await_t_s=ctx.t_s, first_command_t_s=first, **kw)
 
 
 def _dist_to_target(m: Machine, ctx: Context) -> float:
@@ -423,7 +458,7 @@ def g_camera_dead(m: Machine, ctx: Context, ev: Tick) -> bool:
 
 
 def g_select_timeout(m: Machine, ctx: Context, ev: Tick) -> bool:
-    return m.awaiting == "select" and ctx.t_s - m.await_t_s > ctx.params.select_timeout_s
+    return m.awaiting is Awaiting.SELECT and ctx.t_s - m.await_t_s > ctx.params.select_timeout_s
 
 
 def g_landed(m: Machine, ctx: Context, ev: Tick) -> bool:
@@ -494,7 +529,7 @@ def g_needs_position(m: Machine, ctx: Context, ev: CommandDone) -> bool:
 
 def g_land_got_through(m: Machine, ctx: Context, ev: CommandDone) -> bool:
     """No ACK for the land command, yet the autopilot is in LAND: it got through."""
-    return (not ev.ok and ev.kind == "land" and ctx.vehicle is not None
+    return (not ev.ok and ev.kind == CommandKind.LAND and ctx.vehicle is not None
             and ctx.vehicle.mode == FlightMode.LAND)
 
 
@@ -517,16 +552,16 @@ def g_cmd_ok(m: Machine, ctx: Context, ev: CommandDone) -> bool:
 
 
 def g_search_arrived(m: Machine, ctx: Context, ev: Tick) -> bool:
-    return m.awaiting != "select" and g_arrived(m, ctx, ev)
+    return m.awaiting is not Awaiting.SELECT and g_arrived(m, ctx, ev)
 
 
 def g_verify_due(m: Machine, ctx: Context, ev: Tick) -> bool:
-    return m.awaiting not in ("verify",) and g_arrived(m, ctx, ev)
+    return m.awaiting is not Awaiting.VERIFY and g_arrived(m, ctx, ev)
 
 
 def g_reselect_due(m: Machine, ctx: Context, ev: Tick) -> bool:
     return (ctx.params.take_over_failsafe and not g_no_position(m, ctx, ev) and ctx.camera_ok
-            and m.awaiting != "select" and ctx.vehicle is not None
+            and m.awaiting is not Awaiting.SELECT and ctx.vehicle is not None
             and ctx.vehicle.agl_m > ctx.params.min_agl_m + 2.0
             and ctx.t_s - m.await_t_s > ctx.params.reselect_period_s)
 
@@ -579,7 +614,7 @@ def h_observe_failsafe(m: Machine, ctx: Context, ev: Trigger) -> Result:
 
 
 def h_select(m: Machine, ctx: Context, ev: Any) -> Result:
-    return replace(m, awaiting="select", await_t_s=ctx.t_s), [RequestSelection("select")]
+    return replace(m, awaiting=Awaiting.SELECT, await_t_s=ctx.t_s), [RequestSelection(Purpose.SELECT)]
 
 
 def h_secondary(m: Machine, ctx: Context, ev: Controllability) -> Result:
@@ -614,7 +649,7 @@ def _go_site(m: Machine, ctx: Context, sites: tuple[CandidateSite, ...], idx: in
     if m.trigger is not None and m.trigger.cause == Cause.THRUST_LOSS and heights:
         # it cannot hold height anyway: aim low so the autopilot does not fight the sink
         alt = min(v.alt_amsl_m, site.ground_alt_amsl_m + heights[-1])
-    cmd = Reposition(site.lat_deg, site.lon_deg, alt, "site")
+    cmd = Reposition(site.lat_deg, site.lon_deg, alt, MotionPurpose.SITE)
     m2 = _goto(m, ctx, cmd, sites=sites, site_index=idx, verify_level=0, retries=0)
     return m2, [_status(f"FL: {prefix}{site_words(site)}", MAV_SEVERITY_CRITICAL), cmd]
 
@@ -631,7 +666,7 @@ def h_go_site(m: Machine, ctx: Context, ev: Sites) -> Result:
 
 def h_failsafe_no_site(m: Machine, ctx: Context, ev: Sites) -> Result:
     why = ev.reason or "no reachable site"
-    return replace(m, awaiting="", await_t_s=ctx.t_s), [
+    return replace(m, awaiting=Awaiting.NOTHING, await_t_s=ctx.t_s), [
         _status(f"FL: {why} — leaving autopilot LAND")]
 
 
@@ -646,7 +681,7 @@ def _search_point(m: Machine, ctx: Context) -> Reposition:
     lat, lon = offset_latlon(v.lat_deg, v.lon_deg, n, e)
     ground = v.alt_amsl_m - v.agl_m
     alt = min(v.alt_amsl_m + p.search_climb_m, ground + p.search_max_agl_m)
-    return Reposition(lat, lon, alt, "search")
+    return Reposition(lat, lon, alt, MotionPurpose.SEARCH)
 
 
 def h_search(m: Machine, ctx: Context, ev: Any) -> Result:
@@ -663,7 +698,7 @@ def h_search(m: Machine, ctx: Context, ev: Any) -> Result:
 
 def h_land_in_place(m: Machine, ctx: Context, ev: Any, why: str = "") -> Result:
     why = why or getattr(ev, "detail", "") or getattr(ev, "reason", "") or "no option left"
-    m2 = replace(m, state=State.LANDING_IN_PLACE, target=None, awaiting="command",
+    m2 = replace(m, state=State.LANDING_IN_PLACE, target=None, awaiting=Awaiting.COMMAND,
                  await_t_s=ctx.t_s, first_command_t_s=m.first_command_t_s if m.first_command_t_s is not None
                  else ctx.t_s)
     return m2, [_status(f"FL: {why} — landing in place", MAV_SEVERITY_CRITICAL), LandHere(why)]
@@ -689,20 +724,20 @@ def h_descend(m: Machine, ctx: Context, ev: Any) -> Result:
     heights = _remaining_heights(ctx, site, m.verify_level)
     v = ctx.vehicle
     if not heights or (v is not None and v.agl_m <= ctx.params.min_agl_m):
-        m2 = replace(m, awaiting="command", await_t_s=ctx.t_s, target=None)
+        m2 = replace(m, awaiting=Awaiting.COMMAND, await_t_s=ctx.t_s, target=None)
         return m2, [_status(f"FL: landing on site {site.rank}", MAV_SEVERITY_CRITICAL),
                     LandHere(f"site {site.rank}")]
     h = heights[0]
     level = ctx.params.reverify_agl_m.index(h)
-    cmd = Reposition(site.lat_deg, site.lon_deg, site.ground_alt_amsl_m + h, "descend")
+    cmd = Reposition(site.lat_deg, site.lon_deg, site.ground_alt_amsl_m + h, MotionPurpose.DESCEND)
     m2 = _goto(m, ctx, cmd, verify_level=level, retries=0)
     return m2, [_status(f"FL: descending to {h:.0f} m over site {site.rank}",
                         MAV_SEVERITY_INFO), cmd]
 
 
 def h_request_verify(m: Machine, ctx: Context, ev: Tick) -> Result:
-    m2 = replace(m, awaiting="verify", await_t_s=ctx.t_s)
-    return m2, [RequestSelection("verify", m.site)]
+    m2 = replace(m, awaiting=Awaiting.VERIFY, await_t_s=ctx.t_s)
+    return m2, [RequestSelection(Purpose.VERIFY, m.site)]
 
 
 def h_verify_ok(m: Machine, ctx: Context, ev: Verify) -> Result:
@@ -715,7 +750,7 @@ def h_verify_ok(m: Machine, ctx: Context, ev: Verify) -> Result:
         site = replace(site, lat_deg=ev.refined_lat_deg, lon_deg=ev.refined_lon_deg)
         sites = m.sites[: m.site_index] + (site,) + m.sites[m.site_index + 1:]
         m = replace(m, sites=sites)
-    m = replace(m, verify_level=m.verify_level + 1, awaiting="")
+    m = replace(m, verify_level=m.verify_level + 1, awaiting=Awaiting.NOTHING)
     return h_descend(m, ctx, ev)
 
 
@@ -753,14 +788,14 @@ def h_reselect(m: Machine, ctx: Context, ev: Verify) -> Result:
     v = ctx.vehicle
     acts: list[Action] = [_status(f"FL: site {old.rank if old else '?'} unsafe — reselecting")]
     m2 = replace(m, rejected=m.rejected + (ev.detail,), rejected_at=_avoid(m),
-                 awaiting="select", await_t_s=ctx.t_s)
+                 awaiting=Awaiting.SELECT, await_t_s=ctx.t_s)
     if v is not None and old is not None:
         top = old.ground_alt_amsl_m + ctx.params.reverify_agl_m[0]
         if v.alt_amsl_m < top - 1.0:
-            cmd = Reposition(v.lat_deg, v.lon_deg, top, "climb")
-            m2 = replace(_goto(m2, ctx, cmd), awaiting="select", await_t_s=ctx.t_s)
+            cmd = Reposition(v.lat_deg, v.lon_deg, top, MotionPurpose.CLIMB)
+            m2 = replace(_goto(m2, ctx, cmd), awaiting=Awaiting.SELECT, await_t_s=ctx.t_s)
             acts.append(cmd)
-    acts.append(RequestSelection("select"))
+    acts.append(RequestSelection(Purpose.SELECT))
     return m2, acts
 
 
@@ -773,12 +808,12 @@ def h_landed(m: Machine, ctx: Context, ev: Tick) -> Result:
         text = f"FL: landed {d:.1f} m from site {site.rank}"
     else:
         text = "FL: landed"
-    return replace(m, target=None, awaiting=""), [_status(text, MAV_SEVERITY_NOTICE)]
+    return replace(m, target=None, awaiting=Awaiting.NOTHING), [_status(text, MAV_SEVERITY_NOTICE)]
 
 
 def h_yield(m: Machine, ctx: Context, ev: ModeChange) -> Result:
     """For good: nothing is sent until an operator asks again (or the next flight)."""
-    return replace(m, target=None, awaiting=""), [
+    return replace(m, target=None, awaiting=Awaiting.NOTHING), [
         StopCommanding(f"pilot selected {ev.mode.value}"),
         _status("FL: pilot override — standing down", MAV_SEVERITY_CRITICAL),
         _status("FL: no commands until operator re-trigger", MAV_SEVERITY_WARNING)]
@@ -807,13 +842,13 @@ def h_failsafe_resume(m: Machine, ctx: Context, ev: ModeChange) -> Result:
 
 def h_failsafe_yield(m: Machine, ctx: Context, ev: ModeChange) -> Result:
     why = "no position" if g_no_position(m, ctx, ev) else "config"
-    return replace(m, target=None, awaiting=""), [
+    return replace(m, target=None, awaiting=Awaiting.NOTHING), [
         StopCommanding(f"autopilot {ev.mode.value}"),
         _status(f"FL: autopilot {ev.mode.value} ({why}) — not interfering")]
 
 
 def h_needs_position(m: Machine, ctx: Context, ev: CommandDone) -> Result:
-    return replace(m, target=None, awaiting=""), [
+    return replace(m, target=None, awaiting=Awaiting.NOTHING), [
         StopCommanding("requires position"),
         _status("FL: no position — autopilot LAND, not interfering", MAV_SEVERITY_CRITICAL)]
 
@@ -826,24 +861,24 @@ def h_cmd_retry(m: Machine, ctx: Context, ev: CommandDone) -> Result:
 
 
 def h_land_got_through(m: Machine, ctx: Context, ev: CommandDone) -> Result:
-    return replace(m, awaiting=""), [_status(f"FL: no ACK for land ({ev.result}), but landing",
+    return replace(m, awaiting=Awaiting.NOTHING), [_status(f"FL: no ACK for land ({ev.result}), but landing",
                                              MAV_SEVERITY_INFO)]
 
 
 def h_cmd_failed_but_moving(m: Machine, ctx: Context, ev: CommandDone) -> Result:
-    return replace(m, awaiting=""), [_status(f"FL: no ACK for {ev.kind}, but moving — go on",
+    return replace(m, awaiting=Awaiting.NOTHING), [_status(f"FL: no ACK for {ev.kind}, but moving — go on",
                                              MAV_SEVERITY_INFO)]
 
 
 def h_cmd_failed(m: Machine, ctx: Context, ev: CommandDone) -> Result:
-    if ev.kind == "land":
+    if ev.kind == CommandKind.LAND:
         # landing itself refused: nothing better to offer than retrying it next tick
         return m, [_status(f"FL: land {ev.result}", MAV_SEVERITY_CRITICAL), LandHere("retry")]
     return h_land_in_place(m, ctx, ev, f"{ev.kind} {ev.result}")
 
 
 def h_cmd_ok(m: Machine, ctx: Context, ev: CommandDone) -> Result:
-    return (replace(m, awaiting="") if m.awaiting == "command" else m), []
+    return (replace(m, awaiting=Awaiting.NOTHING) if m.awaiting is Awaiting.COMMAND else m), []
 
 
 def h_progress(m: Machine, ctx: Context, ev: Tick) -> Result:
@@ -873,11 +908,11 @@ def h_reset(m: Machine, ctx: Context, ev: Any) -> Result:
 
 
 def h_reselect_periodic(m: Machine, ctx: Context, ev: Tick) -> Result:
-    return replace(m, awaiting="select", await_t_s=ctx.t_s), [RequestSelection("select")]
+    return replace(m, awaiting=Awaiting.SELECT, await_t_s=ctx.t_s), [RequestSelection(Purpose.SELECT)]
 
 
 def h_failsafe_sites(m: Machine, ctx: Context, ev: Sites) -> Result:
-    return replace(m, awaiting="", await_t_s=ctx.t_s), []
+    return replace(m, awaiting=Awaiting.NOTHING, await_t_s=ctx.t_s), []
 
 
 def h_status_only(m: Machine, ctx: Context, ev: Trigger) -> Result:
@@ -890,11 +925,16 @@ def h_status_only(m: Machine, ctx: Context, ev: Trigger) -> Result:
 # --------------------------------------------------------------------------------- the table
 @dataclass(frozen=True, slots=True)
 class Row:
+    """``state`` (or any of a set) × ``event`` type: when ``guard`` holds, ``handler`` runs and
+    the machine goes to ``next`` (None: stays) — or to one of ``may_become``, the states the
+    handler itself may choose (declared here, so the printed table is what runs)."""
+
     state: State | frozenset[State]
     event: type
-    guard: str  # name in GUARDS
-    next: State | None  # None = stay
-    handler: str  # name in HANDLERS
+    guard: Guard
+    next: State | None
+    handler: Handler
+    may_become: frozenset[State] = frozenset()
 
 
 S = State
@@ -902,98 +942,110 @@ _LANDINGS = frozenset({S.LANDING_IN_PLACE, S.SECONDARY, S.AUTOPILOT_LANDING})
 
 TABLE: tuple[Row, ...] = (
     # pilot first: in every active phase a pilot mode change means stand down, at once
-    Row(ACTIVE, ModeChange, "pilot", S.YIELDED, "yield"),
+    Row(ACTIVE, ModeChange, g_pilot, S.YIELDED, h_yield),
     # touchdown
-    Row(ACTIVE, Tick, "landed", S.LANDED, "landed"),
+    Row(ACTIVE, Tick, g_landed, S.LANDED, h_landed),
     # --- monitoring
-    Row(S.MONITORING, Trigger, "forced_landing", S.TRIGGERED, "trigger"),
-    Row(S.MONITORING, Trigger, "failsafe_takeover", S.TRIGGERED, "trigger"),
-    Row(S.MONITORING, Trigger, "failsafe_observe", S.AUTOPILOT_LANDING, "observe_failsafe"),
-    Row(S.MONITORING, Trigger, "always", None, "warning"),
+    Row(S.MONITORING, Trigger, g_forced_landing, S.TRIGGERED, h_trigger),
+    Row(S.MONITORING, Trigger, g_failsafe_takeover, S.TRIGGERED, h_trigger),
+    Row(S.MONITORING, Trigger, g_failsafe_observe, S.AUTOPILOT_LANDING, h_observe_failsafe),
+    Row(S.MONITORING, Trigger, g_always, None, h_warning),
     # --- triggered: controllability decides
-    Row(S.TRIGGERED, Controllability, "not_controllable", S.SECONDARY, "secondary"),
-    Row(S.TRIGGERED, Controllability, "no_position_autopilot_lands", S.AUTOPILOT_LANDING,
-        "no_position"),
-    Row(S.TRIGGERED, Controllability, "no_position", S.LANDING_IN_PLACE, "no_position_land"),
-    Row(S.TRIGGERED, Controllability, "always", S.SELECTING, "select"),
+    Row(S.TRIGGERED, Controllability, g_not_controllable, S.SECONDARY, h_secondary),
+    Row(S.TRIGGERED, Controllability, g_no_position_autopilot_lands, S.AUTOPILOT_LANDING,
+        h_no_position),
+    Row(S.TRIGGERED, Controllability, g_no_position, S.LANDING_IN_PLACE, h_no_position_land),
+    Row(S.TRIGGERED, Controllability, g_always, S.SELECTING, h_select),
     # --- selecting
-    Row(S.SELECTING, Sites, "has_reachable", S.REPOSITIONING, "go_site"),
-    Row(S.SELECTING, Sites, "camera_dead", S.LANDING_IN_PLACE, "camera_dead"),
-    Row(S.SELECTING, Sites, "no_position_autopilot_lands", S.AUTOPILOT_LANDING, "no_position"),
-    Row(S.SELECTING, Sites, "failsafe_no_site", S.AUTOPILOT_LANDING, "failsafe_no_site"),
-    Row(S.SELECTING, Sites, "no_time_to_search", S.LANDING_IN_PLACE, "land_in_place"),
-    Row(S.SELECTING, Sites, "always", S.FALLBACK, "search"),
-    Row(S.SELECTING, Tick, "camera_dead", S.LANDING_IN_PLACE, "camera_dead"),
-    Row(S.SELECTING, Tick, "select_timeout", S.FALLBACK, "select_timeout"),
+    Row(S.SELECTING, Sites, g_has_reachable, S.REPOSITIONING, h_go_site),
+    Row(S.SELECTING, Sites, g_camera_dead, S.LANDING_IN_PLACE, h_camera_dead),
+    Row(S.SELECTING, Sites, g_no_position_autopilot_lands, S.AUTOPILOT_LANDING, h_no_position),
+    Row(S.SELECTING, Sites, g_failsafe_no_site, S.AUTOPILOT_LANDING, h_failsafe_no_site),
+    Row(S.SELECTING, Sites, g_no_time_to_search, S.LANDING_IN_PLACE, h_land_in_place),
+    Row(S.SELECTING, Sites, g_always, S.FALLBACK, h_search, frozenset({S.LANDING_IN_PLACE})),
+    Row(S.SELECTING, Tick, g_camera_dead, S.LANDING_IN_PLACE, h_camera_dead),
+    Row(S.SELECTING, Tick, g_select_timeout, S.FALLBACK, h_select_timeout,
+        frozenset({S.LANDING_IN_PLACE})),
     # --- repositioning to a site
-    Row(S.REPOSITIONING, Verify, "unsafe_next", None, "next_site"),
-    Row(S.REPOSITIONING, Verify, "unsafe", S.SELECTING, "reselect"),
-    Row(S.REPOSITIONING, Verify, "verify_ok", None, "refine"),
-    Row(S.REPOSITIONING, Tick, "out_of_time", S.LANDING_IN_PLACE, "out_of_time"),
-    Row(S.REPOSITIONING, Tick, "arrived", S.DESCENDING, "descend"),
-    Row(S.REPOSITIONING, Tick, "stalled_give_up", S.LANDING_IN_PLACE, "stalled_give_up"),
-    Row(S.REPOSITIONING, Tick, "stalled", None, "stalled"),
+    Row(S.REPOSITIONING, Verify, g_unsafe_next, None, h_next_site),
+    Row(S.REPOSITIONING, Verify, g_unsafe, S.SELECTING, h_reselect),
+    Row(S.REPOSITIONING, Verify, g_verify_ok, None, h_refine),
+    Row(S.REPOSITIONING, Tick, g_out_of_time, S.LANDING_IN_PLACE, h_out_of_time),
+    Row(S.REPOSITIONING, Tick, g_arrived, S.DESCENDING, h_descend),
+    Row(S.REPOSITIONING, Tick, g_stalled_give_up, S.LANDING_IN_PLACE, h_stalled_give_up),
+    Row(S.REPOSITIONING, Tick, g_stalled, None, h_stalled),
     # --- descending with re-checks
-    Row(S.DESCENDING, Verify, "verify_ok", None, "verify_ok"),
-    Row(S.DESCENDING, Verify, "unsafe_next", S.REPOSITIONING, "next_site"),
-    Row(S.DESCENDING, Verify, "unsafe", S.SELECTING, "reselect"),
-    Row(S.DESCENDING, Tick, "verify_due", None, "request_verify"),
-    Row(S.DESCENDING, Tick, "stalled_give_up", S.LANDING_IN_PLACE, "stalled_give_up"),
-    Row(S.DESCENDING, Tick, "stalled", None, "stalled"),
+    Row(S.DESCENDING, Verify, g_verify_ok, None, h_verify_ok),
+    Row(S.DESCENDING, Verify, g_unsafe_next, S.REPOSITIONING, h_next_site),
+    Row(S.DESCENDING, Verify, g_unsafe, S.SELECTING, h_reselect),
+    Row(S.DESCENDING, Tick, g_verify_due, None, h_request_verify),
+    Row(S.DESCENDING, Tick, g_stalled_give_up, S.LANDING_IN_PLACE, h_stalled_give_up),
+    Row(S.DESCENDING, Tick, g_stalled, None, h_stalled),
     # --- fallback search
-    Row(S.FALLBACK, Tick, "out_of_time", S.LANDING_IN_PLACE, "out_of_time"),
-    Row(S.FALLBACK, Tick, "camera_dead", S.LANDING_IN_PLACE, "camera_dead"),
-    Row(S.FALLBACK, Tick, "search_arrived", S.SELECTING, "select"),
-    Row(S.FALLBACK, Tick, "stalled_give_up", S.LANDING_IN_PLACE, "stalled_give_up"),
-    Row(S.FALLBACK, Tick, "stalled", None, "stalled"),
+    Row(S.FALLBACK, Tick, g_out_of_time, S.LANDING_IN_PLACE, h_out_of_time),
+    Row(S.FALLBACK, Tick, g_camera_dead, S.LANDING_IN_PLACE, h_camera_dead),
+    Row(S.FALLBACK, Tick, g_search_arrived, S.SELECTING, h_select),
+    Row(S.FALLBACK, Tick, g_stalled_give_up, S.LANDING_IN_PLACE, h_stalled_give_up),
+    Row(S.FALLBACK, Tick, g_stalled, None, h_stalled),
     # --- the autopilot's own failsafe while we command: resume (take over) or stand aside
-    Row(COMMANDING, ModeChange, "failsafe_resume", None, "failsafe_resume"),
-    Row(COMMANDING | {S.SELECTING}, ModeChange, "failsafe_mode", S.AUTOPILOT_LANDING,
-        "failsafe_yield"),
+    Row(COMMANDING, ModeChange, g_failsafe_resume, None, h_failsafe_resume),
+    Row(COMMANDING | {S.SELECTING}, ModeChange, g_failsafe_mode, S.AUTOPILOT_LANDING,
+        h_failsafe_yield),
     # --- the first command got no response: not controllable after all
-    Row(COMMANDING, Controllability, "not_controllable", S.SECONDARY, "secondary"),
+    Row(COMMANDING, Controllability, g_not_controllable, S.SECONDARY, h_secondary),
     # --- command outcomes
-    Row(ACTIVE, CommandDone, "cmd_ok", None, "cmd_ok"),
-    Row(ACTIVE, CommandDone, "needs_position", S.AUTOPILOT_LANDING, "needs_position"),
-    Row(ACTIVE, CommandDone, "land_got_through", None, "land_got_through"),
-    Row(COMMANDING, CommandDone, "cmd_failed_but_moving", None, "cmd_failed_but_moving"),
-    Row(COMMANDING, CommandDone, "cmd_retry", None, "cmd_retry"),
-    Row(COMMANDING, CommandDone, "cmd_failed", S.LANDING_IN_PLACE, "cmd_failed"),
-    Row(_LANDINGS, CommandDone, "cmd_failed", None, "cmd_failed"),
+    Row(ACTIVE, CommandDone, g_cmd_ok, None, h_cmd_ok),
+    Row(ACTIVE, CommandDone, g_needs_position, S.AUTOPILOT_LANDING, h_needs_position),
+    Row(ACTIVE, CommandDone, g_land_got_through, None, h_land_got_through),
+    Row(COMMANDING, CommandDone, g_cmd_failed_but_moving, None, h_cmd_failed_but_moving),
+    Row(COMMANDING, CommandDone, g_cmd_retry, None, h_cmd_retry),
+    Row(COMMANDING, CommandDone, g_cmd_failed, S.LANDING_IN_PLACE, h_cmd_failed),
+    Row(_LANDINGS, CommandDone, g_cmd_failed, None, h_cmd_failed, frozenset({S.LANDING_IN_PLACE})),
     # --- while the autopilot lands by itself: take over once a safe site is known
-    Row(S.AUTOPILOT_LANDING, Sites, "has_reachable", S.REPOSITIONING, "go_site"),
-    Row(S.AUTOPILOT_LANDING, Sites, "always", None, "failsafe_sites"),
-    Row(S.AUTOPILOT_LANDING, Tick, "reselect_due", None, "reselect_periodic"),
+    Row(S.AUTOPILOT_LANDING, Sites, g_has_reachable, S.REPOSITIONING, h_go_site),
+    Row(S.AUTOPILOT_LANDING, Sites, g_always, None, h_failsafe_sites),
+    Row(S.AUTOPILOT_LANDING, Tick, g_reselect_due, None, h_reselect_periodic),
     # --- further triggers during a forced landing: tell, keep going
-    Row(ACTIVE, Trigger, "always", None, "status_only"),
+    Row(ACTIVE, Trigger, g_always, None, h_status_only),
     # --- back to monitoring for the next flight
-    Row(S.LANDED, Tick, "airborne_again", S.MONITORING, "reset"),
-    Row(S.YIELDED, Tick, "disarmed", S.MONITORING, "reset"),
+    Row(S.LANDED, Tick, g_airborne_again, S.MONITORING, h_reset),
+    Row(S.YIELDED, Tick, g_disarmed, S.MONITORING, h_reset),
     # --- after a pilot took over: only an operator hands control back
-    Row(S.YIELDED, Trigger, "operator", S.TRIGGERED, "operator_again"),
-    Row(S.YIELDED, Trigger, "always", None, "pilot_has_control"),
-    Row(S.AUTOPILOT_LANDING, Tick, "disarmed", S.LANDED, "landed"),
+    Row(S.YIELDED, Trigger, g_operator, S.TRIGGERED, h_operator_again),
+    Row(S.YIELDED, Trigger, g_always, None, h_pilot_has_control),
+    Row(S.AUTOPILOT_LANDING, Tick, g_disarmed, S.LANDED, h_landed),
     # --- progress bookkeeping (no transition)
-    Row(COMMANDING, Tick, "always", None, "progress"),
+    Row(COMMANDING, Tick, g_always, None, h_progress),
 )
 
-GUARDS: dict[str, Guard] = {
-    name[2:]: fn for name, fn in globals().items() if name.startswith("g_") and callable(fn)
+
+def _ignore(states: State | frozenset[State], events: tuple[type, ...], why: str
+            ) -> dict[tuple[State, type], str]:
+    sts = states if isinstance(states, frozenset) else frozenset({states})
+    return {(st, ev): why for st in sts for ev in events}
+
+
+# (state, event type) pairs no row handles, on purpose, and why: with TABLE they cover every
+# pair (tests/test_statemachine.py checks it)
+IGNORED: dict[tuple[State, type], str] = {
+    **_ignore(S.MONITORING, (Controllability, Sites, Verify, CommandDone),
+              "nothing asked for: a late answer of the last forced landing"),
+    **_ignore(S.MONITORING, (ModeChange,), "not ours to judge before a trigger"),
+    **_ignore(S.MONITORING, (Tick,), "the trigger monitor runs on the tick, outside the table"),
+    **_ignore(S.LANDED, (Trigger, Controllability, Sites, Verify, CommandDone, ModeChange),
+              "on the ground: nothing to do until airborne again"),
+    **_ignore(S.YIELDED, (Controllability, Sites, Verify, CommandDone, ModeChange),
+              "the pilot flies: late answers and mode changes are not acted on"),
+    **_ignore(S.TRIGGERED, (Sites, Verify), "no selection asked yet: a monitoring leftover"),
+    **_ignore(frozenset({S.SELECTING, S.LANDING_IN_PLACE, S.SECONDARY, S.AUTOPILOT_LANDING}),
+              (Controllability,), "controllability is decided once, at the trigger"),
+    **_ignore(frozenset({S.SELECTING, S.FALLBACK, S.LANDING_IN_PLACE, S.SECONDARY,
+                         S.AUTOPILOT_LANDING}), (Verify,),
+              "no site under re-check: a late answer"),
+    **_ignore(frozenset({S.REPOSITIONING, S.DESCENDING, S.FALLBACK, S.LANDING_IN_PLACE,
+                         S.SECONDARY}), (Sites,),
+              "a site is already chosen (or none is wanted): a late selection"),
 }
-HANDLERS: dict[str, Handler] = {
-    name[2:]: fn for name, fn in globals().items() if name.startswith("h_") and callable(fn)
-}
-
-
-def _check_table() -> None:
-    for r in TABLE:
-        if r.guard not in GUARDS:
-            raise ValueError(f"TABLE row {r}: unknown guard {r.guard!r}")
-        if r.handler not in HANDLERS:
-            raise ValueError(f"TABLE row {r}: unknown handler {r.handler!r}")
-
-
-_check_table()
 
 
 def _matches(row: Row, state: State, ev: object) -> bool:
@@ -1007,11 +1059,18 @@ def step(machine: Machine, ctx: Context, event: Event) -> tuple[Machine, list[Ac
     for row in TABLE:
         if not _matches(row, machine.state, event):
             continue
-        if not GUARDS[row.guard](machine, ctx, event):
+        if not row.guard(machine, ctx, event):
             continue
-        m2, actions = HANDLERS[row.handler](machine, ctx, event)
-        if m2.state == machine.state and row.next is not None:
-            m2 = replace(m2, state=row.next)  # a handler may redirect by setting .state
+        m2, actions = row.handler(machine, ctx, event)
+        if m2.state == machine.state:
+            if row.next is not None:
+                m2 = replace(m2, state=row.next)
+        elif m2.state != row.next and m2.state not in row.may_become:
+            # a handler chose a state its row does not declare: taken (never stall mid-flight),
+            # but it is a defect of the table — logged, and the table tests fail on it
+            UNDECLARED.append((row.handler.__name__, machine.state, m2.state))
+            log.error("TABLE: %s went %s -> %s, not declared in its row",
+                      row.handler.__name__, machine.state.value, m2.state.value)
         if m2.state != machine.state:
             m2 = replace(m2, since_t_s=ctx.t_s)
         return m2, list(actions)
@@ -1024,8 +1083,12 @@ def describe_table() -> list[dict[str, str]]:
     for r in TABLE:
         st = (",".join(sorted(s.value for s in r.state)) if isinstance(r.state, frozenset)
               else r.state.value)
-        out.append({"state": st, "event": r.event.__name__, "guard": r.guard,
-                    "next": r.next.value if r.next else "(stay)", "handler": r.handler})
+        nxt = r.next.value if r.next else "(stay)"
+        if r.may_become:
+            nxt += " or " + "/".join(sorted(x.value for x in r.may_become)) + " (handler)"
+        out.append({"state": st, "event": r.event.__name__,
+                    "guard": r.guard.__name__.removeprefix("g_"), "next": nxt,
+                    "handler": r.handler.__name__.removeprefix("h_")})
     return out
 
 

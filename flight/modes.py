@@ -45,13 +45,24 @@ MAV_STATE_EMERGENCY = 6
 _FIXED_WING_TYPES = {1, 19, 20, 21, 22, 23, 24, 25}  # MAV_TYPE_FIXED_WING and VTOLs
 
 
-class ModeCause(enum.Enum):
+class Word(str, enum.Enum):
+    """An enum whose members are their words: equal to, printed and journalled as the string
+    (``f"{CommandKind.LAND}"`` is ``land``)."""
+
+    def __str__(self) -> str:
+        return str(self.value)
+
+    def __format__(self, spec: str) -> str:
+        return format(str(self.value), spec)
+
+
+class ModeCause(Word):
     OURS = "ours"
     FAILSAFE = "failsafe"
     PILOT = "pilot"
 
 
-class CommandKind(enum.Enum):
+class CommandKind(Word):
     """What the companion asks of the autopilot (for the modes it leads to)."""
 
     REPOSITION = "reposition"

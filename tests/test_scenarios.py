@@ -165,8 +165,11 @@ def test_the_whole_suite_meets_the_issue(tmp_path) -> None:
     error ≤ 1.5 m over every landing that went for a site."""
     from sitl.scenarios import run_suite
 
+    from companion.statemachine import UNDECLARED
+
     results = run_suite(seeds=(1,), log_root=tmp_path)
     assert len(results) == 2 * len(SCENARIOS)
+    assert UNDECLARED == []  # every state a handler chose was declared in its row
     assert [(r.name, r.autopilot, r.outcome) for r in results if not r.ok] == []
     s = summarise(results)
     assert s["crashes"] == 0 and s["yield_ok"] is True

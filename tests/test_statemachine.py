@@ -9,12 +9,14 @@ import pytest
 
 from companion.statemachine import (
     ACTIVE,
+    IGNORED,
     TABLE,
     CandidateSite,
     CheckControllability,
     CommandDone,
     Context,
     Controllability,
+    Event,
     LandHere,
     Machine,
     MachineParams,
@@ -79,10 +81,44 @@ def to_selecting():
 
 
 def test_table_is_data_and_complete() -> None:
+    """Every (state, event type) pair is handled by a row or explicitly ignored (not both);
+    rows hold the functions themselves; a handler's own choice of state is in its row."""
+    import typing
+
+    events = typing.get_args(Event)
+    assert len(events) == 7
+    handled = {(st, r.event) for r in TABLE
+               for st in (r.state if isinstance(r.state, frozenset) else {r.state})}
+    every = {(st, ev) for st in State for ev in events}
+    assert every - handled - set(IGNORED) == set()
+    assert handled & set(IGNORED) == set()
+    assert all(callable(r.guard) and callable(r.handler) for r in TABLE)
     rows = describe_table()
     assert len(rows) == len(TABLE) > 30
     assert rows[0] == {"state": ",".join(sorted(s.value for s in ACTIVE)), "event": "ModeChange",
                        "guard": "pilot", "next": "YIELDED", "handler": "yield"}
+    search = next(r for r in rows if r["handler"] == "search")
+    assert search["next"] == "FALLBACK or LANDING_IN_PLACE (handler)"
+
+
+def test_a_handler_choosing_an_undeclared_state_is_caught() -> None:
+    """The search handler may land in place (declared); with the declaration removed, the
+    same step is taken but recorded as a table defect."""
+    import companion.statemachine as smod
+
+    m = replace(to_selecting(), search_try=P.search_max_tries)  # no search left: lands
+    m2, a = step(m, ctx(2.0), Sites(()))
+    assert m2.state == State.LANDING_IN_PLACE and smod.UNDECLARED == []
+    row = next(r for r in TABLE if r.handler is smod.h_search)
+    bare = replace(row, may_become=frozenset())
+    saved = smod.TABLE
+    try:
+        smod.TABLE = tuple(bare if r is row else r for r in saved)
+        m3, _ = step(m, ctx(2.0), Sites(()))
+    finally:
+        smod.TABLE = saved
+    assert m3.state == State.LANDING_IN_PLACE
+    assert smod.UNDECLARED.pop() == ("h_search", State.SELECTING, State.LANDING_IN_PLACE)
 
 
 def test_geometry_helpers() -> None:

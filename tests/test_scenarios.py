@@ -163,9 +163,8 @@ def test_the_whole_suite_meets_the_issue(tmp_path) -> None:
     bench's): each ends as its spec expects, none crashed, the pilot override is yielded within
     one control cycle, ≥ 95 % of the landings on ground-truth-safe ground, median touchdown
     error ≤ 1.5 m over every landing that went for a site."""
-    from sitl.scenarios import run_suite
-
     from companion.statemachine import UNDECLARED
+    from sitl.scenarios import run_suite
 
     results = run_suite(seeds=(1,), log_root=tmp_path)
     assert len(results) == 2 * len(SCENARIOS)

@@ -4,7 +4,7 @@ virtual time; then CPU and RSS of monitoring + selecting at 10 fps on 1280×720 
 Usage: ``python bench/scenarios.py [--seeds 1,2] [--only NAME,...] [--autopilots ardupilot,px4]
 [--log-root DIR] [--skip-cpu]``
 
-Scores (see ``sitl/scenarios.py``): safe_rate = touchdown on ground-truth-safe ground over the
+Scores (see ``companion/scenarios.py``): safe_rate = touchdown on ground-truth-safe ground over the
 scenarios in which the app should pick a site and land on it (battery, motor failure, autopilot
 LAND take-over, occupied site, search, ACK loss, link loss); touchdown_err_m_p50 = median
 distance from the touchdown (vehicle estimate) to the chosen site over every landing that went
@@ -233,7 +233,7 @@ def main() -> int:
     import logging
 
     logging.basicConfig(level=logging.ERROR)
-    from sitl.scenarios import SCENARIOS, run_scenario, summarise
+    from companion.scenarios import SCENARIOS, run_scenario, summarise
 
     names = [n for n in args.only.split(",") if n] or list(SCENARIOS)
     seeds = [int(s) for s in args.seeds.split(",") if s]

@@ -30,7 +30,7 @@ def register(sub: Any) -> None:
     p.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot")
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--scenario", default="battery_critical",
-                   help="scenario name (see sitl/scenarios.py), default battery_critical")
+                   help="scenario name (see companion/scenarios.py), default battery_critical")
     p.add_argument("--log-dir", default=None, help="default: ./forcedland-demo")
     p.add_argument("--no-report", action="store_true", help="skip the HTML report")
     p.set_defaults(func=_cmd_demo)

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sitl.scenarios import SCENARIOS, ScenarioResult, run_scenario
+from companion.scenarios import SCENARIOS, ScenarioResult, run_scenario
 
 
 @dataclass

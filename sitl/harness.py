@@ -15,6 +15,9 @@ import contextlib
 import logging
 from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as _mav
 
 from flight.transport import MemoryTransport, memory_pipe
 from sitl.failures import Failure
@@ -198,3 +201,75 @@ class DirectLink:
     def texts(self, since_s: float = 0.0) -> list[tuple[float, int, str]]:
         return [(r.t_s, r.msg.severity, r.msg.text) for r in self.log  # type: ignore[attr-defined]
                 if r.t_s >= since_s and r.msg.get_type() == "STATUSTEXT"]  # type: ignore[attr-defined]
+
+
+class TwoLinks:
+    """Simulator stepping on loop time with two memory links (GCS and companion)."""
+
+    def __init__(self, sim: Any, tick_s: float = 0.01) -> None:
+        self.sim = sim
+        self.tick_s = tick_s
+        self.gcs, self._gcs_sim = memory_pipe()
+        self.comp, self._comp_sim = memory_pipe()
+        self.tasks: list[asyncio.Task[None]] = []
+        self.comp_cut = False  # the companion's radio only (not the GCS)
+        # (loop time, name) of every command from the companion that moves the vehicle or
+        # changes its mode, as the vehicle received it
+        self.comp_commands: list[tuple[float, str]] = []
+        self._parser = _mav.MAVLink(None)
+        self._parser.robust_parsing = True
+
+    async def __aenter__(self) -> TwoLinks:
+        self.tasks = [asyncio.create_task(self._out()),
+                      asyncio.create_task(self._in(self._gcs_sim, self._comp_sim)),
+                      asyncio.create_task(self._in(self._comp_sim, self._gcs_sim))]
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        for t in self.tasks:
+            t.cancel()
+        for t in self.tasks:
+            with contextlib.suppress(BaseException):
+                await t
+        for e in (self.gcs, self.comp, self._gcs_sim, self._comp_sim):
+            e.close()
+
+    async def _in(self, end: Any, other: Any) -> None:
+        """Bytes from one client to the vehicle, and routed to the other client (the autopilot
+        forwards between its links like ArduPilot's MAVLink routing / mavlink-router)."""
+        while True:
+            data = await end.read()
+            if not data:
+                return
+            if end is self._comp_sim:
+                self._log_commands(data)
+            self.sim.receive(data)
+            other.write(data)
+
+    _MOVING = frozenset({"DO_REPOSITION", "NAV_LAND", "DO_SET_MODE", "COMPONENT_ARM_DISARM",
+                         "NAV_TAKEOFF", "DO_CHANGE_SPEED", "DO_PARACHUTE"})
+
+    def _log_commands(self, data: bytes) -> None:
+        now = asyncio.get_running_loop().time()
+        for msg in self._parser.parse_buffer(data) or []:
+            name = msg.get_type()
+            if name in ("COMMAND_LONG", "COMMAND_INT"):
+                cmd = _mav.enums["MAV_CMD"].get(msg.command)
+                short = cmd.name.removeprefix("MAV_CMD_") if cmd else str(msg.command)
+                if short in self._MOVING:
+                    self.comp_commands.append((now, short))
+            elif name == "SET_MODE" or name.startswith("SET_POSITION_TARGET"):
+                self.comp_commands.append((now, name))
+
+    async def _out(self) -> None:
+        loop = asyncio.get_running_loop()
+        last = loop.time()
+        while True:
+            await asyncio.sleep(self.tick_s)
+            now = loop.time()
+            self.sim.step(now - last)
+            last = now
+            out = self.sim.pop_outgoing()
+            if out:
+                self._gcs_sim.write(out)
+                self._comp_sim.write(out)

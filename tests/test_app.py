@@ -19,11 +19,11 @@ async def _setup(tmp_path, camera=None, finder=None):
     from flight.adapters import make_adapter
     from flight.link import LinkConfig, MavLink
     from flight.telemetry import FlightMode
-    from sitl.scenarios import _TwoLinks
+    from sitl.harness import TwoLinks
     from sitl.sim import SimConfig, Simulator
 
     sim = Simulator(SimConfig(autopilot="ardupilot", seed=3))
-    links = _TwoLinks(sim)
+    links = TwoLinks(sim)
     await links.__aenter__()
     gl = MavLink(links.gcs, LinkConfig(sysid=255, compid=190, timesync_hz=0))
     cl = MavLink(links.comp, LinkConfig())

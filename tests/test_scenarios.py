@@ -1,4 +1,4 @@
-"""sitl.scenarios: closed-loop runs on virtual time (a few here; bench/scenarios.py runs all)
+"""companion.scenarios: closed-loop runs on virtual time (a few here; bench/scenarios.py runs all)
 and the scoring."""
 
 from __future__ import annotations
@@ -7,7 +7,13 @@ import math
 
 import pytest
 
-from sitl.scenarios import SCENARIOS, ScenarioResult, choose_hover_point, run_scenario, summarise
+from companion.scenarios import (
+    SCENARIOS,
+    ScenarioResult,
+    choose_hover_point,
+    run_scenario,
+    summarise,
+)
 
 
 def test_pilot_override_yields_within_one_control_cycle(tmp_path) -> None:
@@ -52,7 +58,7 @@ def test_camera_dead_lands_in_place(tmp_path) -> None:
 
 
 def test_hover_point_matches_the_spec() -> None:
-    from sitl.scenarios import _landable_distance
+    from companion.scenarios import _landable_distance
     from sitl.world import generate_world
 
     w = generate_world(seed=4, origin_lat_deg=-35.36, origin_lon_deg=149.16,
@@ -163,8 +169,8 @@ def test_the_whole_suite_meets_the_issue(tmp_path) -> None:
     bench's): each ends as its spec expects, none crashed, the pilot override is yielded within
     one control cycle, ≥ 95 % of the landings on ground-truth-safe ground, median touchdown
     error ≤ 1.5 m over every landing that went for a site."""
+    from companion.scenarios import run_suite
     from companion.statemachine import UNDECLARED
-    from sitl.scenarios import run_suite
 
     results = run_suite(seeds=(1,), log_root=tmp_path)
     assert len(results) == 2 * len(SCENARIOS)

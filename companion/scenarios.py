@@ -1,4 +1,4 @@
-"""Closed-loop scenario suite: the simulator + a synthetic world + the companion app, on
+"""Closed-loop scenario suite (it drives the app, so it lives in ``companion``): the simulator + a synthetic world + the companion app, on
 virtual time, seeded, for both autopilot flavours — and its scoring.
 
 Each run: a procedural world (:func:`sitl.world.generate_world`) centred on the SITL home; a
@@ -31,7 +31,9 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import copy
 import dataclasses
+import json
 import logging
 import math
 import tempfile
@@ -43,6 +45,22 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from companion.app import ForcedLandingApp
+from companion.camera_source import WorldSource
+from companion.config import AppConfig, CameraConfig, LogConfig, SelectionConfig
+from companion.journal import Journal
+from companion.statemachine import State, horizontal_m
+from flight.adapters import make_adapter
+from flight.camera import CameraIntrinsics, Mount
+from flight.link import LinkConfig, MavLink
+from flight.telemetry import FlightMode
+from sitl import vtime
+from sitl.failures import Failure
+from sitl.harness import TwoLinks
+from sitl.sim import SimConfig, Simulator
+from sitl.vehicle import WindParams
+from sitl.world import COARSE_CLASSES, SAFE_CLASSES, MovingObject, generate_world
 
 log = logging.getLogger(__name__)
 
@@ -152,7 +170,6 @@ def _landable_distance(world: Any, footprint_m: float, buffer_m: float, step_m: 
     ``footprint_m + 2·buffer_m`` square; also returns the grid step."""
     import cv2
 
-    from sitl.world import SAFE_CLASSES
 
     k = max(1, int(round(step_m / world.m_per_px)))
     lab = world.labels[::k, ::k]
@@ -192,9 +209,7 @@ _WORLDS: dict[tuple[int, tuple[float, ...]], Any] = {}
 def _world(seed: int, home: tuple[float, ...]) -> Any:
     """The procedural world of a seed (generated once per process, ~1.3 s; each run gets its
     own copy: scenarios add moving objects)."""
-    import copy
 
-    from sitl.world import generate_world
 
     key = (seed, tuple(home))
     if key not in _WORLDS:
@@ -206,89 +221,9 @@ def _world(seed: int, home: tuple[float, ...]) -> Any:
     return copy.deepcopy(_WORLDS[key])
 
 
-# ---------------------------------------------------------------------- two-link session
-class _TwoLinks:
-    """Simulator stepping on loop time with two memory links (GCS and companion)."""
-
-    def __init__(self, sim: Any, tick_s: float = 0.01) -> None:
-        from flight.transport import memory_pipe
-
-        self.sim = sim
-        self.tick_s = tick_s
-        self.gcs, self._gcs_sim = memory_pipe()
-        self.comp, self._comp_sim = memory_pipe()
-        self.tasks: list[asyncio.Task[None]] = []
-        self.comp_cut = False  # the companion's radio only (not the GCS)
-        # (loop time, name) of every command from the companion that moves the vehicle or
-        # changes its mode, as the vehicle received it
-        self.comp_commands: list[tuple[float, str]] = []
-        from pymavlink.dialects.v20 import ardupilotmega as _m
-
-        self._parser = _m.MAVLink(None)
-        self._parser.robust_parsing = True
-
-    async def __aenter__(self) -> _TwoLinks:
-        self.tasks = [asyncio.create_task(self._out()),
-                      asyncio.create_task(self._in(self._gcs_sim, self._comp_sim)),
-                      asyncio.create_task(self._in(self._comp_sim, self._gcs_sim))]
-        return self
-
-    async def __aexit__(self, *exc: object) -> None:
-        for t in self.tasks:
-            t.cancel()
-        for t in self.tasks:
-            with contextlib.suppress(BaseException):
-                await t
-        for e in (self.gcs, self.comp, self._gcs_sim, self._comp_sim):
-            e.close()
-
-    async def _in(self, end: Any, other: Any) -> None:
-        """Bytes from one client to the vehicle, and routed to the other client (the autopilot
-        forwards between its links like ArduPilot's MAVLink routing / mavlink-router)."""
-        while True:
-            data = await end.read()
-            if not data:
-                return
-            if end is self._comp_sim:
-                self._log_commands(data)
-            self.sim.receive(data)
-            other.write(data)
-
-    _MOVING = frozenset({"DO_REPOSITION", "NAV_LAND", "DO_SET_MODE", "COMPONENT_ARM_DISARM",
-                         "NAV_TAKEOFF", "DO_CHANGE_SPEED", "DO_PARACHUTE"})
-
-    def _log_commands(self, data: bytes) -> None:
-        from pymavlink.dialects.v20 import ardupilotmega as _m
-
-        now = asyncio.get_running_loop().time()
-        for msg in self._parser.parse_buffer(data) or []:
-            name = msg.get_type()
-            if name in ("COMMAND_LONG", "COMMAND_INT"):
-                cmd = _m.enums["MAV_CMD"].get(msg.command)
-                short = cmd.name.removeprefix("MAV_CMD_") if cmd else str(msg.command)
-                if short in self._MOVING:
-                    self.comp_commands.append((now, short))
-            elif name == "SET_MODE" or name.startswith("SET_POSITION_TARGET"):
-                self.comp_commands.append((now, name))
-
-    async def _out(self) -> None:
-        loop = asyncio.get_running_loop()
-        last = loop.time()
-        while True:
-            await asyncio.sleep(self.tick_s)
-            now = loop.time()
-            self.sim.step(now - last)
-            last = now
-            out = self.sim.pop_outgoing()
-            if out:
-                self._gcs_sim.write(out)
-                self._comp_sim.write(out)
-
-
 # ---------------------------------------------------------------------- one run
 async def _fly_to(adapter: Any, autopilot: str, lat: float, lon: float, agl_m: float,
                   ground_alt: float) -> None:
-    from flight.telemetry import FlightMode
 
     await adapter.wait_state(lambda st: st.position is not None and st.home is not None, 60.0,
                              "position and home")
@@ -307,16 +242,6 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
                              vehicle_config: dict[str, Any] | None = None) -> ScenarioResult:
     """One closed-loop run (call under :func:`sitl.vtime.run`); ``vehicle_config``: fields of
     the app's ``[vehicle]`` config to change (an A/B comparison)."""
-    from companion.app import ForcedLandingApp
-    from companion.camera_source import WorldSource
-    from companion.config import AppConfig, CameraConfig, LogConfig, SelectionConfig
-    from companion.journal import Journal
-    from companion.statemachine import State, horizontal_m
-    from flight.adapters import make_adapter
-    from flight.camera import CameraIntrinsics, Mount
-    from flight.link import LinkConfig, MavLink
-    from sitl.sim import SimConfig, Simulator
-    from sitl.world import COARSE_CLASSES
 
     spec = SCENARIOS[name]
     wall0 = time.perf_counter()
@@ -326,7 +251,6 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
     res.log_dir = str(log_path)
     loop = asyncio.get_running_loop()
 
-    from sitl.vehicle import WindParams
 
     # a light breeze with gusts (seeded): the landing has something to correct
     ang = (seed * 73) % 360
@@ -352,7 +276,7 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
     app: ForcedLandingApp | None = None
     gcs_link = comp_link = None
     try:
-        async with _TwoLinks(sim) as links:
+        async with TwoLinks(sim) as links:
             gcs_link = MavLink(links.gcs, LinkConfig(sysid=255, compid=190, timesync_hz=0))
             comp_link = MavLink(links.comp, LinkConfig(tlog_path=str(log_path / "link.tlog")))
             await gcs_link.start()
@@ -536,7 +460,6 @@ def save_map(world: Any, log_dir: Path, n_c: float, e_c: float, half_m: float,
     out_h = max(2, int(round((n_top - n_bot) / m_per_px)))
     cv2.imwrite(str(log_dir / "map.png"), cv2.resize(crop, (out_w, out_h),
                                                      interpolation=cv2.INTER_AREA))
-    import json
 
     (log_dir / "map.json").write_text(json.dumps({
         "origin_lat_deg": world.origin_lat_deg, "origin_lon_deg": world.origin_lon_deg,
@@ -555,7 +478,6 @@ async def _wait(pred: Callable[[], bool], timeout_s: float) -> bool:
 
 
 def _failure_for(name: str, autopilot: str, t: float, sim: Any) -> list[Any]:
-    from sitl.failures import Failure
 
     cells = sim.battery.params.cells
     if name in ("battery_critical", "battery_cold", "pilot_override", "pilot_after_rc_failsafe",
@@ -592,10 +514,6 @@ async def _touchdown_watch(sim: Any, app: Any) -> tuple[float, float, float, flo
 async def _director(name: str, autopilot: str, app: Any, sim: Any, world: Any, links: Any,
                     res: ScenarioResult) -> None:
     """Scenario events that depend on what the app does."""
-    from companion.statemachine import State, horizontal_m
-    from flight.telemetry import FlightMode
-    from sitl.failures import Failure
-    from sitl.world import MovingObject
 
     loop = asyncio.get_running_loop()
     if name == "pilot_override":
@@ -661,7 +579,6 @@ async def _director(name: str, autopilot: str, app: Any, sim: Any, world: Any, l
 
 
 def _est_distance_to_site(app: Any) -> float | None:
-    from companion.statemachine import horizontal_m
 
     site, p = app.machine.site, app.tracker.state.position
     if site is None or p is None:
@@ -670,7 +587,6 @@ def _est_distance_to_site(app: Any) -> float | None:
 
 
 def _outcome(app: Any, td: Any) -> str:
-    from companion.statemachine import State
 
     st = app.machine.state
     if st == State.YIELDED:
@@ -700,7 +616,6 @@ def run_scenario(name: str, autopilot: str = "ardupilot", seed: int = 1,
                  camera_wh: tuple[int, int] = (1280, 720),
                  vehicle_config: dict[str, Any] | None = None) -> ScenarioResult:
     """One run on virtual time (synchronous wrapper)."""
-    from sitl import vtime
 
     return vtime.run(run_scenario_async(name, autopilot, seed, log_dir, camera_wh,
                                         vehicle_config=vehicle_config))

@@ -72,13 +72,18 @@ class ScenarioSpec:
     name: str
     description: str
     landing: bool = True  # the app should pick a site and land on it: counts for safe rate
-    expect: tuple[str, ...] = ("landed",)
+    outcome: str = "landed"  # the one outcome expected on every seed ...
+    outcome_by_seed: tuple[tuple[int, str], ...] = ()  # ... but these
     hover_agl_m: float = 30.0
     site_dist_m: tuple[float, float] = (4.0, 14.0)  # nearest safe footprint from the hover point
     max_sim_s: float = 150.0  # after the failure
     # site selection while monitoring (the trigger reuses a fresh monitoring selection);
     # False: the app selects from scratch after the trigger
     preselect: bool = True
+
+    def expected(self, seed: int) -> str:
+        """The outcome this scenario must end in on ``seed``."""
+        return dict(self.outcome_by_seed).get(seed, self.outcome)
 
 
 SCENARIOS: dict[str, ScenarioSpec] = {s.name: s for s in (
@@ -87,16 +92,16 @@ SCENARIOS: dict[str, ScenarioSpec] = {s.name: s for s in (
                  "picked from scratch after the trigger", preselect=False),
     ScenarioSpec("motor_failure", "one motor at 50 %: the quad sinks in seconds",
                  hover_agl_m=25.0, site_dist_m=(2.0, 7.0), max_sim_s=60.0,
-                 expect=("landed", "short_of_site", "secondary", "fallback")),
+                 outcome="short_of_site"),
     ScenarioSpec("gps_loss", "GPS lost: no GUIDED without a position, do not fight LAND",
-                 landing=False, expect=("autopilot_landing", "fallback")),
+                 landing=False, outcome="fallback"),
     ScenarioSpec("autopilot_land", "the autopilot's battery failsafe is already in LAND: "
                  "take over to a safe site"),
     ScenarioSpec("pilot_override", "pilot flips the mode switch mid-reposition", landing=False,
-                 expect=("yielded",), site_dist_m=(10.0, 16.0)),
+                 outcome="yielded", site_dist_m=(10.0, 16.0)),
     ScenarioSpec("pilot_after_rc_failsafe", "RC lost mid-reposition (the autopilot's RTL, taken "
                  "over), RC back ('Radio Failsafe Cleared'), the pilot's mode switch 0.5 s later: "
-                 "yield for good", landing=False, expect=("yielded",), site_dist_m=(10.0, 16.0)),
+                 "yield for good", landing=False, outcome="yielded", site_dist_m=(10.0, 16.0)),
     ScenarioSpec("site_occupied", "a car parks on the chosen site: re-plan",
                  site_dist_m=(8.0, 16.0)),
     ScenarioSpec("occupied_on_landing", "a car drives onto the site during the final landing "
@@ -107,7 +112,7 @@ SCENARIOS: dict[str, ScenarioSpec] = {s.name: s for s in (
     ScenarioSpec("ack_lost", "every COMMAND_ACK lost: commands get through, ACKs do not"),
     ScenarioSpec("link_loss_landing", "telemetry link lost for 6 s mid-descent"),
     ScenarioSpec("camera_dead", "camera dead: land in place and say so", landing=False,
-                 expect=("fallback",)),
+                 outcome="fallback"),
 )}
 
 
@@ -399,7 +404,7 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
                     if tdv is not None else _est_distance_to_site(app))
                 res.site = {"rank": site.rank, "class": site.class_name,
                             "lat_deg": site.lat_deg, "lon_deg": site.lon_deg}
-            res.ok = res.outcome in spec.expect and not res.crashed
+            res.ok = res.outcome == spec.expected(seed) and not res.crashed
             if s.pilot_change_t_s is not None:  # on the wire: what the vehicle received
                 res.commands_after_yield = max(res.commands_after_yield, sum(
                     1 for t, _ in links.comp_commands if t > s.pilot_change_t_s))

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import selectors
-from collections.abc import Coroutine
+from collections.abc import Callable, Coroutine
 from typing import Any, TypeVar
 
 T = TypeVar("T")
@@ -68,6 +68,18 @@ class VirtualTimeLoop(asyncio.SelectorEventLoop):
 
     def _advance(self, dt_s: float) -> None:
         self._vt_s += dt_s
+
+
+async def wait_for(pred: Callable[[], bool], timeout_s: float, what: str = "condition",
+                   poll_s: float = 0.1) -> None:
+    """Poll ``pred()`` every ``poll_s`` of loop time (simulated under :func:`run`) until it
+    holds; TimeoutError names what was awaited."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    while not pred():
+        if loop.time() >= deadline:
+            raise TimeoutError(f"waited {timeout_s:g} s for {what}")
+        await asyncio.sleep(poll_s)
 
 
 def run(coro: Coroutine[Any, Any, T], t0_s: float = 0.0) -> T:

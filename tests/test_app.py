@@ -54,10 +54,7 @@ def test_operator_trigger_over_mavlink_lands_in_place_without_camera(tmp_path) -
         sim, links, gl, cl, gcs, app, task = await _setup(tmp_path)
         ack = await gcs.cmd.command_long(MAV_CMD_USER_1, [0] * 7, target=(245, 191))
         assert ack.accepted
-        for _ in range(600):
-            if app.machine.state == State.LANDED:
-                break
-            await asyncio.sleep(0.1)
+        await vtime.wait_for(lambda: app.machine.state == State.LANDED, 60.0, "LANDED")
         state = app.machine.state
         truth = sim.truth
         await _teardown(links, gl, cl, app, task)
@@ -102,10 +99,7 @@ def test_vision_fault_does_not_stop_the_landing(tmp_path) -> None:
     async def main():
         sim, links, gl, cl, gcs, app, task = await _setup(tmp_path, Cam(), _BrokenFinder())
         app.request_operator("test")
-        for _ in range(1200):
-            if app.machine.state == State.LANDED:
-                break
-            await asyncio.sleep(0.1)
+        await vtime.wait_for(lambda: app.machine.state == State.LANDED, 120.0, "LANDED")
         state = app.machine.state
         alive = not task.done()
         await _teardown(links, gl, cl, app, task)

@@ -20,8 +20,8 @@ def test_demo_json_and_report(tmp_path) -> None:
     for k in ("outcome", "touchdown_lat_deg", "touchdown_lon_deg", "touchdown_class",
               "touchdown_safe", "distance_to_site_m", "trigger_to_first_command_s"):
         assert k in res
-    # a full forced landing: on a chosen site, or in place when the vision found none
-    assert res["outcome"] in ("landed", "fallback"), res
+    # the demo's world and seed are fixed: a full forced landing on a chosen, safe site
+    assert res["outcome"] == "landed", res
     assert out.returncode == (0 if res["ok"] else 1), out.stderr[-2000:]
     assert res["crashed"] is False
     assert math.isfinite(res["touchdown_lat_deg"]) and math.isfinite(res["touchdown_lon_deg"])
@@ -32,14 +32,13 @@ def test_demo_json_and_report(tmp_path) -> None:
     assert (d / "link.tlog").stat().st_size > 10000
     feats = json.loads((d / "sites.geojson").read_text())["features"]
     assert any(f["properties"].get("feature") == "touchdown" for f in feats)
-    if res["outcome"] == "landed":
-        # what the spec asks of a landing, on simulated time
-        assert res["touchdown_safe"] is True
-        assert 0.0 <= res["distance_to_site_m"] <= 1.5
-        assert 0.0 <= res["trigger_to_reposition_sim_s"] <= 0.5
-        assert res["trigger_to_first_command_s"] >= 0.0
-        assert "data:image/jpeg;base64," in html  # the overlays
-        assert "FL: landing on site" in html
-        chosen = [f for f in feats if f["properties"].get("feature") == "site"
-                  and f["properties"].get("chosen")]
-        assert chosen
+    # what the spec asks of a landing, on simulated time
+    assert res["touchdown_safe"] is True
+    assert 0.0 <= res["distance_to_site_m"] <= 1.5
+    assert 0.0 <= res["trigger_to_reposition_sim_s"] <= 0.5
+    assert res["trigger_to_first_command_s"] >= 0.0
+    assert "data:image/jpeg;base64," in html  # the overlays
+    assert "FL: landing on site" in html
+    chosen = [f for f in feats if f["properties"].get("feature") == "site"
+              and f["properties"].get("chosen")]
+    assert chosen

@@ -163,6 +163,7 @@ def test_car_on_the_site_during_the_landing_aborts_and_climbs(tmp_path) -> None:
     assert r.site is not None and r.site["rank"] != 1
 
 
+@pytest.mark.slow
 def test_the_whole_suite_meets_the_issue(tmp_path) -> None:
     """Every scenario, both autopilot flavours, seed 1 (what bench/scenarios.py runs by
     default, without its CPU/RSS part; the wall-clock trigger → command figure is the

@@ -27,7 +27,7 @@ re-check height (journal: a ``note`` and the ``selection`` record's ``preselecte
 Without one (or after a thrust loss, which needs a centre-first, drift-aware ranking) the site
 comes from a fresh frame. ``bench/scenarios.py`` reports both figures.
 
-Reachability (:meth:`ForcedLandingApp._reach`): battery — flight time to the site and down
+Reachability (:class:`companion.reachable.ReachSnapshot`, frozen for the vision worker): battery — flight time to the site and down
 within the time budget; thrust loss — within the reach circle around the touchdown predicted
 from the sink and drift in the telemetry (:mod:`companion.reach`), otherwise land in place.
 
@@ -44,12 +44,10 @@ import dataclasses
 import functools
 import logging
 import math
-import signal
 import time
 from collections import deque
-from collections.abc import Awaitable, Callable, Iterator
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import pymap3d
@@ -66,6 +64,7 @@ from companion.reach import (
     estimate_kinematics,
     predict_touchdown,
 )
+from companion.reachable import ReachSnapshot
 from companion.sites import FinderResult, PoseAtCapture, SiteFinder, miss_m
 from companion.triggers import (
     Cause,
@@ -75,7 +74,7 @@ from companion.triggers import (
     TriggerMonitor,
 )
 from flight.camera import CameraIntrinsics, Mount
-from flight.modes import CommandKind, ModeAttribution, ModeAttributor, ModeCause, command_modes
+from flight.modes import CommandKind, ModeAttribution, ModeCause
 from flight.telemetry import FlightMode, LandedState, VehicleState
 
 log = logging.getLogger(__name__)
@@ -385,21 +384,15 @@ class ForcedLandingApp:
         return sm.Context(now, self.params, self._vehicle(st), hb_ok, self.camera_ok,
                           self._time_left(now))
 
-    def _reach(self, north_m: float, east_m: float, agl_m: float) -> bool:
-        """Can the vehicle get to a site ``north_m, east_m`` of it from ``agl_m``? After a
-        thrust loss: within the reach radius of the predicted touchdown (sink and drift from
-        telemetry, :mod:`companion.reach`); otherwise: flight time to it and down to it plus
-        the margin within the time budget (battery)."""
+    def reach_snapshot(self) -> ReachSnapshot:
+        """What reachability needs, frozen now (:mod:`companion.reachable`): the vision worker
+        gets this, never the app."""
         v, s = self.cfg.vehicle, self.cfg.selection
-        dist_m = math.hypot(north_m, east_m)
-        if self._urgent():
-            pred = self.drift_prediction()
-            if pred is not None:
-                return pred.reaches(north_m, east_m)
-            t_air = max(0.0, agl_m) / v.motor_failure_sink_mps
-            return dist_m <= v.motor_failure_speed_mps * t_air
-        need = dist_m / v.cruise_speed_mps + max(0.0, agl_m) / v.max_descent_rate_mps
-        return need + s.time_margin_s <= self._time_left(self.now())
+        now = self.now()
+        urgent = self._urgent()
+        return ReachSnapshot(now, urgent, self.drift_prediction() if urgent else None,
+                             self._time_left(now), v.cruise_speed_mps, v.max_descent_rate_mps,
+                             s.time_margin_s, v.motor_failure_sink_mps, v.motor_failure_speed_mps)
 
     def _saturated(self, st: VehicleState) -> bool:
         if st.servo is None:
@@ -800,7 +793,8 @@ class ForcedLandingApp:
         v = self._vehicle(self.tracker.state)
         if v is None or not v.position_ok:
             return False
-        res = self.finder.reevaluate(pre[1], v.lat_deg, v.lon_deg, v.agl_m, self._reach)
+        res = self.finder.reevaluate(pre[1], v.lat_deg, v.lon_deg, v.agl_m,
+                                     self.reach_snapshot().reaches)
         self.stats.preselected = True
         if not res.sites:
             return False
@@ -921,7 +915,7 @@ class ForcedLandingApp:
             if req.purpose is sm.Purpose.PRESELECT:
                 img = frame.image_bgr
                 res = await self._compute(functools.partial(
-                    self.finder.find, img, pose, self._reach, overlay=False))
+                    self.finder.find, img, pose, self.reach_snapshot().reaches, overlay=False))
                 self.stats.vision_wall_s.append(res.wall_s)
                 del self.stats.vision_wall_s[:-1000]
                 if res.usable:
@@ -946,7 +940,7 @@ class ForcedLandingApp:
                         self._execute(sm.SendStatus(f"FL: {pred.words()}",
                                                     sm.MAV_SEVERITY_CRITICAL), self._ctx())
                 res = await self._compute(functools.partial(
-                    self.finder.find, img, pose, self._reach, urgent=urgent,
+                    self.finder.find, img, pose, self.reach_snapshot().reaches, urgent=urgent,
                     prefer_ne_m=prefer, clearance_m=clearance))
                 self._record_selection(res, sm.Purpose.SELECT)
                 reason = res.reason if not res.sites else ""
@@ -1033,180 +1027,3 @@ class ForcedLandingApp:
         self.journal.write("selection", t, purpose=purpose, usable=res.usable,
                            reason=res.reason, gsd_m=res.gsd_m, wall_ms=res.wall_s * 1e3,
                            n_sites=len(sites), overlay=overlay, **extra)
-
-
-# ---------------------------------------------------------------------- operator socket
-def send_operator_trigger(path: str, reason: str, timeout_s: float = 3.0) -> str:
-    """Client side of ``forcedland trigger``: one line to the app's Unix socket, one reply."""
-    import socket
-
-    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
-        s.settimeout(timeout_s)
-        s.connect(path)
-        s.sendall(("TRIGGER " + reason.replace("\n", " ") + "\n").encode())
-        return s.recv(256).decode(errors="replace").strip()
-
-
-async def serve_operator_socket(app: ForcedLandingApp, path: str) -> Any:
-    """Unix socket server for ``forcedland trigger`` (removed on exit by the caller)."""
-    p = Path(path)
-    with contextlib.suppress(FileNotFoundError):
-        p.unlink()
-
-    async def handle(r: asyncio.StreamReader, w: asyncio.StreamWriter) -> None:
-        try:
-            line = (await asyncio.wait_for(r.readline(), 2.0)).decode(errors="replace").strip()
-            if line.startswith("TRIGGER"):
-                app.request_operator(line[len("TRIGGER"):].strip() or "forcedland trigger")
-                w.write(f"OK state={app.machine.state.value}\n".encode())
-            else:
-                w.write(b"ERR expected: TRIGGER <reason>\n")
-            await w.drain()
-        except Exception as e:  # noqa: BLE001
-            log.warning("operator socket: %s", e)
-        finally:
-            w.close()
-
-    return await asyncio.start_unix_server(handle, path=str(p))
-
-
-# ---------------------------------------------------------------------- forcedland run
-async def run_app(cfg: AppConfig, duration_s: float | None = None) -> int:
-    """``forcedland run``: real link + camera on the normal asyncio loop."""
-    from companion.camera_source import open_source
-    from companion.config import ConfigError
-    from flight.adapters import make_adapter
-    from flight.errors import LinkTimeout
-    from flight.link import LinkConfig, MavLink
-
-    if cfg.vehicle.kind != "multicopter":
-        raise ConfigError("vehicle.kind", cfg.vehicle.kind,
-                          "'multicopter' (fixed-wing glide landings are not implemented yet)")
-    intr, mount = camera_from_config(cfg)  # a bad calibration file is refused before flying
-    log_dir = Path(cfg.log.log_dir)
-    log_dir.mkdir(parents=True, exist_ok=True)
-    key = bytes.fromhex(cfg.autopilot.signing_key) if cfg.autopilot.signing_key else None
-    # sysid_from_target: send as (vehicle sysid, 191) so a GCS's USER_1 to (1, 191) reaches us
-    link = MavLink(cfg.autopilot.connect, LinkConfig(signing_key=key, sysid_from_target=True,
-                                                     tlog_path=str(log_dir / "link.tlog"),
-                                                     link_loss_timeout_s=cfg.triggers.link_timeout_s))
-    await link.start()
-    journal = Journal(log_dir, cfg.log.max_overlays)
-    try:
-        kind = None if cfg.autopilot.kind == "auto" else cfg.autopilot.kind
-        while True:  # a SITL or autopilot may take minutes to boot: wait, say so every 30 s
-            try:
-                adapter = await make_adapter(link, kind, timeout_s=30.0)
-                break
-            except LinkTimeout as e:
-                log.warning("still waiting for the autopilot: %s", e)
-        holder: dict[str, ForcedLandingApp] = {}
-
-        def pose_fn(_t: float) -> tuple[float, float, float, float, float, float] | None:
-            st = adapter.state
-            if st.position is None or st.attitude is None:
-                return None
-            p, a = st.position, st.attitude
-            return (p.lat_deg, p.lon_deg, p.alt_amsl_m, a.roll_rad, a.pitch_rad, a.yaw_rad)
-
-        camera = open_source(cfg.camera.source, intr, mount, pose_fn, cfg.camera.latency_s)
-        app = ForcedLandingApp(cfg, link, adapter, camera, journal, intrinsics=intr, mount=mount)
-        holder["app"] = app
-        server = None
-        try:
-            server = await serve_operator_socket(app, cfg.triggers.operator_socket)
-        except OSError as e:
-            log.warning("operator socket %s not available: %s", cfg.triggers.operator_socket, e)
-        link.send_statustext("FL: companion monitoring", 6)
-        # systemctl stop / kill -TERM: stop cleanly so the journal gets its "end" and is flushed
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGTERM, signal.SIGHUP):
-            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-                loop.add_signal_handler(sig, app.stop)
-        try:
-            await app.run(duration_s)
-        finally:
-            if server is not None:
-                server.close()
-                with contextlib.suppress(FileNotFoundError):
-                    Path(cfg.triggers.operator_socket).unlink()
-            if camera is not None:
-                camera.close()
-    finally:
-        journal.close()
-        await link.close()
-    return 0
-
-
-# ---------------------------------------------------------------------- forcedland replay
-def replay_tlog_open_loop(path: str | Path, cfg: AppConfig) -> Iterator[dict[str, Any]]:
-    """Open loop over a recording: the real decoder, trigger monitor and state machine. There
-    is no camera: a selection is answered "no camera in replay", so what follows is the
-    fallback the app would fly. Yields dicts (kind trigger / state / action / mode)."""
-    from flight.state import StateTracker, replay_tlog
-    from flight.tlog import iter_tlog
-
-    t0 = next(iter(iter_tlog(path))).t_s
-    mon = TriggerMonitor(cfg.triggers, cfg.vehicle.motor_count, cfg.vehicle.battery_cells)
-    params = sm.MachineParams.from_config(cfg)
-    m = sm.Machine()
-    tracker = StateTracker()
-    modes = ModeAttributor().attach(tracker)
-    attributed: list[ModeAttribution] = []
-    modes.add_listener(attributed.append)
-    gcs_t: float | None = None
-    last_tick = -math.inf
-    period = 1.0 / cfg.autopilot.control_hz
-    fs_pending: ModeAttribution | None = None
-
-    for t, msg, st in replay_tlog(path, tracker):
-        if msg.get_type() == "HEARTBEAT" and getattr(msg, "type", None) == MAV_TYPE_GCS:
-            gcs_t = t
-        mode_evs: list[Any] = []
-        for att in attributed:  # at once, as the live app's ``modes`` task does
-            if att.cause is ModeCause.FAILSAFE:
-                fs_pending = att
-            if att.cause is not ModeCause.OURS and m.state in sm.ACTIVE:
-                mode_evs.append(sm.ModeChange(att.cause, att.change.new))
-                yield {"t_s": t, "t_rel_s": round(t - t0, 2), "kind": "mode",
-                       "who": att.cause.value, "mode": att.change.new.value, "why": att.why}
-        attributed.clear()
-        if t - last_tick < period and not mode_evs:
-            continue
-        ctx = sm.Context(t, params, observe(st, cfg))
-        evs: list[Any] = list(mode_evs)
-        if t - last_tick >= period:
-            last_tick = t
-            evs += [sm.Trigger(e) for e in mon.update(TriggerInputs(t, st, gcs_t, None,
-                                                                    fs_pending))]
-            fs_pending = None
-            evs.append(sm.Tick())
-        queue = deque(evs)
-        while queue:
-            ev = queue.popleft()
-            if isinstance(ev, sm.Trigger):
-                e = ev.event
-                yield {"t_s": t, "t_rel_s": round(t - t0, 2), "kind": "trigger",
-                       "cause": e.cause.value, "severity": e.severity.name, "detail": e.detail}
-            old = m.state
-            m, actions = sm.step(m, ctx, ev)
-            if m.state != old:
-                yield {"t_s": t, "t_rel_s": round(t - t0, 2), "kind": "state",
-                       "from": old.value, "to": m.state.value}
-            for a in actions:
-                if isinstance(a, sm.CheckControllability):
-                    from companion.controllability import assess as _assess
-
-                    v = _assess(st, t)
-                    queue.append(sm.Controllability(v.ok, v.detail))
-                    continue
-                if isinstance(a, sm.RequestSelection):
-                    queue.append(sm.Sites((), "no camera in replay") if a.purpose is sm.Purpose.SELECT
-                                 else sm.Verify(True, "no camera in replay"))
-                kind = _COMMAND_KINDS.get(type(a))
-                if kind is not None:  # what the adapter would expect of this command
-                    modes.expect(command_modes(st.autopilot, kind) | {st.mode})
-                if isinstance(a, sm.ResumeCommanding):
-                    modes.release(a.reason)
-                d = sm.action_to_dict(a)
-                yield {"t_s": t, "t_rel_s": round(t - t0, 2), "kind": "action", **d}

@@ -87,7 +87,7 @@ def _load_cfg(path: str | None) -> Any:
 
 
 def _cmd_trigger(args: argparse.Namespace) -> int:
-    from companion.app import send_operator_trigger
+    from companion.run import send_operator_trigger
 
     cfg = _load_cfg(args.config)
     path = args.socket or cfg.triggers.operator_socket
@@ -104,7 +104,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     import asyncio
     import dataclasses
 
-    from companion.app import run_app
+    from companion.run import run_app
 
     cfg = _load_cfg(args.config)
     if args.connect:
@@ -146,7 +146,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from companion.app import replay_tlog_open_loop
+    from companion.replay import replay_tlog_open_loop
 
     cfg = _load_cfg(args.config)
     for line in replay_tlog_open_loop(args.tlog, cfg):

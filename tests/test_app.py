@@ -8,9 +8,10 @@ import math
 
 import pytest
 
-from companion.app import MAV_CMD_USER_1, ForcedLandingApp, replay_tlog_open_loop
+from companion.app import MAV_CMD_USER_1, ForcedLandingApp
 from companion.config import AppConfig, LogConfig
 from companion.journal import Journal, read_journal
+from companion.replay import replay_tlog_open_loop
 from companion.statemachine import State
 from sitl import vtime
 
@@ -146,8 +147,10 @@ def test_replay_gps_loss_lands_in_place(sitl_data, name) -> None:
 
 
 def test_reach_works_from_the_vision_worker_thread_on_a_real_loop(tmp_path) -> None:
-    """On a real loop the selection (and so ``reach``) runs in a worker thread, which has no
-    running event loop: the app's clock must not need one."""
+    """The vision worker gets a frozen reach snapshot taken on the control loop (never a
+    callback into the app): in a worker thread it answers from what it was given — and a
+    later change of the app's state does not reach it."""
+    import dataclasses
     from types import SimpleNamespace
 
     from companion.statemachine import Machine
@@ -160,13 +163,17 @@ def test_reach_works_from_the_vision_worker_thread_on_a_real_loop(tmp_path) -> N
     app = ForcedLandingApp(cfg, None, adapter, None, Journal(tmp_path),
                            finder=object())  # type: ignore[arg-type]
 
-    async def main() -> tuple[bool, bool]:
+    async def main() -> tuple[bool, bool, bool]:
         t = app.now()  # the loop is the app's clock
         app.machine = Machine(trigger=TriggerEvent(t, Cause.BATTERY, Severity.CRITICAL, "t"))
-        near = await app._compute(lambda: app._reach(30.0, 40.0, 20.0))
-        far = await app._compute(lambda: app._reach(3000.0, 0.0, 20.0))
-        return near, far
+        snap = app.reach_snapshot()
+        assert dataclasses.is_dataclass(snap) and snap.time_left_s == pytest.approx(90.0, abs=1)
+        near = await app._compute(lambda: snap.reaches(30.0, 40.0, 20.0))
+        far = await app._compute(lambda: snap.reaches(3000.0, 0.0, 20.0))
+        app.machine = Machine()  # the app moves on; the snapshot does not
+        still = await app._compute(lambda: snap.reaches(30.0, 40.0, 20.0))
+        return near, far, still
 
-    near, far = asyncio.run(main())
+    near, far, still = asyncio.run(main())
     # 50 m at 5 m/s + 20 m at 2 m/s + 10 s margin = 30 s within the 90 s battery budget
-    assert near is True and far is False
+    assert near is True and far is False and still is True

@@ -191,8 +191,8 @@ def _write_tlog(path: Path, script: list[tuple[float, Any]], t0_unix: float = 1.
 
 
 def _replay(path: Path) -> list[dict[str, Any]]:
-    from companion.app import replay_tlog_open_loop
     from companion.config import AppConfig
+    from companion.replay import replay_tlog_open_loop
 
     return list(replay_tlog_open_loop(path, AppConfig()))
 

@@ -1,0 +1,120 @@
+"""``forcedland run``: the companion beside a real autopilot — the link, the adapter, the camera
+source and the operator socket around one :class:`companion.app.ForcedLandingApp`."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import signal
+import socket
+from pathlib import Path
+from typing import Any
+
+from companion.app import ForcedLandingApp, camera_from_config
+from companion.camera_source import open_source
+from companion.config import AppConfig, ConfigError
+from companion.journal import Journal
+from flight.adapters import make_adapter
+from flight.errors import LinkTimeout
+from flight.link import LinkConfig, MavLink
+
+log = logging.getLogger(__name__)
+
+
+# ---------------------------------------------------------------------- operator socket
+def send_operator_trigger(path: str, reason: str, timeout_s: float = 3.0) -> str:
+    """Client side of ``forcedland trigger``: one line to the app's Unix socket, one reply."""
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.settimeout(timeout_s)
+        s.connect(path)
+        s.sendall(("TRIGGER " + reason.replace("\n", " ") + "\n").encode())
+        return s.recv(256).decode(errors="replace").strip()
+
+
+async def serve_operator_socket(app: ForcedLandingApp, path: str) -> Any:
+    """Unix socket server for ``forcedland trigger`` (removed on exit by the caller)."""
+    p = Path(path)
+    with contextlib.suppress(FileNotFoundError):
+        p.unlink()
+
+    async def handle(r: asyncio.StreamReader, w: asyncio.StreamWriter) -> None:
+        try:
+            line = (await asyncio.wait_for(r.readline(), 2.0)).decode(errors="replace").strip()
+            if line.startswith("TRIGGER"):
+                app.request_operator(line[len("TRIGGER"):].strip() or "forcedland trigger")
+                w.write(f"OK state={app.machine.state.value}\n".encode())
+            else:
+                w.write(b"ERR expected: TRIGGER <reason>\n")
+            await w.drain()
+        except Exception as e:  # noqa: BLE001
+            log.warning("operator socket: %s", e)
+        finally:
+            w.close()
+
+    return await asyncio.start_unix_server(handle, path=str(p))
+
+
+# ---------------------------------------------------------------------- forcedland run
+async def run_app(cfg: AppConfig, duration_s: float | None = None) -> int:
+    """``forcedland run``: real link + camera on the normal asyncio loop."""
+
+    if cfg.vehicle.kind != "multicopter":
+        raise ConfigError("vehicle.kind", cfg.vehicle.kind,
+                          "'multicopter' (fixed-wing glide landings are not implemented yet)")
+    intr, mount = camera_from_config(cfg)  # a bad calibration file is refused before flying
+    log_dir = Path(cfg.log.log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    key = bytes.fromhex(cfg.autopilot.signing_key) if cfg.autopilot.signing_key else None
+    # sysid_from_target: send as (vehicle sysid, 191) so a GCS's USER_1 to (1, 191) reaches us
+    link = MavLink(cfg.autopilot.connect, LinkConfig(signing_key=key, sysid_from_target=True,
+                                                     tlog_path=str(log_dir / "link.tlog"),
+                                                     link_loss_timeout_s=cfg.triggers.link_timeout_s))
+    await link.start()
+    journal = Journal(log_dir, cfg.log.max_overlays)
+    try:
+        kind = None if cfg.autopilot.kind == "auto" else cfg.autopilot.kind
+        while True:  # a SITL or autopilot may take minutes to boot: wait, say so every 30 s
+            try:
+                adapter = await make_adapter(link, kind, timeout_s=30.0)
+                break
+            except LinkTimeout as e:
+                log.warning("still waiting for the autopilot: %s", e)
+        holder: dict[str, ForcedLandingApp] = {}
+
+        def pose_fn(_t: float) -> tuple[float, float, float, float, float, float] | None:
+            st = adapter.state
+            if st.position is None or st.attitude is None:
+                return None
+            p, a = st.position, st.attitude
+            return (p.lat_deg, p.lon_deg, p.alt_amsl_m, a.roll_rad, a.pitch_rad, a.yaw_rad)
+
+        camera = open_source(cfg.camera.source, intr, mount, pose_fn, cfg.camera.latency_s)
+        app = ForcedLandingApp(cfg, link, adapter, camera, journal, intrinsics=intr, mount=mount)
+        holder["app"] = app
+        server = None
+        try:
+            server = await serve_operator_socket(app, cfg.triggers.operator_socket)
+        except OSError as e:
+            log.warning("operator socket %s not available: %s", cfg.triggers.operator_socket, e)
+        link.send_statustext("FL: companion monitoring", 6)
+        # systemctl stop / kill -TERM: stop cleanly so the journal gets its "end" and is flushed
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                loop.add_signal_handler(sig, app.stop)
+        try:
+            await app.run(duration_s)
+        finally:
+            if server is not None:
+                server.close()
+                with contextlib.suppress(FileNotFoundError):
+                    Path(cfg.triggers.operator_socket).unlink()
+            if camera is not None:
+                camera.close()
+    finally:
+        journal.close()
+        await link.close()
+    return 0
+
+

@@ -76,6 +76,8 @@ class WorldSource:
         self.latency_s = latency_s
         self.name = "world"
         self.dead_after_t_s = math.inf
+        # error of the capture timestamps (s per frame: true minus assumed latency), or None
+        self.stamp_error_fn: Callable[[], float] | None = None
         self._seq = 0
         self._time = time_fn
         self._render_t = render_t_fn or (lambda t: t)
@@ -100,7 +102,8 @@ class WorldSource:
         # the frame becomes available after the latency; its capture time is ``now``
         if self.latency_s > 0:
             await asyncio.sleep(self.latency_s)
-        return Frame(now, cf.image_bgr, self._seq, pose)
+        t_stamp = now + (self.stamp_error_fn() if self.stamp_error_fn is not None else 0.0)
+        return Frame(t_stamp, cf.image_bgr, self._seq, pose)
 
     def close(self) -> None:
         pass

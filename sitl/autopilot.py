@@ -14,6 +14,7 @@ import dataclasses
 import functools
 import logging
 import math
+import random
 import struct
 import time
 from collections.abc import Callable
@@ -131,6 +132,13 @@ class Firmware:
         self.est_offset_ne = [0.0, 0.0]
         self._drift_v = [0.0, 0.0]
         self.glitch_ne = (0.0, 0.0)
+        # Gauss-Markov sensor errors (gps_noise / att_noise failures): (sigma, tau) or None,
+        # state, and their own RNG (adding noise does not reshuffle the other draws)
+        self.gps_noise: tuple[float, float] | None = None
+        self.gps_noise_ne = [0.0, 0.0]
+        self.att_noise: tuple[float, float] | None = None
+        self.att_noise_rpy = [0.0, 0.0, 0.0]
+        self._noise_rng = random.Random(cfg.seed * 104729 + 17)
         self.ekf_variance_high = False
         self.rc_ok = True
         self.boot_unix_s = 1.8e9  # fixed epoch: deterministic SYSTEM_TIME
@@ -500,6 +508,10 @@ class Firmware:
             self.gps_lost_t = self.t
         elif f.kind == "gps_glitch":
             self.glitch_ne = (f.num("north", 0.0), f.num("east", 0.0))
+        elif f.kind == "gps_noise":
+            self.gps_noise = (f.num("sigma", 0.0), f.num("tau", 10.0))
+        elif f.kind == "att_noise":
+            self.att_noise = (math.radians(f.num("sigma", 0.0)), f.num("tau", 3.0))
         elif f.kind == "ekf_variance":
             self.ekf_variance_high = True
         elif f.kind == "rc_loss":
@@ -513,6 +525,10 @@ class Firmware:
             self.gps_lost_t = None
         elif f.kind == "gps_glitch":
             self.glitch_ne = (0.0, 0.0)
+        elif f.kind == "gps_noise":
+            self.gps_noise, self.gps_noise_ne = None, [0.0, 0.0]
+        elif f.kind == "att_noise":
+            self.att_noise, self.att_noise_rpy = None, [0.0, 0.0, 0.0]
         elif f.kind == "ekf_variance":
             self.ekf_variance_high = False
         elif f.kind == "rc_loss":
@@ -545,8 +561,8 @@ class Firmware:
 
     def est_pos_ned(self) -> tuple[float, float, float]:
         tr = self.truth_pos()
-        return (tr[0] + self.est_offset_ne[0] + self.glitch_ne[0],
-                tr[1] + self.est_offset_ne[1] + self.glitch_ne[1], tr[2])
+        return (tr[0] + self.est_offset_ne[0] + self.glitch_ne[0] + self.gps_noise_ne[0],
+                tr[1] + self.est_offset_ne[1] + self.glitch_ne[1] + self.gps_noise_ne[1], tr[2])
 
     def truth_pos(self) -> list[float]:
         s = self.sim
@@ -562,8 +578,20 @@ class Firmware:
         assert s.plane is not None
         return s.plane.vel_ned_mps
 
+    def _gauss_markov(self, x: list[float], sigma: float, tau_s: float, dt: float) -> None:
+        """Advance first-order Gauss-Markov errors ``x`` in place (exact discretisation,
+        Gelb 1974 §4.8: ``x' = phi x + sigma sqrt(1 - phi^2) w``, ``phi = exp(-dt/tau)``)."""
+        phi = math.exp(-dt / tau_s)
+        s = sigma * math.sqrt(max(0.0, 1.0 - phi * phi))
+        for i in range(len(x)):
+            x[i] = phi * x[i] + s * self._noise_rng.gauss(0.0, 1.0)
+
     def update_sensors(self, dt: float) -> None:
         ready = self.ekf_ready
+        if self.gps_noise is not None:
+            self._gauss_markov(self.gps_noise_ne, self.gps_noise[0], self.gps_noise[1], dt)
+        if self.att_noise is not None:
+            self._gauss_markov(self.att_noise_rpy, self.att_noise[0], self.att_noise[1], dt)
         if self.gps_enabled and ready:
             self.gps_fix, self.gps_sats = self.GPS_FIX_OK, 10
             # drift decays back once GPS is back
@@ -597,9 +625,10 @@ class Firmware:
             sp = self.sp if self.armed else CopterSetpoint()
             # the controller flies on the estimate: an estimate error moves the vehicle
             if sp.pos_ned_m is not None and (self.est_offset_ne[0] or self.est_offset_ne[1]
-                                             or self.glitch_ne[0] or self.glitch_ne[1]):
-                off_n = self.est_offset_ne[0] + self.glitch_ne[0]
-                off_e = self.est_offset_ne[1] + self.glitch_ne[1]
+                                             or self.glitch_ne[0] or self.glitch_ne[1]
+                                             or self.gps_noise is not None):
+                off_n = self.est_offset_ne[0] + self.glitch_ne[0] + self.gps_noise_ne[0]
+                off_e = self.est_offset_ne[1] + self.glitch_ne[1] + self.gps_noise_ne[1]
                 sp = dataclasses.replace(sp, pos_ned_m=(sp.pos_ned_m[0] - off_n,
                                                         sp.pos_ned_m[1] - off_e,
                                                         sp.pos_ned_m[2]))
@@ -636,12 +665,18 @@ class Firmware:
         return self.sim.frame.to_geodetic(n, e, d)
 
     def attitude(self) -> tuple[float, float, float]:
+        """The attitude the firmware reports (truth + an injected ``att_noise`` error)."""
         s = self.sim
         if s.copter is not None:
             c = s.copter.s
-            return c.roll_rad, c.pitch_rad, c.yaw_rad
-        assert s.plane is not None
-        return s.plane.roll_rad, s.plane.pitch_rad, s.plane.heading_rad
+            r, p, y = c.roll_rad, c.pitch_rad, c.yaw_rad
+        else:
+            assert s.plane is not None
+            r, p, y = s.plane.roll_rad, s.plane.pitch_rad, s.plane.heading_rad
+        if self.att_noise is None:
+            return r, p, y
+        e = self.att_noise_rpy
+        return r + e[0], p + e[1], y + e[2]
 
     def heading_deg(self) -> float:
         return math.degrees(self.attitude()[2]) % 360.0
@@ -692,7 +727,8 @@ class Firmware:
 
     def gps_geo(self) -> tuple[float, float, float]:
         tr = self.truth_pos()
-        return self.ned_to_geo(tr[0] + self.glitch_ne[0], tr[1] + self.glitch_ne[1], tr[2])
+        return self.ned_to_geo(tr[0] + self.glitch_ne[0] + self.gps_noise_ne[0],
+                               tr[1] + self.glitch_ne[1] + self.gps_noise_ne[1], tr[2])
 
     def build_GPS_RAW_INT(self) -> Any:
         v = self.truth_vel()

@@ -16,6 +16,11 @@ motor           ``index=N`` (1-based, default 1) ``mul=M`` thrust command scale 
 engine          ``mul=M`` (fixed wing throttle scale, default 0)
 gps_loss        GPS off (fix 6 -> 1 after 0.5 s); ``dur``
 gps_glitch      ``north=M`` ``east=M`` position jump of the GPS solution; ``dur``
+gps_noise       ``sigma=M`` horizontal 1-sigma of a first-order Gauss-Markov error of the
+                GPS solution (and so of the estimate the controller flies on), ``tau=S``
+                its correlation time (default 10 s); ``dur``
+att_noise       ``sigma=DEG`` 1-sigma Gauss-Markov error of the reported attitude (roll,
+                pitch, yaw), ``tau=S`` (default 3 s); ``dur``
 ekf_variance    estimator variances high (ArduPilot "EKF variance" failsafe); ``dur``
 link_loss       every byte in both directions dropped; ``dur``
 packet_loss     ``pct=P`` of packets dropped, both directions; ``dur``
@@ -44,6 +49,8 @@ KINDS: dict[str, tuple[str, ...]] = {
     "engine": ("mul",),
     "gps_loss": ("dur",),
     "gps_glitch": ("north", "east", "dur"),
+    "gps_noise": ("sigma", "tau", "dur"),
+    "att_noise": ("sigma", "tau", "dur"),
     "ekf_variance": ("dur",),
     "link_loss": ("dur",),
     "packet_loss": ("pct", "dur"),
@@ -93,6 +100,11 @@ class Failure:
                 raise ValueError(f"failure {self.kind}: mul={m} out of range [0, 1]")
         if self.kind == "motor" and not 1 <= self.num("index", 1.0) <= 4:
             raise ValueError(f"failure motor: index={self.num('index', 1.0)} out of range [1, 4]")
+        for k in ("sigma", "tau"):
+            v = self.get(k)
+            if v is not None and not (float(v) >= 0.0 if k == "sigma" else float(v) > 0.0):
+                raise ValueError(f"failure {self.kind}: {k}={v} must be "
+                                 f"{'>= 0' if k == 'sigma' else '> 0 s'}")
         if self.kind == "rc_mode" and self.get("mode") is None:
             raise ValueError("failure rc_mode: needs mode=NAME")
 

@@ -44,6 +44,8 @@ from typing import Any
 
 import numpy as np
 
+from sitl.run_params import RunParams
+
 log = logging.getLogger(__name__)
 
 SAFE_FRACTION_MIN = 0.95
@@ -275,9 +277,11 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
                              log_dir: str | Path | None = None,
                              camera_wh: tuple[int, int] = (1280, 720),
                              world: Any = None,
-                             vehicle_config: dict[str, Any] | None = None) -> ScenarioResult:
+                             vehicle_config: dict[str, Any] | None = None,
+                             params: RunParams | None = None) -> ScenarioResult:
     """One closed-loop run (call under :func:`sitl.vtime.run`); ``vehicle_config``: fields of
-    the app's ``[vehicle]`` config to change (an A/B comparison)."""
+    the app's ``[vehicle]`` config to change (an A/B comparison); ``params``: sampled run
+    dimensions over the scenario (:class:`sitl.run_params.RunParams`, a campaign's)."""
     from companion.app import ForcedLandingApp
     from companion.camera_source import WorldSource
     from companion.config import AppConfig, CameraConfig, LogConfig, SelectionConfig
@@ -290,6 +294,10 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
     from sitl.world import COARSE_CLASSES
 
     spec = SCENARIOS[name]
+    rp = params or RunParams()
+    if rp.failure_agl_m is not None or rp.max_sim_s is not None:
+        spec = dataclasses.replace(spec, hover_agl_m=rp.failure_agl_m or spec.hover_agl_m,
+                                   max_sim_s=rp.max_sim_s or spec.max_sim_s)
     wall0 = time.perf_counter()
     res = ScenarioResult(name, autopilot, seed, landing=spec.landing)
     log_path = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix=f"fl-{name}-"))
@@ -297,16 +305,11 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
     res.log_dir = str(log_path)
     loop = asyncio.get_running_loop()
 
-    from sitl.vehicle import WindParams
-
     # a light breeze with gusts (seeded): the landing has something to correct
-    ang = (seed * 73) % 360
-    wind = WindParams(mean_ned_mps=(2.0 * math.cos(math.radians(ang)),
-                                    2.0 * math.sin(math.radians(ang)), 0.0), gust_std_mps=0.7)
-    simcfg = SimConfig(autopilot=autopilot, seed=seed, wind=wind)
+    simcfg = SimConfig(autopilot=autopilot, seed=seed, wind=rp.wind(seed))
     home = simcfg.home
     if world is None:
-        world = _world(seed, home)
+        world = _world(seed if rp.world_seed is None else rp.world_seed, home)
     sim = Simulator(simcfg)
     cfg = AppConfig(camera=CameraConfig(width_px=camera_wh[0], height_px=camera_wh[1]),
                     selection=SelectionConfig(preselect_hz=0.5 if spec.preselect else 0.0),
@@ -340,6 +343,7 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
 
             camera = WorldSource(world, intr, mount, pose_fn, cfg.camera.latency_s, seed,
                                  render_t_fn=lambda _t: sim.t_s)
+            camera.stamp_error_fn = rp.stamp_error(seed)
 
             def truth() -> dict[str, Any]:
                 tr = sim.truth
@@ -356,10 +360,10 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
             if name != "autopilot_land":
                 app_task = asyncio.create_task(app.run(), name="app")
             await _fly_to(gcs, autopilot, hover_lat, hover_lon, spec.hover_agl_m, home[2])
-            await asyncio.sleep(1.0)
+            await asyncio.sleep(rp.failure_delay_s)
             t_fail = sim.t_s
             res.notes.append(f"failure at sim t={t_fail:.1f} s")
-            fail = _failure_for(name, autopilot, t_fail, sim)
+            fail = _failure_for(name, autopilot, t_fail, sim) + rp.failures(t_fail)
             for f in fail:
                 sim.inject(f)
             if name == "camera_dead":
@@ -372,6 +376,10 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
 
             director = asyncio.create_task(_director(name, autopilot, app, sim, world, links,
                                                      res))
+            events = asyncio.create_task(rp.events(
+                lambda: app is not None and app.machine.state == State.DESCENDING,
+                lambda: setattr(camera, "dead_after_t_s", loop.time()), lambda: sim.t_s,
+                res.notes))
             touchdown = asyncio.create_task(_touchdown_watch(sim, app))
             deadline = loop.time() + spec.max_sim_s
             while loop.time() < deadline:
@@ -387,9 +395,10 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
                         if loop.time() - touchdown.result()[0] > 5.0 else ()):
                     break
                 await asyncio.sleep(0.2)
-            director.cancel()
-            with contextlib.suppress(BaseException):
-                await director
+            for t in (director, events):
+                t.cancel()
+                with contextlib.suppress(BaseException):
+                    await t
             td = touchdown.result() if touchdown.done() else None
             touchdown.cancel()
             app.stop()
@@ -649,12 +658,13 @@ def _outcome(app: Any, td: Any) -> str:
 def run_scenario(name: str, autopilot: str = "ardupilot", seed: int = 1,
                  log_dir: str | Path | None = None,
                  camera_wh: tuple[int, int] = (1280, 720),
-                 vehicle_config: dict[str, Any] | None = None) -> ScenarioResult:
+                 vehicle_config: dict[str, Any] | None = None,
+                 params: RunParams | None = None) -> ScenarioResult:
     """One run on virtual time (synchronous wrapper)."""
     from sitl import vtime
 
     return vtime.run(run_scenario_async(name, autopilot, seed, log_dir, camera_wh,
-                                        vehicle_config=vehicle_config))
+                                        vehicle_config=vehicle_config, params=params))
 
 
 def run_suite(names: list[str] | None = None, autopilots: tuple[str, ...] = ("ardupilot", "px4"),

@@ -18,6 +18,7 @@ _SUBCOMMAND_MODULES = (
     "companion.cli_geo",  # geolocate, calibrate-mount
     "companion.cli_terrain",  # terrain, stereo
     "companion.cli_app",  # run, demo, replay, report, config, trigger
+    "companion.cli_campaign",  # campaign, campaign-report
 )
 
 log = logging.getLogger(__name__)

@@ -26,6 +26,9 @@ def register(sub: Any) -> None:
     p.add_argument("--ray", default=None, metavar="ADDRESS|auto",
                    help="run on a Ray cluster (pip install 'forcedland[campaign]'); 'local' "
                         "starts one on this machine")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="change the spec (VALUE in TOML), e.g. campaign.seeds={start=1,"
+                        "count=100} or fixed.max_sim_s=60 (repeatable)")
     p.add_argument("--limit", type=int, default=None, metavar="N",
                    help="only the first N runs of the spec")
     p.add_argument("--timeout", type=float, default=None, metavar="S",
@@ -47,7 +50,7 @@ def _handle_campaign(args: argparse.Namespace) -> int:
     from companion.campaign.spec import SpecError, load_spec
 
     try:
-        camp = load_spec(args.spec)
+        camp = load_spec(args.spec, args.set)
     except SpecError as e:
         print(f"forcedland campaign: {e}", file=sys.stderr)
         return 2

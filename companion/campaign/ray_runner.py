@@ -76,10 +76,10 @@ def run_ray(runs: list[dict[str, Any]], out_dir: str | Path, address: str | None
     flying: dict[Any, tuple[dict[str, Any], float]] = {}
 
     def on_row(row: dict[str, Any]) -> None:
-        sink.add(row)
-        prog.add(row)
         summary.rows.append(row)
         summary.finished += 1
+        sink.add(row)
+        prog.add(row)
 
     try:
         while queue or flying:

@@ -121,14 +121,17 @@ def pending_runs(runs: Iterable[dict[str, Any]], out_dir: str | Path) -> tuple[
 
 
 # ---------------------------------------------------------------------- worker side
-def _worker(conn: Connection, log_root: str) -> None:
-    """Worker loop: receive a parameter dict, send back its row; None ends it."""
+def _worker(conn: Connection, log_root: str, target: Callable[..., dict[str, Any]] | None
+            ) -> None:
+    """Worker loop: receive a parameter dict, send back its row; None ends it. ``target``:
+    ``(params, log_root) -> row`` (default :func:`execute.execute`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what Ctrl-C does
     for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(v, "1")
     logging.basicConfig(level=logging.CRITICAL)
     from companion.campaign.execute import execute
 
+    run = execute if target is None else target
     while True:
         try:
             params = conn.recv()
@@ -136,7 +139,7 @@ def _worker(conn: Connection, log_root: str) -> None:
             return
         if params is None:
             return
-        conn.send(execute(params, log_root))
+        conn.send(run(params, log_root))
 
 
 @dataclass
@@ -151,15 +154,18 @@ class _Slot:
 class LocalPool:
     """``workers`` processes running :func:`execute.execute`."""
 
-    def __init__(self, workers: int, log_root: str, timeout_s: float) -> None:
+    def __init__(self, workers: int, log_root: str, timeout_s: float,
+                 target: Callable[..., dict[str, Any]] | None = None) -> None:
         self.ctx = mp.get_context("spawn")
+        self.target = target
         self.log_root = log_root
         self.timeout_s = timeout_s
         self.slots = [self._start() for _ in range(max(1, workers))]
 
     def _start(self) -> _Slot:
         parent, child = self.ctx.Pipe()
-        p = self.ctx.Process(target=_worker, args=(child, self.log_root), daemon=True)
+        p = self.ctx.Process(target=_worker, args=(child, self.log_root, self.target),
+                             daemon=True)
         p.start()
         child.close()
         return _Slot(p, parent)
@@ -237,9 +243,11 @@ def _died(p: Any) -> str:
 
 def run_local(runs: list[dict[str, Any]], out_dir: str | Path, workers: int | None = None,
               timeout_s: float = 600.0, progress: TextIO | None = None,
-              batch: int | None = None) -> RunSummary:
+              batch: int | None = None,
+              target: Callable[..., dict[str, Any]] | None = None) -> RunSummary:
     """Run every run of ``runs`` not yet in ``out_dir`` on ``workers`` local processes
-    (default: one per core). Returns what happened; Ctrl-C ends it cleanly (interrupted)."""
+    (default: one per core). Returns what happened; Ctrl-C ends it cleanly (interrupted).
+    ``target``: a module-level ``(params, log_root) -> row`` instead of the scenario run."""
     out = Path(out_dir)
     (out / results.RUNS_DIR).mkdir(parents=True, exist_ok=True)
     todo, skipped = pending_runs(runs, out)
@@ -252,12 +260,13 @@ def run_local(runs: list[dict[str, Any]], out_dir: str | Path, workers: int | No
     sink = Sink(out, batch or max(8, 2 * n))
 
     def on_row(row: dict[str, Any]) -> None:
-        sink.add(row)
-        prog.add(row)
         summary.rows.append(row)
         summary.finished += 1
+        sink.add(row)
+        prog.add(row)
 
-    pool = LocalPool(min(n, len(todo)), str(out / results.RUNS_DIR), timeout_s)
+    pool = LocalPool(min(n, len(todo)), str((out / results.RUNS_DIR).resolve()), timeout_s,
+                     target)
     try:
         pool.run(todo, on_row)
     except KeyboardInterrupt:

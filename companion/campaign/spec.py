@@ -93,8 +93,10 @@ def run_params(params: dict[str, Any]) -> RunParams:
     return RunParams.from_dict({k: v for k, v in params.items() if k in _PARAM_FIELDS})
 
 
-def load_spec(path: str | Path) -> Campaign:
-    """Parse and validate a spec file (:class:`SpecError` naming what is wrong)."""
+def load_spec(path: str | Path, sets: list[str] | tuple[str, ...] = ()) -> Campaign:
+    """Parse and validate a spec file (:class:`SpecError` naming what is wrong); ``sets``:
+    ``SECTION.KEY=VALUE`` (VALUE in TOML) replacing or adding a key before validation, e.g.
+    ``campaign.seeds={start=1,count=100}`` to run the same spec at another size."""
     p = Path(path)
     try:
         data = tomllib.loads(p.read_text())
@@ -102,7 +104,29 @@ def load_spec(path: str | Path) -> Campaign:
         raise SpecError(f"{p}: no such campaign spec") from None
     except tomllib.TOMLDecodeError as e:
         raise SpecError(f"{p}: not valid TOML ({e})") from None
+    for item in sets:
+        apply_set(data, item, str(p))
     return parse_spec(data, str(p))
+
+
+def apply_set(data: dict[str, Any], item: str, where: str = "spec") -> None:
+    """Apply one ``SECTION.KEY=VALUE`` override to a spec dict in place."""
+    key, sep, value = item.partition("=")
+    sec, dot, name = key.strip().partition(".")
+    if not sep or not dot or not name or sec not in _SECTIONS - {"case"}:
+        raise SpecError(f"{where}: override {item!r}: want SECTION.KEY=VALUE with SECTION one "
+                        f"of {sorted(_SECTIONS - {'case'})}")
+    try:
+        v = tomllib.loads(f"v = {value.strip()}")["v"]
+    except tomllib.TOMLDecodeError as e:
+        raise SpecError(f"{where}: override {item!r}: value is not TOML ({e})") from None
+    table = data.setdefault(sec, {})
+    if not isinstance(table, dict):
+        raise SpecError(f"{where}: [{sec}] must be a table")
+    for other in ("fixed", "grid", "random"):  # a parameter lives in one section
+        if other != sec and isinstance(data.get(other), dict):
+            data[other].pop(name.strip(), None)
+    table[name.strip()] = v
 
 
 def parse_spec(data: dict[str, Any], where: str = "spec") -> Campaign:

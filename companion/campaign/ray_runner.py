@@ -44,7 +44,11 @@ def init(address: str | None = None, num_cpus: int | None = None) -> Any:
                           "configure_logging": False}
     if address is None:
         kw.update(num_cpus=num_cpus, include_dashboard=False)
-    ray.init(address=address, **kw)
+    try:
+        ray.init(address=address, **kw)
+    except Exception as e:  # noqa: BLE001 - ConnectionError, ValueError, RuntimeError ...
+        raise RuntimeError(f"cannot start or reach Ray at {address or 'a local cluster'}: "
+                           f"{type(e).__name__}: {e}") from e
     return ray
 
 

@@ -96,7 +96,10 @@ def test_spec_errors_name_what_is_wrong(spec, msg) -> None:
 
 def test_shipped_fault_spec_and_overrides() -> None:
     full = load_spec(FAULTS)
-    assert full.name == "faults" and len(full.runs) == (12 + 6) * 2 * 20
+    from companion.scenarios import SCENARIOS
+
+    # every scenario of the suite plus the six combined-fault cases, both autopilots, 20 seeds
+    assert full.name == "faults" and len(full.runs) == (len(SCENARIOS) + 6) * 2 * 20
     ci = load_spec(FAULTS, CI_SIZE)
     assert len(ci.runs) == (5 + 6) * 2 * 3 >= 60
     assert {r["failure_agl_m"] for r in ci.runs} == {12.0}

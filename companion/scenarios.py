@@ -74,6 +74,9 @@ class ScenarioSpec:
     landing: bool = True  # the app should pick a site and land on it: counts for safe rate
     outcome: str = "landed"  # the one outcome expected on every seed ...
     outcome_by_seed: tuple[tuple[int, str], ...] = ()  # ... but these
+    # with sampled parameters (a campaign's wind, noise, timing) the outcome is not fixed by
+    # the seed: these others also count as surviving the fault
+    also_survives: tuple[str, ...] = ()
     hover_agl_m: float = 30.0
     site_dist_m: tuple[float, float] = (4.0, 14.0)  # nearest safe footprint from the hover point
     max_sim_s: float = 150.0  # after the failure
@@ -82,8 +85,13 @@ class ScenarioSpec:
     preselect: bool = True
 
     def expected(self, seed: int) -> str:
-        """The outcome this scenario must end in on ``seed``."""
+        """The outcome this scenario must end in on ``seed`` (the suite's own runs)."""
         return dict(self.outcome_by_seed).get(seed, self.outcome)
+
+    def survived(self, outcome: str, seed: int, sampled: bool) -> bool:
+        """The suite's runs: exactly :meth:`expected`; a campaign's sampled runs: that or one
+        of ``also_survives``."""
+        return outcome == self.expected(seed) or (sampled and outcome in self.also_survives)
 
 
 SCENARIOS: dict[str, ScenarioSpec] = {s.name: s for s in (
@@ -92,9 +100,9 @@ SCENARIOS: dict[str, ScenarioSpec] = {s.name: s for s in (
                  "picked from scratch after the trigger", preselect=False),
     ScenarioSpec("motor_failure", "one motor at 50 %: the quad sinks in seconds",
                  hover_agl_m=25.0, site_dist_m=(2.0, 7.0), max_sim_s=60.0,
-                 outcome="short_of_site"),
+                 outcome="short_of_site", also_survives=("landed", "secondary", "fallback")),
     ScenarioSpec("gps_loss", "GPS lost: no GUIDED without a position, do not fight LAND",
-                 landing=False, outcome="fallback"),
+                 landing=False, outcome="fallback", also_survives=("autopilot_landing",)),
     ScenarioSpec("autopilot_land", "the autopilot's battery failsafe is already in LAND: "
                  "take over to a safe site"),
     ScenarioSpec("pilot_override", "pilot flips the mode switch mid-reposition", landing=False,
@@ -413,7 +421,7 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
                     if tdv is not None else _est_distance_to_site(app))
                 res.site = {"rank": site.rank, "class": site.class_name,
                             "lat_deg": site.lat_deg, "lon_deg": site.lon_deg}
-            res.ok = res.outcome == spec.expected(seed) and not res.crashed
+            res.ok = spec.survived(res.outcome, seed, rp != RunParams()) and not res.crashed
             if s.pilot_change_t_s is not None:  # on the wire: what the vehicle received
                 res.commands_after_yield = max(res.commands_after_yield, sum(
                     1 for t, _ in links.comp_commands if t > s.pilot_change_t_s))

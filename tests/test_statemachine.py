@@ -109,7 +109,7 @@ def test_a_handler_choosing_an_undeclared_state_is_caught() -> None:
     m = replace(to_selecting(), search_try=P.search_max_tries)  # no search left: lands
     m2, a = step(m, ctx(2.0), Sites(()))
     assert m2.state == State.LANDING_IN_PLACE and smod.UNDECLARED == []
-    row = next(r for r in TABLE if r.handler is smod.h_search)
+    row = next(r for r in TABLE if r.handler.__name__ == "h_search")
     bare = replace(row, may_become=frozenset())
     saved = smod.TABLE
     try:

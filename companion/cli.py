@@ -9,6 +9,8 @@ import logging
 import sys
 from collections.abc import Sequence
 
+from companion.cli_args import ForcedlandParser
+
 # Modules that contribute subcommands; each has ``register(subparsers) -> None`` and sets
 # ``func=handler`` (``handler(args) -> int``) on the parsers it adds.
 _SUBCOMMAND_MODULES = (
@@ -24,7 +26,7 @@ log = logging.getLogger(__name__)
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ForcedlandParser(
         prog="forcedland",
         description="Emergency forced-landing companion for PX4 and ArduPilot.",
     )

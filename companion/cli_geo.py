@@ -40,14 +40,17 @@ def register(sub: Any) -> None:
     )
     p.add_argument("--camera", required=True, help="OpenCV calibration file (YAML/JSON)")
     p.add_argument("--pose", required=True, type=lambda s: _floats(s, 6, "--pose"),
-                   metavar="LAT,LON,ALT_AMSL_M,ROLL_DEG,PITCH_DEG,YAW_DEG")
+                   metavar="LAT,LON,ALT_AMSL_M,ROLL_DEG,PITCH_DEG,YAW_DEG",
+                   help="vehicle pose, e.g. --pose -35.363,149.165,624,0,0,353 (degrees, "
+                        "negative south/west)")
     p.add_argument("--mount", type=lambda s: _floats(s, 3, "--mount"), default=[0.0, 0.0, 0.0],
-                   metavar="ROLL,PITCH,YAW", help="mount angles, deg (default nadir 0,0,0)")
+                   metavar="ROLL,PITCH,YAW", help="mount angles, deg (default nadir 0,0,0; e.g. --mount -1.5,0,90)")
     p.add_argument("--ground-alt-m", type=float, default=None,
                    help="flat ground altitude AMSL (m); default: --agl-m below the vehicle")
     p.add_argument("--agl-m", type=float, default=None,
                    help="height above ground (rangefinder) instead of --ground-alt-m")
-    p.add_argument("--px", required=True, type=lambda s: _floats(s, 2, "--px"), metavar="X,Y")
+    p.add_argument("--px", required=True, type=lambda s: _floats(s, 2, "--px"), metavar="X,Y",
+                   help="pixel column,row, e.g. --px 640,360 (0,0 = centre of the top-left pixel)")
     p.add_argument("--sigma-h-m", type=float, default=1.5, help="horizontal position 1-sigma, m (1.5)")
     p.add_argument("--sigma-v-m", type=float, default=3.0, help="vertical position 1-sigma, m (3.0)")
     p.add_argument("--sigma-att-deg", type=float, default=0.5, help="roll/pitch 1-sigma, deg (0.5)")

@@ -23,7 +23,8 @@ def register(sub: Any) -> None:
                    help="world (sitl.world.open_world spec): its elevation is the ground under "
                         "the vehicle; without --home the home is the world's origin")
     p.add_argument("--home", default=None, metavar="LAT,LON,ALT_M",
-                   help="home position (write --home=-35.36,149.16,584 for a negative LAT)")
+                   help="home position, degrees and m AMSL, e.g. --home -35.363261,149.165230,584 "
+                        "(ArduPilot's SITL field)")
     p.add_argument("--speedup", type=float, default=1.0, help="x real time (0 = unpaced)")
     p.add_argument("--fail", action="append", default=[], metavar="SPEC",
                    help="e.g. motor@30:index=2,mul=0.5 (repeatable)")
@@ -49,8 +50,8 @@ def register(sub: Any) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="directory to write")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--origin", default=None, metavar="LAT,LON,ALT_M",
-                   help="image centre and ground altitude AMSL (default: PX4 SITL home; "
-                        "write --origin=-35.36,149.16,584 for a negative LAT)")
+                   help="image centre and ground altitude AMSL (default: PX4 SITL home), e.g. "
+                        "--origin -35.363261,149.165230,584")
     p.add_argument("--size-m", default="300,300", metavar="W,H",
                    help="raster width,height in metres, each in [10, 5000] (default 300,300)")
     p.add_argument("--m-per-px", type=float, default=0.1, metavar="R",

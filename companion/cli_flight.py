@@ -2,10 +2,14 @@
 
 ``forcedland check --connect URL [--fly-test [--force]] [--json]``
     Link health, autopilot and vehicle type, firmware version, stream rates, mode, arming
-    checks. ``--fly-test`` (SITL only unless ``--force``): take off to 20 m, reposition 30 m
-    north, land there; prints each command's ACK and the landing error. ``--json``: one object
-    with ``autopilot``, ``vehicle_type``, ``firmware``, ``streams_hz``, ``link``, ``mode``,
-    ``armed``, ``prearm_ok``, ``acks``, ``landing_error_m``.
+    checks (``not_ready``: the readiness checks failing, :mod:`flight.readiness`).
+    ``--fly-test`` (SITL only unless ``--force``): wait until the vehicle is ready to arm like a
+    ground station (EKF, GPS, home, pre-arm; at most ``--ready-timeout-s``, a progress line on
+    stderr naming what it still waits for; ARM retried while the firmware says not ready, never
+    forced), take off to 20 m, reposition 30 m north, land there; prints each command's ACK and
+    the landing error. ``--json``: one object with ``autopilot``, ``vehicle_type``,
+    ``firmware``, ``streams_hz``, ``link``, ``mode``, ``armed``, ``prearm_ok``, ``not_ready``,
+    ``ready_after_s``, ``arm_attempts``, ``acks``, ``landing_error_m``.
 ``forcedland state (--connect URL | --tlog FILE) [--jsonl] [--duration S]``
     The decoded VehicleState timeline: one line (``--jsonl``: one JSON object) per change of
     mode, arming, landed state, battery, GPS fix, EKF health, ~1 m of position or a STATUSTEXT,
@@ -20,9 +24,29 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Callable
 from typing import Any
 
 _SITL_HOMES = ((-35.363261, 149.165230), (47.397743, 8.545594))  # ArduPilot CMAC, PX4 Zurich
+READY_TIMEOUT_S = 120.0  # a cold real ArduCopter is armable ~44 s after launch at 1x
+
+
+def _positive_s(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"want seconds, got {text!r}") from None
+    if not (math.isfinite(v) and 0 < v <= 3600):
+        raise argparse.ArgumentTypeError(f"want seconds in (0, 3600], got {text!r}")
+    return v
+
+
+def _print_progress(unmet: Any, waited_s: float, timeout_s: float) -> None:
+    """The progress line while --fly-test waits for readiness (stderr)."""
+    from flight.readiness import summary
+
+    print(f"check: waiting for the vehicle to be ready ({waited_s:.0f} s of {timeout_s:g} s): "
+          f"{summary(unmet)}", file=sys.stderr, flush=True)
 
 
 def register(sub: Any) -> None:
@@ -33,6 +57,9 @@ def register(sub: Any) -> None:
     p.add_argument("--fly-test", action="store_true",
                    help="SITL only: takeoff 20 m, reposition 30 m N, land there")
     p.add_argument("--force", action="store_true", help="allow --fly-test outside SITL")
+    p.add_argument("--ready-timeout-s", type=_positive_s, default=READY_TIMEOUT_S, metavar="S",
+                   help="--fly-test: how long to wait for the vehicle to be ready to arm "
+                        f"(default {READY_TIMEOUT_S:g}; a cold real ArduCopter needs ~44 s)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     _common(p)
     p.set_defaults(func=cmd_check)
@@ -249,10 +276,13 @@ def _prearm_ok(st: Any) -> bool | None:
 
 
 async def check_link(link: Any, autopilot: str = "auto", fly_test: bool = False,
-                     force: bool = False, timeout_s: float = 10.0, sample_s: float = 3.0) -> dict[str, Any]:
-    """The ``check`` report as a dict (also used by tests against the simulator)."""
+                     force: bool = False, timeout_s: float = 10.0, sample_s: float = 3.0,
+                     ready_timeout_s: float = READY_TIMEOUT_S,
+                     progress: Callable[[Any, float], None] | None = None) -> dict[str, Any]:
+    """The ``check`` report as a dict (also used by tests against the simulator).
+    ``progress(unmet_checks, waited_s)`` is called while ``--fly-test`` waits for readiness."""
     from flight.adapters import distance_m, make_adapter
-    from flight.errors import FlightError
+    from flight.errors import FlightError, NotReady
     from flight.link import mavlink
 
     report: dict[str, Any] = {"ok": False, "acks": [], "landing_error_m": None}
@@ -283,6 +313,7 @@ async def check_link(link: Any, autopilot: str = "auto", fly_test: bool = False,
                  "bytes_rx_per_s": round(h.bytes_rx_per_s), "bytes_tx_per_s": round(h.bytes_tx_per_s),
                  "link_lost": h.link_lost},
         "time_sync": st.time_sync_source,
+        "not_ready": [str(u) for u in adapter.unmet_checks()],
     })
     report["ok"] = not h.link_lost and st.heartbeat_t_s is not None
     if not fly_test:
@@ -293,8 +324,20 @@ async def check_link(link: Any, autopilot: str = "auto", fly_test: bool = False,
         report["ok"] = False
         report["error"] = "--fly-test refused: this does not look like a SITL (use --force)"
         return report
+    t_wait = link.now_s()
     try:
+        await adapter.wait_ready(ready_timeout_s, progress)
+        report["ready_after_s"] = round(link.now_s() - t_wait, 1)
+        # the ARM retries inside takeoff get what is left of the same bound
+        adapter.ready_timeout_s = max(1.0, ready_timeout_s - (link.now_s() - t_wait))
+        adapter.ready_progress = progress
+        report["not_ready"] = []
         await adapter.takeoff(20.0)
+        armed = adapter.state
+        report.update({"prearm_ok": _prearm_ok(armed), "ekf_ok": armed.ekf_ok,
+                       "gps_fix": armed.gps_fix, "unhealthy_sensors": _unhealthy(armed),
+                       "home": None if armed.home is None else [
+                           armed.home.lat_deg, armed.home.lon_deg, armed.home.alt_amsl_m]})
         pos = adapter.state.position
         assert pos is not None
         lat = pos.lat_deg + 30.0 / 111_320.0
@@ -306,12 +349,19 @@ async def check_link(link: Any, autopilot: str = "auto", fly_test: bool = False,
         assert final.position is not None
         report["landing_error_m"] = round(
             distance_m(final.position.lat_deg, final.position.lon_deg, lat, lon), 3)
+    except NotReady as exc:
+        report["ok"] = False
+        report["error"] = str(exc)
+        report["not_ready"] = [str(u) for u in exc.unmet]
+        if exc.last_rejection:
+            report["last_arm_rejection"] = exc.last_rejection
     except (FlightError, AssertionError) as exc:
         report["ok"] = False
         report["error"] = str(exc)
     report["acks"] = [{"command": a.command_name, "result": a.result_name, "acks": list(a.acks),
                        "attempts": a.attempts, "latency_s": round(a.latency_s, 3)}
                       for a in adapter.acks]
+    report["arm_attempts"] = adapter.arm_attempts
     return report
 
 
@@ -322,11 +372,17 @@ async def _check(args: argparse.Namespace) -> int:
     link = MavLink(args.connect, _link_config(args))
     try:
         await link.start()
-        report = await check_link(link, args.autopilot, args.fly_test, args.force, args.timeout)
+        report = await check_link(
+            link, args.autopilot, args.fly_test, args.force, args.timeout,
+            ready_timeout_s=args.ready_timeout_s,
+            progress=lambda unmet, waited: _print_progress(unmet, waited, args.ready_timeout_s))
     except FlightError as exc:
         report = {"ok": False, "error": str(exc)}
     finally:
         await link.close()
+    if args.fly_test and not report.get("ok") and report.get("not_ready"):
+        print(f"check: gave up: not ready to arm after {args.ready_timeout_s:g} s; failing: "
+              + "; ".join(report["not_ready"]), file=sys.stderr, flush=True)
     if args.json:
         print(json.dumps(report, default=str))
     else:

@@ -58,3 +58,20 @@ class NotSupported(FlightError):
 
 class TelemetryInvalid(FlightError, ValueError):
     """A telemetry value is NaN/inf/out of range where a number is required."""
+
+
+class NotReady(LinkTimeout):
+    """The vehicle did not become ready to arm within ``timeout_s``.
+
+    ``unmet`` lists the readiness checks still failing (:class:`flight.readiness.UnmetCheck`),
+    ``last_rejection`` the firmware's last answer to ARM with its texts, if one was tried.
+    """
+
+    def __init__(self, timeout_s: float, unmet: list[object],
+                 last_rejection: str | None = None) -> None:
+        self.unmet = list(unmet)
+        self.last_rejection = last_rejection
+        got = "; ".join(str(u) for u in self.unmet) or "no readiness check failing"
+        if last_rejection:
+            got += f"; last ARM: {last_rejection}"
+        super().__init__("the vehicle to be ready to arm", timeout_s, got)

@@ -13,6 +13,7 @@ import math
 from typing import Any
 
 from sitl.autopilot import Firmware, M
+from sitl.coldstart import ColdStart
 from sitl.vehicle import CopterSetpoint, PlaneSetpoint
 
 COPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
@@ -93,6 +94,12 @@ class ArduPilotBase(Firmware):
         for k, v in defaults.items():
             self.set_param_default(k, v, k in ints)
         self.home_q_yaw = math.radians(sim.config.home_yaw_deg)
+        # a cold real boot (SimConfig.cold_start, sitl/coldstart.py): texts, EKF, GPS, home
+        self.cold = ColdStart(sim.config.ekf_ready_s) if sim.config.cold_start else None
+        self._cold_booted = False
+        if self.cold is not None:
+            self._later.extend(self.cold.texts(sim.config.home[2]))
+            self._prearm_next = self.cold.first_prearm_report_s()
 
     # ---------------------------------------------------------------- identity
 
@@ -107,6 +114,8 @@ class ArduPilotBase(Firmware):
     GUIDED_LIKE = {3, 4, 6, 7, 9, 21}
 
     def system_status(self) -> int:
+        if self.cold is not None and self.cold.booting(self.t):
+            return M.MAV_STATE_BOOT
         if not self.armed:
             return M.MAV_STATE_STANDBY
         if self.failsafe_critical:
@@ -383,6 +392,10 @@ class ArduPilotBase(Firmware):
         if params[0] == 1.0:
             if self.armed:
                 return M.MAV_RESULT_ACCEPTED
+            if self.cold is not None and not self.ekf_ready:
+                for check in self.cold.arm_failures(self.t):
+                    self.statustext(M.MAV_SEVERITY_CRITICAL, f"Arm: {check}")
+                return M.MAV_RESULT_FAILED
             if not self.arm_checks_ok():
                 if not self.ekf_ready:
                     self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: EKF3 waiting for GPS config data")
@@ -433,7 +446,10 @@ class ArduPilotBase(Firmware):
         if self.armed or self.t < self._prearm_next:
             return
         self._prearm_next = self.t + 30.0
-        if self._batt_level:
+        if self.cold is not None and not self.ekf_ready:
+            self.statustext(M.MAV_SEVERITY_CRITICAL,
+                            f"PreArm: {self.cold.arm_failures(self.t)[0]}")
+        elif self._batt_level:
             self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: Battery 1 low voltage failsafe")
             self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: Battery failsafe")
 
@@ -529,6 +545,17 @@ class ArduPilotBase(Firmware):
         nan = float("nan")
         return [nan, nan, nan, nan]
 
+    def build_HOME_POSITION(self) -> Any:
+        if self.cold is not None and not self.cold.home_set(self.t):
+            return None  # no home until the EKF origin is set
+        return super().build_HOME_POSITION()
+
+    def update_sensors(self, dt: float) -> None:
+        super().update_sensors(dt)
+        if (self.cold is not None and not self.ekf_ready and self.gps_enabled
+                and self.cold.gps_fixed(self.t)):
+            self.gps_fix, self.gps_sats = self.GPS_FIX_OK, 10  # fix long before the EKF uses it
+
     def sys_health(self) -> int:
         h = _SYS_HEALTH & ~self.health_clear
         if self.armed:
@@ -559,7 +586,7 @@ class ArduPilotBase(Firmware):
 
     def ekf_flags(self) -> int:
         if not self.ekf_ready:
-            return 0
+            return 0 if self.cold is None else self.cold.ekf_flags(self.t)
         if self.pos_ok:
             return 0x33F
         if self.gps_lost_t is not None and self.t - self.gps_lost_t > 15.3:
@@ -607,6 +634,10 @@ class ArduPilotBase(Firmware):
             self._hb_next = self.t + 1.0
             self.send_heartbeat()
         self._say_due()
+        if self.cold is not None and not self._cold_booted and not self.cold.booting(self.t):
+            self._cold_booted = True  # "ArduPilot Ready": the boot ends in the default mode
+            if not self.armed and self.mode != 0:
+                self.enter_mode(0)
         self.prearm_report()
         self.check_battery()
         self.check_gcs()

@@ -50,8 +50,11 @@ class SimConfig:
     47.397743, 8.545594, 489 m). home_yaw_deg [0, 360): initial heading (ArduPilot SITL 353).
     seed: RNG seed (gusts, sensor noise). physics_hz [20, 1000].
     signing_key: 32-byte MAVLink 2 signing key or None (unsigned).
-    ekf_ready_s [0, 120]: boot time until GPS 3D fix + EKF ready + pre-arm ok (real ArduPilot
-    ≈ 42 s, PX4 ≈ 10 s; small by default so tests start at once).
+    ekf_ready_s [0, 120] or inf (never): boot time until GPS 3D fix + EKF ready + pre-arm ok
+    (real ArduCopter ≈ 41 s, PX4 SIH ≈ 5 s; small by default so tests start at once).
+    cold_start (ArduCopter only): boot through the real firmware's stages up to ekf_ready_s
+    (:mod:`sitl.coldstart`: MAV_STATE_BOOT, EKF flags, GPS fix, no home, ARM FAILED with the
+    real "Arm: …"/"PreArm: …" texts) instead of being all-ready at once.
     wind: mean + gusts. battery: None = the firmware's SITL pack (ArduPilot 3S 3300 mAh at a
     constant 12.6 V as SITL; PX4 SIH 4S 16.2 V); give BatteryParams for a pack whose voltage
     follows the charge and sags under current. sysid/compid [1, 255]: the vehicle's MAVLink identity.
@@ -68,6 +71,7 @@ class SimConfig:
     physics_hz: float = 100.0
     signing_key: bytes | None = None
     ekf_ready_s: float = 1.0
+    cold_start: bool = False
     wind: WindParams = field(default_factory=WindParams)
     battery: BatteryParams | None = None
     copter: CopterParams = field(default_factory=CopterParams)
@@ -95,8 +99,13 @@ class SimConfig:
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ValueError(
                 f"SimConfig.signing_key must be 32 bytes, got {len(self.signing_key)}")
-        if not (0.0 <= self.ekf_ready_s <= 120.0):
-            raise ValueError(f"SimConfig.ekf_ready_s={self.ekf_ready_s!r} out of range [0, 120]")
+        if not (0.0 <= self.ekf_ready_s <= 120.0 or self.ekf_ready_s == math.inf):
+            raise ValueError(f"SimConfig.ekf_ready_s={self.ekf_ready_s!r} out of range [0, 120] "
+                             "(or inf: never)")
+        if self.cold_start and not (self.autopilot == "ardupilot" and self.vehicle == "copter"
+                                    and self.ekf_ready_s > 0):
+            raise ValueError("SimConfig.cold_start: only for autopilot='ardupilot', "
+                             "vehicle='copter', with ekf_ready_s > 0")
         for name in ("sysid", "compid"):
             v = getattr(self, name)
             if not (1 <= v <= 255):

@@ -72,12 +72,19 @@ class ArduPilotCopter(AdapterBase):
         self._expect(mode)
 
     async def takeoff(self, alt_rel_m: float, wait: bool = True) -> None:
-        """GUIDED, arm, NAV_TAKEOFF to ``alt_rel_m`` above home; waits until within 1 m."""
+        """Wait until ready to arm (:meth:`arm_when_ready`, bounded by ``ready_timeout_s``),
+        GUIDED, arm, NAV_TAKEOFF to ``alt_rel_m`` above home; waits until within 1 m."""
         if not (math.isfinite(alt_rel_m) and 1.0 <= alt_rel_m <= 1000.0):
             raise ValueError(f"alt_rel_m = {alt_rel_m!r} outside 1..1000")
-        if self.state.mode is not FlightMode.GUIDED:
-            await self.set_mode(FlightMode.GUIDED)
-        await self.arm()
+
+        async def guided() -> None:  # refused ("requires position") until the EKF has one
+            if self.state.mode is not FlightMode.GUIDED:
+                await self.set_mode(FlightMode.GUIDED)
+
+        if self.state.armed:
+            await guided()
+        else:
+            await self.arm_when_ready(self.ready_timeout_s, self.ready_progress, guided)
         self._expect(FlightMode.GUIDED)
         await self._long(mavlink.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, alt_rel_m),
                          f"takeoff to {alt_rel_m:.1f} m")

@@ -21,7 +21,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -29,6 +29,7 @@ import pymap3d
 
 from flight.errors import CommandRejected, LinkTimeout, NotSupported
 from flight.link import MavLink, mavlink
+from flight.readiness import ReadinessParams, UnmetCheck, unmet_checks
 from flight.state import ModeChange, StateTracker
 from flight.telemetry import FlightMode, LandedState, VehicleState
 
@@ -234,6 +235,32 @@ class AdapterBase:
             raise CommandRejected("PILOT_OVERRIDE", "reposition", "arrival",
                                   f"pilot switched to {self.state.mode_name}")
         return self.distance_to(lat_deg, lon_deg)
+
+    # -- readiness (wait like a ground station before arming; see flight/adapters/ready.py) --
+
+    readiness_params: ReadinessParams | None = None  # None = ReadinessParams()
+    #: how long takeoff waits for readiness and retries ARM (a cold real ArduCopter needs ≈ 44 s)
+    ready_timeout_s: float = 120.0
+    #: called by takeoff while waiting: ``progress(unmet_checks, waited_s)`` (the CLI prints it)
+    ready_progress: Callable[[list[UnmetCheck], float], None] | None = None
+    arm_attempts: int = 0  # ARM commands sent by arm_when_ready, for reports
+
+    def unmet_checks(self) -> list[UnmetCheck]:
+        """The readiness checks the current state fails (:func:`flight.readiness.unmet_checks`)."""
+        return unmet_checks(self.state, self.readiness_params)
+
+    async def wait_ready(self, timeout_s: float, progress: Any = None) -> VehicleState:
+        """See :func:`flight.adapters.ready.wait_ready`."""
+        from flight.adapters.ready import wait_ready
+
+        return await wait_ready(self, timeout_s, progress)
+
+    async def arm_when_ready(self, timeout_s: float = 120.0, progress: Any = None,
+                             before_arm: Callable[[], Awaitable[None]] | None = None) -> int:
+        """See :func:`flight.adapters.ready.arm_when_ready`."""
+        from flight.adapters.ready import arm_when_ready
+
+        return await arm_when_ready(self, timeout_s, progress, before_arm)
 
     # -- common commands ---------------------------------------------------------------------
 

@@ -68,13 +68,14 @@ class Px4(AdapterBase):
         self._expect(mode)
 
     async def takeoff(self, alt_rel_m: float, wait: bool = True) -> None:
-        """Arm, NAV_TAKEOFF to home AMSL + ``alt_rel_m``; waits for Hold within 1 m."""
+        """Wait until ready to arm (:meth:`arm_when_ready`, bounded by ``ready_timeout_s``),
+        arm, NAV_TAKEOFF to home AMSL + ``alt_rel_m``; waits for Hold within 1 m."""
         if not (math.isfinite(alt_rel_m) and 1.0 <= alt_rel_m <= 1000.0):
             raise ValueError(f"alt_rel_m = {alt_rel_m!r} outside 1..1000")
-        amsl = self._home_amsl_m() + alt_rel_m
         self._expect(FlightMode.TAKEOFF, FlightMode.HOLD, self.state.mode,
                      commanded=FlightMode.TAKEOFF)
-        await self.arm()
+        await self.arm_when_ready(self.ready_timeout_s, self.ready_progress)
+        amsl = self._home_amsl_m() + alt_rel_m
         await self._long(mavlink.MAV_CMD_NAV_TAKEOFF,
                          (0, 0, 0, math.nan, math.nan, math.nan, amsl),
                          f"takeoff to {alt_rel_m:.1f} m ({amsl:.1f} m AMSL)")

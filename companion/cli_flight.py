@@ -9,7 +9,7 @@
     forced), take off to 20 m, reposition 30 m north, land there; prints each command's ACK and
     the landing error. ``--json``: one object with ``autopilot``, ``vehicle_type``,
     ``firmware``, ``streams_hz``, ``link``, ``mode``, ``armed``, ``prearm_ok``, ``not_ready``,
-    ``ready_after_s``, ``arm_attempts``, ``acks``, ``landing_error_m``.
+    ``not_ready_at_start``, ``ready_after_s``, ``arm_attempts``, ``acks``, ``landing_error_m``.
 ``forcedland state (--connect URL | --tlog FILE) [--jsonl] [--duration S]``
     The decoded VehicleState timeline: one line (``--jsonl``: one JSON object) per change of
     mode, arming, landed state, battery, GPS fix, EKF health, ~1 m of position or a STATUSTEXT,
@@ -315,6 +315,7 @@ async def check_link(link: Any, autopilot: str = "auto", fly_test: bool = False,
         "time_sync": st.time_sync_source,
         "not_ready": [str(u) for u in adapter.unmet_checks()],
     })
+    report["not_ready_at_start"] = report["not_ready"]
     report["ok"] = not h.link_lost and st.heartbeat_t_s is not None
     if not fly_test:
         return report

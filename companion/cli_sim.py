@@ -30,7 +30,11 @@ def register(sub: Any) -> None:
                    help="e.g. motor@30:index=2,mul=0.5 (repeatable)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ekf-ready", type=float, default=2.0, metavar="S",
-                   help="boot time until ready to arm (real ArduPilot ~42 s, PX4 ~10 s)")
+                   help="boot time until ready to arm (real ArduCopter ~41 s, PX4 SIH ~5 s; "
+                        "inf = never)")
+    p.add_argument("--cold-start", action="store_true",
+                   help="ArduCopter: boot like the real firmware up to --ekf-ready (no home, "
+                        "EKF converging, ARM FAILED with its 'Arm:'/'PreArm:' texts)")
     p.add_argument("--duration", type=float, default=None, help="stop after S simulated s")
     p.add_argument("--one-client-per-port", action="store_true",
                    help="like real ArduPilot SITL: each tcpin port serves one client at a time "
@@ -85,7 +89,7 @@ def _handle(args: argparse.Namespace) -> int:
                         world.elevation_at(world.origin_lat_deg, world.origin_lon_deg))
         cfg = SimConfig(autopilot=args.autopilot, vehicle=args.vehicle, home_lat_deg=home[0],
                         home_lon_deg=home[1], home_alt_amsl_m=home[2], seed=args.seed,
-                        ekf_ready_s=args.ekf_ready)
+                        ekf_ready_s=args.ekf_ready, cold_start=args.cold_start)
         urls = args.mavlink or list(DEFAULT_URLS[args.autopilot])
         sim = Simulator(cfg, failures)
         if world is not None:

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import io
 import os
 import signal
 import socket
@@ -264,8 +265,10 @@ def _wait_heartbeat(proc: subprocess.Popen[bytes], probe: str, kind: str,
                 break
             if mav is None:
                 try:  # ArduPilot's TCP port appears a moment after launch
-                    mav = mavutil.mavlink_connection(probe, source_system=250,
-                                                     source_component=190, autoreconnect=False)
+                    with contextlib.redirect_stdout(io.StringIO()):  # pymavlink's retry chatter
+                        mav = mavutil.mavlink_connection(probe, source_system=250,
+                                                         source_component=190,
+                                                         autoreconnect=False)
                 except OSError:
                     time.sleep(0.2)
                     continue

@@ -275,6 +275,13 @@ def _prearm_ok(st: Any) -> bool | None:
     return False if st.sensors_present & bit else None
 
 
+def _readiness_fields(st: Any) -> dict[str, Any]:
+    return {"prearm_ok": _prearm_ok(st), "ekf_ok": st.ekf_ok,
+            "gps_fix": st.gps_fix, "unhealthy_sensors": _unhealthy(st),
+            "home": None if st.home is None else [st.home.lat_deg, st.home.lon_deg,
+                                                  st.home.alt_amsl_m]}
+
+
 async def check_link(link: Any, autopilot: str = "auto", fly_test: bool = False,
                      force: bool = False, timeout_s: float = 10.0, sample_s: float = 3.0,
                      ready_timeout_s: float = READY_TIMEOUT_S,
@@ -334,11 +341,7 @@ async def check_link(link: Any, autopilot: str = "auto", fly_test: bool = False,
         adapter.ready_progress = progress
         report["not_ready"] = []
         await adapter.takeoff(20.0)
-        armed = adapter.state
-        report.update({"prearm_ok": _prearm_ok(armed), "ekf_ok": armed.ekf_ok,
-                       "gps_fix": armed.gps_fix, "unhealthy_sensors": _unhealthy(armed),
-                       "home": None if armed.home is None else [
-                           armed.home.lat_deg, armed.home.lon_deg, armed.home.alt_amsl_m]})
+        report.update(_readiness_fields(adapter.state))  # as it was when it armed
         pos = adapter.state.position
         assert pos is not None
         lat = pos.lat_deg + 30.0 / 111_320.0
@@ -353,6 +356,7 @@ async def check_link(link: Any, autopilot: str = "auto", fly_test: bool = False,
     except NotReady as exc:
         report["ok"] = False
         report["error"] = str(exc)
+        report.update(_readiness_fields(adapter.state))  # as it was when we gave up
         report["not_ready"] = [str(u) for u in exc.unmet]
         if exc.last_rejection:
             report["last_arm_rejection"] = exc.last_rejection

@@ -99,7 +99,7 @@ class ArduPilotBase(Firmware):
         self._cold_booted = False
         if self.cold is not None:
             self._later.extend(self.cold.texts(sim.config.home[2]))
-            self._prearm_next = self.cold.first_prearm_report_s()
+            self._prearm_next = 30.0  # the periodic pre-arm report, every 30 s from boot
 
     # ---------------------------------------------------------------- identity
 
@@ -287,7 +287,8 @@ class ArduPilotBase(Firmware):
         if num == self.mode:
             return M.MAV_RESULT_ACCEPTED
         name = self.MODES[num]
-        if num in self.NEEDS_POS and not self.pos_ok:
+        if num in self.NEEDS_POS and not self.pos_ok and (self.armed
+                                                           or self.MODE_CHECKS_DISARMED):
             self.statustext(M.MAV_SEVERITY_WARNING,
                             f"Mode change to {name} failed: requires position")
             return M.MAV_RESULT_FAILED
@@ -298,6 +299,9 @@ class ArduPilotBase(Firmware):
         return M.MAV_RESULT_ACCEPTED
 
     NEEDS_POS = COPTER_NEEDS_POS
+    # ArduCopter skips a mode's position check while disarmed (Copter::set_mode,
+    # ignore_checks = !armed: "we rely on the arming check"); a cold boot accepts GUIDED
+    MODE_CHECKS_DISARMED = True
 
     def mode_allowed(self, num: int) -> bool:
         return True
@@ -393,9 +397,13 @@ class ArduPilotBase(Firmware):
             if self.armed:
                 return M.MAV_RESULT_ACCEPTED
             if self.cold is not None and not self.ekf_ready:
-                for check in self.cold.arm_failures(self.t):
+                failing = self._cold_failures()
+                for check in failing:
                     self.statustext(M.MAV_SEVERITY_CRITICAL, f"Arm: {check}")
-                return M.MAV_RESULT_FAILED
+                if failing:
+                    return M.MAV_RESULT_FAILED
+                self.do_arm()  # as the real one: a mode without position arms without one
+                return M.MAV_RESULT_ACCEPTED
             if not self.arm_checks_ok():
                 if not self.ekf_ready:
                     self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: EKF3 waiting for GPS config data")
@@ -446,9 +454,8 @@ class ArduPilotBase(Firmware):
         if self.armed or self.t < self._prearm_next:
             return
         self._prearm_next = self.t + 30.0
-        if self.cold is not None and not self.ekf_ready:
-            self.statustext(M.MAV_SEVERITY_CRITICAL,
-                            f"PreArm: {self.cold.arm_failures(self.t)[0]}")
+        if self.cold is not None and self._cold_failures():
+            self.statustext(M.MAV_SEVERITY_CRITICAL, f"PreArm: {self._cold_failures()[0]}")
         elif self._batt_level:
             self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: Battery 1 low voltage failsafe")
             self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: Battery failsafe")
@@ -545,6 +552,12 @@ class ArduPilotBase(Firmware):
         nan = float("nan")
         return [nan, nan, nan, nan]
 
+    def _cold_failures(self) -> tuple[str, ...]:
+        """The cold boot's failing arming checks now, for the current mode."""
+        if self.cold is None:
+            return ()
+        return self.cold.arm_failures(self.t, self.mode in self.NEEDS_POS)
+
     def build_HOME_POSITION(self) -> Any:
         if self.cold is not None and not self.cold.home_set(self.t):
             return None  # no home until the EKF origin is set
@@ -560,7 +573,8 @@ class ArduPilotBase(Firmware):
         h = _SYS_HEALTH & ~self.health_clear
         if self.armed:
             h |= _ZXY
-        if not self.ekf_ready or self._batt_level:
+        cold_failing = self.cold is not None and bool(self._cold_failures())
+        if cold_failing or (self.cold is None and not self.ekf_ready) or self._batt_level:
             h &= ~M.MAV_SYS_STATUS_PREARM_CHECK
         if not self.pos_ok and self.ekf_failsafe:
             h &= ~M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
@@ -654,6 +668,7 @@ class ArduPilotBase(Firmware):
 
 class ArduCopter(ArduPilotBase):
     MAV_TYPE = M.MAV_TYPE_QUADROTOR
+    MODE_CHECKS_DISARMED = False
     # LOITER braking seen in pilot_override.tlog: 8.7 m/s to rest in 13 m
     LOITER_BRAKE_MPS2 = 3.5
     # AC_ATTITUDE_CONTROL_ANGLE_LIMIT_MIN: with the throttle saturated the lean angle limit

@@ -25,11 +25,16 @@ this period; their README says so). Times in s from launch:
          41.27 ARM → ACCEPTED
 =======  ===============================================================================
 
-Every "Arm:"/"PreArm:" text is severity CRITICAL (2); the SYS_STATUS pre-arm bit is present and
-unhealthy until ready. :class:`ColdStart` scales the table so that the vehicle is ready at
-``ready_s`` (the sim's ``ekf_ready_s``; ``inf`` = never: it stays at "Need Position
-Estimate" like a vehicle whose GPS never gets good enough). After the first periodic PreArm
-report the firmware repeats it every 30 s.
+Every "Arm:"/"PreArm:" text is severity CRITICAL (2). "Need Position Estimate" is a check of
+the modes that need a position (the client above sat in GUIDED): a second run in which the
+client left the vehicle in STABILIZE (``forcedland check --fly-test`` waiting) saw the
+SYS_STATUS pre-arm bit (present) turn healthy ≈ 21 s after launch, with the EKF still at 0xa7 —
+in STABILIZE it would arm from then on, without a position. The periodic "PreArm: …" report
+(the first failing check) comes every 30 s of firmware time from boot.
+
+:class:`ColdStart` scales the table so that the vehicle is ready at ``ready_s`` (the sim's
+``ekf_ready_s``; ``inf`` = never: it stays at "Need Position Estimate", like a vehicle whose GPS
+never gets good enough).
 """
 
 from __future__ import annotations
@@ -72,8 +77,8 @@ ARM_FAILURES: tuple[tuple[float, tuple[str, ...]], ...] = (
     (18.44, ("Gyros inconsistent", "Need Position Estimate")),
     (22.7, ("Need Position Estimate",)),
 )
-BOOTED_S, EKF_ZERO_S, EKF_TILT_S, GPS_FIX_S, HOME_S, FIRST_PREARM_S = (
-    0.86, 4.06, 4.55, 8.55, 18.44, 28.88)
+POSITION_CHECK = "Need Position Estimate"  # only in the modes that need a position
+BOOTED_S, EKF_ZERO_S, EKF_TILT_S, GPS_FIX_S, HOME_S = 0.86, 4.06, 4.55, 8.55, 18.44
 EKF_UNINITIALISED, EKF_NO_ABS_POS, EKF_GOOD = 0x400, 0xA7, 0x33F
 
 
@@ -116,18 +121,16 @@ class ColdStart:
     def home_set(self, t_s: float) -> bool:
         return t_s >= self.at(HOME_S)
 
-    def arm_failures(self, t_s: float) -> tuple[str, ...]:
-        """The failing arming checks at ``t_s`` (empty once ready), as the firmware names them."""
+    def arm_failures(self, t_s: float, position_mode: bool = True) -> tuple[str, ...]:
+        """The failing arming checks at ``t_s`` (empty once ready), as the firmware names them;
+        ``position_mode``: the current mode needs a position (GUIDED, LOITER, AUTO, …)."""
         if self.ready(t_s):
             return ()
         current: tuple[str, ...] = ARM_FAILURES[0][1]
         for start, checks in ARM_FAILURES:
             if t_s >= self.at(start):
                 current = checks
-        return current
-
-    def first_prearm_report_s(self) -> float:
-        return self.at(FIRST_PREARM_S)
+        return current if position_mode else tuple(c for c in current if c != POSITION_CHECK)
 
     def texts(self, home_alt_m: float) -> list[tuple[float, int, str]]:
         """(simulated s, severity, text) of the boot messages up to ready (if ever)."""

@@ -73,6 +73,9 @@ def test_check_waits_for_a_cold_sim_and_flies() -> None:
 def test_check_gives_up_on_a_sim_that_never_gets_ready() -> None:
     r, rep = _run("inf", "--ready-timeout-s", "8")
     assert r.returncode == 1 and not rep["ok"] and rep["landing_error_m"] is None
-    assert [x.split(":")[0] for x in rep["not_ready"]] == ["ekf", "prearm"], rep["not_ready"]
+    # left in STABILIZE, the firmware's own pre-arm checks pass without a position (as the
+    # real one's do); the check still waits for one to fly GUIDED
+    assert rep["not_ready"] == ["ekf: EKF not ready: no absolute position (flags 0xa7)"]
+    assert rep["prearm_ok"] is True and rep["home"] is not None
     assert "check: gave up: not ready to arm after 8 s; failing: ekf: EKF not ready" in r.stderr
     assert rep["arm_attempts"] == 0 and rep["armed"] is False

@@ -97,49 +97,69 @@ def test_cold_start_table_scales_to_ready_time() -> None:
         SimConfig(autopilot="px4", cold_start=True)
 
 
-def _cold_check(ready_s: float, timeout_s: float) -> tuple[dict[str, Any], list[tuple[float, list[str]]]]:
+def _cold_check(ready_s: float, timeout_s: float, guided_first: bool = False,
+                ) -> tuple[dict[str, Any], list[tuple[float, list[str]]]]:
     from companion.cli_flight import check_link
 
-    seen: list[tuple[float, list[str]]] = []
+    seen: list[tuple[float, list[str]]] = []  # (sim s from boot, failing checks)
 
     async def main() -> dict[str, Any]:
         async with sim_session(SimConfig(seed=3, ekf_ready_s=ready_s, cold_start=True)) as s:
             link = MavLink(s.transport, LinkConfig())
             await link.start()
+            await link.wait_target(5.0)
+            if guided_first:  # as the old check did: GUIDED (accepted while disarmed, after
+                await link.clock.sleep(2.0)  # the boot: "ArduPilot Ready" resets the mode)
+                await link.commands.command_long(mavlink.MAV_CMD_DO_SET_MODE, (1, 4),
+                                                 want="GUIDED")
             rep = await check_link(link, fly_test=True, ready_timeout_s=timeout_s,
-                                   progress=lambda u, w: seen.append((w, [str(x) for x in u])))
+                                   progress=lambda u, w: seen.append(
+                                       (s.truth.t_s, [str(x) for x in u])))
             await link.close()
             return rep
 
     return vtime.run(main()), seen
 
 
+def _checks(lines: list[str]) -> list[str]:
+    return [x.split(":")[0] for x in lines]
+
+
 def test_fly_test_waits_for_a_cold_arducopter_and_then_lands() -> None:
     rep, seen = _cold_check(41.0, 120.0)
     assert rep["ok"], rep
-    # the wait starts 3 s after the first heartbeat (the check's sample period)
+    # the wait starts 3 s after the first heartbeat (the check's sample period): nothing ready
+    assert _checks(rep["not_ready_at_start"]) == ["gps", "ekf", "home", "prearm"]
     assert rep["ready_after_s"] == pytest.approx(41.0 - 3.0, abs=1.5)
     assert rep["prearm_ok"] is True and rep["ekf_ok"] is True and rep["home"] is not None
     assert rep["not_ready"] == [] and rep["arm_attempts"] == 1
     assert rep["landing_error_m"] is not None and rep["landing_error_m"] <= 1.5
-    # progress: the checks as they were met one after the other, with the real texts
-    first = seen[0][1]
-    assert any(x.startswith("ekf: EKF not ready") for x in first)
-    assert any(x.startswith("home:") for x in first)
-    last = seen[-1][1]
-    assert [x.split(":")[0] for x in last] == ["ekf", "prearm"]
-    assert "PreArm: Need Position Estimate" in last[-1]
+    # progress: the checks met one after the other as on the real firmware (GPS fix 8.6 s,
+    # home 18.4 s, pre-arm in STABILIZE once the IMUs agree 22.7 s, the EKF's position last)
+    changes = [c for i, c in enumerate(_checks(x) for _, x in seen)
+               if i == 0 or c != _checks(seen[i - 1][1])]
+    assert changes == [["gps", "ekf", "home", "prearm"], ["ekf", "home", "prearm"],
+                       ["ekf", "prearm"], ["ekf"]]
+    assert "ekf: EKF not ready: no absolute position (flags 0xa7)" in seen[-1][1]
+    met: dict[str, float] = {}
+    for t, x in seen:
+        for name in ("gps", "home", "prearm"):
+            if name not in _checks(x):
+                met.setdefault(name, t)
+    # seen within a poll (0.25 s) and a stream period (GPS 5 Hz, SYS_STATUS 2 Hz) of the table
+    assert 8.55 <= met["gps"] <= 8.55 + 0.6 and 18.44 <= met["home"] <= 18.44 + 2.1
+    assert 22.7 <= met["prearm"] <= 22.7 + 0.8
     assert all(b[0] >= a[0] for a, b in zip(seen, seen[1:], strict=False))
 
 
 def test_fly_test_gives_up_on_a_vehicle_that_never_gets_ready() -> None:
-    rep, seen = _cold_check(math.inf, 60.0)
+    rep, seen = _cold_check(math.inf, 60.0, guided_first=True)
     assert not rep["ok"] and rep["landing_error_m"] is None
-    assert [x.split(":")[0] for x in rep["not_ready"]] == ["ekf", "prearm"]
-    assert rep["not_ready"][0] == "ekf: EKF not ready: no absolute position (flags 0xa7)"
-    assert "PreArm: Need Position Estimate" in rep["not_ready"][1]
+    assert rep["not_ready"] == [
+        "ekf: EKF not ready: no absolute position (flags 0xa7)",
+        "prearm: pre-arm checks failing (SYS_STATUS): PreArm: Need Position Estimate"]
     assert rep["error"].startswith("timed out after 60.00 s waiting for the vehicle to be ready")
     assert rep["arm_attempts"] == 0  # never armed while it said not ready, never forced
     # a progress line at least every 5 s until the give-up
-    times = [w for w, _ in seen]
-    assert times[-1] >= 55.0 and max(b - a for a, b in zip(times, times[1:], strict=False)) <= 5.3
+    times = [t for t, _ in seen]
+    assert times[-1] - times[0] >= 55.0 and max(b - a for a, b in zip(times, times[1:], strict=False)) <= 5.3

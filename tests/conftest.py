@@ -73,7 +73,7 @@ def pytest_terminal_summary(terminalreporter: Any) -> None:
             continue
         n = _count(reports, reason)
         if n:
-            verb = "failed (CI=true makes absence an error)" if ON_CI else "skipped"
+            verb = "errored (CI=true makes the absence an error)" if ON_CI else "skipped"
             lines.append(f"{n} tests {verb}: {path} is absent; set {env}=/path/to/it "
                          f"(or place it at {path}) to run them")
     if lines:

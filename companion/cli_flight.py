@@ -336,9 +336,11 @@ async def check_link(link: Any, autopilot: str = "auto", fly_test: bool = False,
     try:
         await adapter.wait_ready(ready_timeout_s, progress)
         report["ready_after_s"] = round(link.now_s() - t_wait, 1)
-        # the ARM retries inside takeoff get what is left of the same bound
-        adapter.ready_timeout_s = max(1.0, ready_timeout_s - (link.now_s() - t_wait))
-        adapter.ready_progress = progress
+        # the ARM retries inside takeoff get what is left of the same bound (and its clock)
+        waited = link.now_s() - t_wait
+        adapter.ready_timeout_s = max(1.0, ready_timeout_s - waited)
+        if progress is not None:
+            adapter.ready_progress = lambda unmet, w: progress(unmet, w + waited)
         report["not_ready"] = []
         await adapter.takeoff(20.0)
         report.update(_readiness_fields(adapter.state))  # as it was when it armed

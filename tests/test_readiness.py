@@ -163,3 +163,74 @@ def test_fly_test_gives_up_on_a_vehicle_that_never_gets_ready() -> None:
     # a progress line at least every 5 s until the give-up
     times = [t for t, _ in seen]
     assert times[-1] - times[0] >= 55.0 and max(b - a for a, b in zip(times, times[1:], strict=False)) <= 5.3
+
+
+class _Clock:
+    async def sleep(self, s: float) -> None:
+        import asyncio
+
+        await asyncio.sleep(s)
+
+
+class _Link:
+    clock = _Clock()
+
+    def now_s(self) -> float:
+        import asyncio
+
+        return asyncio.get_running_loop().time()
+
+
+class _Adapter:
+    """Readiness checks pass, but the firmware refuses ARM ``refusals`` times (a check that
+    telemetry does not show), saying why in a STATUSTEXT; ``result`` is its ACK."""
+
+    def __init__(self, refusals: int, result: str = "MAV_RESULT_FAILED") -> None:
+        self.link = _Link()
+        self.refusals, self.result = refusals, result
+        self.arm_attempts = 0
+        self.arm_times: list[float] = []
+        self.state = replace(READY, t_s=0.0, statustexts=())
+
+    def unmet_checks(self) -> list[Any]:
+        return []
+
+    async def arm(self) -> None:
+        from flight.errors import CommandRejected
+
+        t = self.link.now_s()
+        self.arm_times.append(t)
+        if len(self.arm_times) <= self.refusals:
+            self.state = replace(self.state, t_s=t, statustexts=self.state.statustexts + (
+                StatusText(t + 0.02, 2, "Arm: Throttle too high"),))
+            raise CommandRejected(self.result, "MAV_CMD_COMPONENT_ARM_DISARM", "arm")
+        self.state = replace(self.state, t_s=t, armed=True)
+
+
+def test_arm_retried_every_2_s_while_the_firmware_refuses_never_forced() -> None:
+    from flight.adapters.ready import arm_when_ready
+
+    ad = _Adapter(refusals=2)
+    seen: list[list[str]] = []
+    n = vtime.run(arm_when_ready(ad, 30.0, lambda u, w: seen.append([str(x) for x in u])))
+    assert n == 3 and ad.arm_attempts == 3 and ad.state.armed
+    assert [round(b - a, 2) for a, b in zip(ad.arm_times, ad.arm_times[1:], strict=False)] == [
+        2.1, 2.1]  # 0.1 s for the firmware's texts, then retry_s
+    assert seen[0] == ["arm: MAV_CMD_COMPONENT_ARM_DISARM MAV_RESULT_FAILED: Arm: Throttle too high"]
+
+
+def test_arm_gives_up_with_the_last_rejection_and_stops_on_unsupported() -> None:
+    from flight.adapters.ready import arm_when_ready
+    from flight.errors import CommandRejected, NotReady
+
+    ad = _Adapter(refusals=100, result="MAV_RESULT_TEMPORARILY_REJECTED")
+    with pytest.raises(NotReady) as ei:
+        vtime.run(arm_when_ready(ad, 7.0))
+    assert ad.arm_attempts == 4 and not ad.state.armed  # at 0, 2.1, 4.2, 6.3 s; 6.4 + 2 > 7
+    assert ei.value.last_rejection == ("MAV_CMD_COMPONENT_ARM_DISARM "
+                                       "MAV_RESULT_TEMPORARILY_REJECTED: Arm: Throttle too high")
+    assert [str(u) for u in ei.value.unmet] == ["arm: " + ei.value.last_rejection]
+    bad = _Adapter(refusals=100, result="MAV_RESULT_UNSUPPORTED")
+    with pytest.raises(CommandRejected):
+        vtime.run(arm_when_ready(bad, 30.0))
+    assert bad.arm_attempts == 1

@@ -179,9 +179,9 @@ def _set_params(mav: Any, params: dict[str, float], bytewise: bool, timeout_s: f
         deadline = time.monotonic() + timeout_s
         ptype = m.MAV_PARAM_TYPE_REAL32
         if bytewise:  # learn the type: integer parameters are sent as their bytes
-            mav.mav.param_request_read_send(mav.target_system, mav.target_component,
-                                            name.encode(), -1)
-            while time.monotonic() < deadline:
+            while time.monotonic() < deadline:  # asked again each second (UDP, early boot)
+                mav.mav.param_request_read_send(mav.target_system, mav.target_component,
+                                                name.encode(), -1)
                 msg = mav.recv_match(type="PARAM_VALUE", blocking=True, timeout=1.0)
                 if msg is not None and msg.param_id == name:
                     ptype = msg.param_type

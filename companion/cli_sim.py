@@ -23,13 +23,18 @@ def register(sub: Any) -> None:
                    help="world (sitl.world.open_world spec): its elevation is the ground under "
                         "the vehicle; without --home the home is the world's origin")
     p.add_argument("--home", default=None, metavar="LAT,LON,ALT_M",
-                   help="home position (write --home=-35.36,149.16,584 for a negative LAT)")
+                   help="home position, degrees and m AMSL, e.g. --home -35.363261,149.165230,584 "
+                        "(ArduPilot's SITL field)")
     p.add_argument("--speedup", type=float, default=1.0, help="x real time (0 = unpaced)")
     p.add_argument("--fail", action="append", default=[], metavar="SPEC",
                    help="e.g. motor@30:index=2,mul=0.5 (repeatable)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ekf-ready", type=float, default=2.0, metavar="S",
-                   help="boot time until ready to arm (real ArduPilot ~42 s, PX4 ~10 s)")
+                   help="boot time until ready to arm (real ArduCopter ~41 s, PX4 SIH ~5 s; "
+                        "inf = never)")
+    p.add_argument("--cold-start", action="store_true",
+                   help="ArduCopter: boot like the real firmware up to --ekf-ready (no home, "
+                        "EKF converging, ARM FAILED with its 'Arm:'/'PreArm:' texts)")
     p.add_argument("--duration", type=float, default=None, help="stop after S simulated s")
     p.add_argument("--one-client-per-port", action="store_true",
                    help="like real ArduPilot SITL: each tcpin port serves one client at a time "
@@ -49,8 +54,8 @@ def register(sub: Any) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="directory to write")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--origin", default=None, metavar="LAT,LON,ALT_M",
-                   help="image centre and ground altitude AMSL (default: PX4 SITL home; "
-                        "write --origin=-35.36,149.16,584 for a negative LAT)")
+                   help="image centre and ground altitude AMSL (default: PX4 SITL home), e.g. "
+                        "--origin -35.363261,149.165230,584")
     p.add_argument("--size-m", default="300,300", metavar="W,H",
                    help="raster width,height in metres, each in [10, 5000] (default 300,300)")
     p.add_argument("--m-per-px", type=float, default=0.1, metavar="R",
@@ -84,7 +89,7 @@ def _handle(args: argparse.Namespace) -> int:
                         world.elevation_at(world.origin_lat_deg, world.origin_lon_deg))
         cfg = SimConfig(autopilot=args.autopilot, vehicle=args.vehicle, home_lat_deg=home[0],
                         home_lon_deg=home[1], home_alt_amsl_m=home[2], seed=args.seed,
-                        ekf_ready_s=args.ekf_ready)
+                        ekf_ready_s=args.ekf_ready, cold_start=args.cold_start)
         urls = args.mavlink or list(DEFAULT_URLS[args.autopilot])
         sim = Simulator(cfg, failures)
         if world is not None:

@@ -13,6 +13,7 @@ import math
 from typing import Any
 
 from sitl.autopilot import Firmware, M
+from sitl.coldstart import ColdStart
 from sitl.vehicle import CopterSetpoint, PlaneSetpoint
 
 COPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
@@ -93,6 +94,12 @@ class ArduPilotBase(Firmware):
         for k, v in defaults.items():
             self.set_param_default(k, v, k in ints)
         self.home_q_yaw = math.radians(sim.config.home_yaw_deg)
+        # a cold real boot (SimConfig.cold_start, sitl/coldstart.py): texts, EKF, GPS, home
+        self.cold = ColdStart(sim.config.ekf_ready_s) if sim.config.cold_start else None
+        self._cold_booted = False
+        if self.cold is not None:
+            self._later.extend(self.cold.texts(sim.config.home[2]))
+            self._prearm_next = 30.0  # the periodic pre-arm report, every 30 s from boot
 
     # ---------------------------------------------------------------- identity
 
@@ -107,6 +114,8 @@ class ArduPilotBase(Firmware):
     GUIDED_LIKE = {3, 4, 6, 7, 9, 21}
 
     def system_status(self) -> int:
+        if self.cold is not None and self.cold.booting(self.t):
+            return M.MAV_STATE_BOOT
         if not self.armed:
             return M.MAV_STATE_STANDBY
         if self.failsafe_critical:
@@ -283,7 +292,8 @@ class ArduPilotBase(Firmware):
         if num == self.mode:
             return M.MAV_RESULT_ACCEPTED
         name = self.MODES[num]
-        if num in self.NEEDS_POS and not self.pos_ok:
+        if num in self.NEEDS_POS and not self.pos_ok and (self.armed
+                                                           or self.MODE_CHECKS_DISARMED):
             self.statustext(M.MAV_SEVERITY_WARNING,
                             f"Mode change to {name} failed: requires position")
             return M.MAV_RESULT_FAILED
@@ -294,6 +304,9 @@ class ArduPilotBase(Firmware):
         return M.MAV_RESULT_ACCEPTED
 
     NEEDS_POS = COPTER_NEEDS_POS
+    # ArduCopter skips a mode's position check while disarmed (Copter::set_mode,
+    # ignore_checks = !armed: "we rely on the arming check"); a cold boot accepts GUIDED
+    MODE_CHECKS_DISARMED = True
 
     def mode_allowed(self, num: int) -> bool:
         return True
@@ -388,6 +401,14 @@ class ArduPilotBase(Firmware):
         if params[0] == 1.0:
             if self.armed:
                 return M.MAV_RESULT_ACCEPTED
+            if self.cold is not None and not self.ekf_ready:
+                failing = self._cold_failures()
+                for check in failing:
+                    self.statustext(M.MAV_SEVERITY_CRITICAL, f"Arm: {check}")
+                if failing:
+                    return M.MAV_RESULT_FAILED
+                self.do_arm()  # as the real one: a mode without position arms without one
+                return M.MAV_RESULT_ACCEPTED
             if not self.arm_checks_ok():
                 if not self.ekf_ready:
                     self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: EKF3 waiting for GPS config data")
@@ -438,7 +459,9 @@ class ArduPilotBase(Firmware):
         if self.armed or self.t < self._prearm_next:
             return
         self._prearm_next = self.t + 30.0
-        if self._batt_level:
+        if self.cold is not None and self._cold_failures():
+            self.statustext(M.MAV_SEVERITY_CRITICAL, f"PreArm: {self._cold_failures()[0]}")
+        elif self._batt_level:
             self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: Battery 1 low voltage failsafe")
             self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: Battery failsafe")
 
@@ -534,11 +557,29 @@ class ArduPilotBase(Firmware):
         nan = float("nan")
         return [nan, nan, nan, nan]
 
+    def _cold_failures(self) -> tuple[str, ...]:
+        """The cold boot's failing arming checks now, for the current mode."""
+        if self.cold is None:
+            return ()
+        return self.cold.arm_failures(self.t, self.mode in self.NEEDS_POS)
+
+    def build_HOME_POSITION(self) -> Any:
+        if self.cold is not None and not self.cold.home_set(self.t):
+            return None  # no home until the EKF origin is set
+        return super().build_HOME_POSITION()
+
+    def update_sensors(self, dt: float) -> None:
+        super().update_sensors(dt)
+        if (self.cold is not None and not self.ekf_ready and self.gps_enabled
+                and self.cold.gps_fixed(self.t)):
+            self.gps_fix, self.gps_sats = self.GPS_FIX_OK, 10  # fix long before the EKF uses it
+
     def sys_health(self) -> int:
         h = _SYS_HEALTH & ~self.health_clear
         if self.armed:
             h |= _ZXY
-        if not self.ekf_ready or self._batt_level:
+        cold_failing = self.cold is not None and bool(self._cold_failures())
+        if cold_failing or (self.cold is None and not self.ekf_ready) or self._batt_level:
             h &= ~M.MAV_SYS_STATUS_PREARM_CHECK
         if not self.pos_ok and self.ekf_failsafe:
             h &= ~M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
@@ -564,7 +605,7 @@ class ArduPilotBase(Firmware):
 
     def ekf_flags(self) -> int:
         if not self.ekf_ready:
-            return 0
+            return 0 if self.cold is None else self.cold.ekf_flags(self.t)
         if self.pos_ok:
             return 0x33F
         if self.gps_lost_t is not None and self.t - self.gps_lost_t > 15.3:
@@ -612,6 +653,10 @@ class ArduPilotBase(Firmware):
             self._hb_next = self.t + 1.0
             self.send_heartbeat()
         self._say_due()
+        if self.cold is not None and not self._cold_booted and not self.cold.booting(self.t):
+            self._cold_booted = True  # "ArduPilot Ready": the boot ends in the default mode
+            if not self.armed and self.mode != 0:
+                self.enter_mode(0)
         self.prearm_report()
         self.check_battery()
         self.check_gcs()
@@ -628,6 +673,7 @@ class ArduPilotBase(Firmware):
 
 class ArduCopter(ArduPilotBase):
     MAV_TYPE = M.MAV_TYPE_QUADROTOR
+    MODE_CHECKS_DISARMED = False
     # LOITER braking seen in pilot_override.tlog: 8.7 m/s to rest in 13 m
     LOITER_BRAKE_MPS2 = 3.5
     # AC_ATTITUDE_CONTROL_ANGLE_LIMIT_MIN: with the throttle saturated the lean angle limit

@@ -20,15 +20,25 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+<<<<<<< HEAD
 from collections.abc import Callable
+=======
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
+>>>>>>> first-contact
 from typing import Any, Protocol, runtime_checkable
 
 import pymap3d
 
 from flight.errors import CommandRejected, LinkTimeout, NotSupported, PilotInControl
 from flight.link import MavLink, mavlink
+<<<<<<< HEAD
 from flight.modes import ModeAttribution, ModeAttributor, ModeCause
 from flight.state import StateTracker
+=======
+from flight.readiness import ReadinessParams, UnmetCheck, unmet_checks
+from flight.state import ModeChange, StateTracker
+>>>>>>> first-contact
 from flight.telemetry import FlightMode, LandedState, VehicleState
 
 log = logging.getLogger(__name__)
@@ -232,6 +242,32 @@ class AdapterBase:
             raise CommandRejected("PILOT_OVERRIDE", "reposition", "arrival",
                                   f"pilot switched to {self.state.mode_name}")
         return self.distance_to(lat_deg, lon_deg)
+
+    # -- readiness (wait like a ground station before arming; see flight/adapters/ready.py) --
+
+    readiness_params: ReadinessParams | None = None  # None = ReadinessParams()
+    #: how long takeoff waits for readiness and retries ARM (a cold real ArduCopter needs ≈ 44 s)
+    ready_timeout_s: float = 120.0
+    #: called by takeoff while waiting: ``progress(unmet_checks, waited_s)`` (the CLI prints it)
+    ready_progress: Callable[[list[UnmetCheck], float], None] | None = None
+    arm_attempts: int = 0  # ARM commands sent by arm_when_ready, for reports
+
+    def unmet_checks(self) -> list[UnmetCheck]:
+        """The readiness checks the current state fails (:func:`flight.readiness.unmet_checks`)."""
+        return unmet_checks(self.state, self.readiness_params)
+
+    async def wait_ready(self, timeout_s: float, progress: Any = None) -> VehicleState:
+        """See :func:`flight.adapters.ready.wait_ready`."""
+        from flight.adapters.ready import wait_ready
+
+        return await wait_ready(self, timeout_s, progress)
+
+    async def arm_when_ready(self, timeout_s: float = 120.0, progress: Any = None,
+                             before_arm: Callable[[], Awaitable[None]] | None = None) -> int:
+        """See :func:`flight.adapters.ready.arm_when_ready`."""
+        from flight.adapters.ready import arm_when_ready
+
+        return await arm_when_ready(self, timeout_s, progress, before_arm)
 
     # -- common commands ---------------------------------------------------------------------
 

@@ -20,25 +20,16 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
-<<<<<<< HEAD
-from collections.abc import Callable
-=======
 from collections.abc import Awaitable, Callable
-from dataclasses import dataclass
->>>>>>> first-contact
 from typing import Any, Protocol, runtime_checkable
 
 import pymap3d
 
 from flight.errors import CommandRejected, LinkTimeout, NotSupported, PilotInControl
 from flight.link import MavLink, mavlink
-<<<<<<< HEAD
 from flight.modes import ModeAttribution, ModeAttributor, ModeCause
-from flight.state import StateTracker
-=======
 from flight.readiness import ReadinessParams, UnmetCheck, unmet_checks
-from flight.state import ModeChange, StateTracker
->>>>>>> first-contact
+from flight.state import StateTracker
 from flight.telemetry import FlightMode, LandedState, VehicleState
 
 log = logging.getLogger(__name__)

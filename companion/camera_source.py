@@ -24,8 +24,10 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+import pymap3d
 
 from flight.camera import CameraIntrinsics, Mount
+from flight.telemetry import VehicleState
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +56,31 @@ class FrameSource(Protocol):
 
 # (lat_deg, lon_deg, alt_amsl_m, roll_rad, pitch_rad, yaw_rad) at a companion time, or None
 PoseFn = Callable[[float], tuple[float, float, float, float, float, float] | None]
+
+
+Pose6 = tuple[float, float, float, float, float, float]  # lat, lon, alt AMSL, roll, pitch, yaw
+
+
+def render_pose(st: VehicleState, t_s: float, max_truth_age_s: float = 1.0
+                ) -> tuple[Pose6 | None, str]:
+    """Where a synthetic camera beside a SITL looks from at ``t_s``: the simulator's truth
+    (``VehicleState.sim_truth``: ArduPilot SIM_STATE, PX4 SIH HIL_STATE_QUATERNION) moved on
+    by its velocity to ``t_s`` when it is at most ``max_truth_age_s`` old, so that the app's
+    pose estimate, time alignment and geolocation errors show up; else the autopilot's own
+    estimate (then geolocation looks perfect by construction). Returns (pose, "truth" /
+    "estimate"), or (None, "") without a position."""
+    tr = st.sim_truth
+    if tr is not None and -0.05 <= t_s - tr.t_s <= max_truth_age_s:
+        dt = t_s - tr.t_s
+        vn, ve, vd = tr.vel_ned_mps
+        lat, lon, alt = pymap3d.ned2geodetic(vn * dt, ve * dt, vd * dt, tr.lat_deg, tr.lon_deg,
+                                             tr.alt_amsl_m)
+        return (float(lat), float(lon), float(alt), tr.roll_rad, tr.pitch_rad,
+                tr.yaw_rad), "truth"
+    p, a = st.position, st.attitude
+    if p is None or a is None:
+        return None, ""
+    return (p.lat_deg, p.lon_deg, p.alt_amsl_m, a.roll_rad, a.pitch_rad, a.yaw_rad), "estimate"
 
 
 class WorldSource:

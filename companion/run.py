@@ -11,13 +11,16 @@ import socket
 from pathlib import Path
 from typing import Any
 
+import pymap3d
+
 from companion.app import ForcedLandingApp, camera_from_config
-from companion.camera_source import open_source
+from companion.camera_source import open_source, render_pose
 from companion.config import AppConfig, ConfigError
 from companion.journal import Journal
 from flight.adapters import make_adapter
 from flight.errors import LinkTimeout
 from flight.link import LinkConfig, MavLink
+from flight.telemetry import Autopilot
 
 log = logging.getLogger(__name__)
 
@@ -82,12 +85,35 @@ async def run_app(cfg: AppConfig, duration_s: float | None = None) -> int:
                 log.warning("still waiting for the autopilot: %s", e)
         holder: dict[str, ForcedLandingApp] = {}
 
-        def pose_fn(_t: float) -> tuple[float, float, float, float, float, float] | None:
+        synthetic = cfg.camera.source.strip().startswith("world:")
+        if synthetic:  # beside a SITL: ask for the simulator's truth to render at
+            truth_msg = "SIM_STATE" if adapter.state.autopilot is Autopilot.ARDUPILOT \
+                else "HIL_STATE_QUATERNION"
+            try:
+                ack = await adapter.cmd.set_message_interval(truth_msg, 20.0, timeout_s=1.0,
+                                                             retries=1, check=False)
+                log.info("simulator truth %s at 20 Hz: %s", truth_msg, ack.result_name)
+            except LinkTimeout:
+                log.warning("simulator truth %s: no answer", truth_msg)
+        seen_source, journalled_t = [""], [-1e9]
+
+        def pose_fn(t: float) -> tuple[float, float, float, float, float, float] | None:
             st = adapter.state
-            if st.position is None or st.attitude is None:
+            pose, source = render_pose(st, t)
+            if pose is None:
                 return None
-            p, a = st.position, st.attitude
-            return (p.lat_deg, p.lon_deg, p.alt_amsl_m, a.roll_rad, a.pitch_rad, a.yaw_rad)
+            if source != seen_source[0]:
+                seen_source[0] = source
+                log.log(logging.WARNING if source == "estimate" else logging.INFO,
+                        "synthetic camera renders at the %s pose", source)
+            p = st.position
+            if source == "truth" and p is not None and t - journalled_t[0] >= 1.0:
+                journalled_t[0] = t  # truth vs the autopilot's estimate, once a second
+                n, e, d = pymap3d.geodetic2ned(p.lat_deg, p.lon_deg, p.alt_amsl_m, *pose[:3])
+                journal.write("truth", t, truth=pose, estimate=(p.lat_deg, p.lon_deg,
+                                                                p.alt_amsl_m),
+                              est_err_ne_m=(float(n), float(e)), est_err_down_m=float(d))
+            return pose
 
         camera = open_source(cfg.camera.source, intr, mount, pose_fn, cfg.camera.latency_s)
         app = ForcedLandingApp(cfg, link, adapter, camera, journal, intrinsics=intr, mount=mount)

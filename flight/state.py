@@ -53,6 +53,7 @@ from flight.telemetry import (
     LocalPosition,
     Position,
     ServoOutputs,
+    SimTruth,
     StatusText,
     VehicleState,
 )
@@ -334,6 +335,8 @@ class StateTracker:
             "TIMESYNC": self._timesync,
             "CURRENT_MODE": self._current_mode,
             "AUTOPILOT_VERSION": self._autopilot_version,
+            "SIM_STATE": self._sim_state,
+            "HIL_STATE_QUATERNION": self._hil_state_quaternion,
         }
 
     # -- wiring ------------------------------------------------------------------------------
@@ -593,6 +596,35 @@ class StateTracker:
         rates = tuple(_f(v) or 0.0 for v in (msg.rollspeed, msg.pitchspeed, msg.yawspeed))
         self._set(t_s, attitude=Attitude(self._stamp(msg.time_boot_ms, t_s), roll, pitch, yaw,
                                          rates, (w, x, y, z)))  # type: ignore[arg-type]
+
+    def _sim_state(self, msg: Any, t_s: float) -> None:
+        """ArduPilot SITL's truth (lat/lon in degrees; newer builds also send *_int degE7)."""
+        lat, lon = _f(msg.lat), _f(msg.lon)
+        li, lo = getattr(msg, "lat_int", 0), getattr(msg, "lon_int", 0)
+        if li or lo:
+            lat, lon = li / 1e7, lo / 1e7
+        vals = [lat, lon, _f(msg.alt), _f(msg.roll), _f(msg.pitch), _f(msg.yaw),
+                _f(msg.vn), _f(msg.ve), _f(msg.vd)]
+        if any(v is None for v in vals):
+            return self._bad("SIM_STATE")
+        la, lg, alt, r, p, y, vn, ve, vd = (float(v) for v in vals)  # type: ignore[arg-type]
+        if abs(la) > 90 or abs(lg) > 180:
+            return self._bad("SIM_STATE lat/lon")
+        self._set(t_s, sim_truth=SimTruth(t_s, la, lg, alt, r, p, y, (vn, ve, vd), "SIM_STATE"))
+
+    def _hil_state_quaternion(self, msg: Any, t_s: float) -> None:
+        """PX4 SIH's ground truth (degE7, mm, cm/s, attitude quaternion)."""
+        q = [_f(v) for v in msg.attitude_quaternion]
+        lat, lon, alt = _f(msg.lat), _f(msg.lon), _f(msg.alt)
+        if any(v is None for v in (*q, lat, lon, alt)) or (lat == 0 and lon == 0):
+            return self._bad("HIL_STATE_QUATERNION")
+        w, x, y, z = (float(v) for v in q)  # type: ignore[arg-type]
+        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+        yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        vel = (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0)
+        self._set(t_s, sim_truth=SimTruth(t_s, lat / 1e7, lon / 1e7, alt / 1000.0,  # type: ignore[operator]
+                                          roll, pitch, yaw, vel, "HIL_STATE_QUATERNION"))
 
     def _gps(self, msg: Any, t_s: float) -> None:
         lat = _f(msg.lat)

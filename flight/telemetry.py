@@ -92,6 +92,23 @@ class Attitude:
 
 
 @dataclass(frozen=True, slots=True)
+class SimTruth:
+    """The simulator's own truth, when a SITL sends it: ArduPilot SITL ``SIM_STATE`` (asked for
+    with SET_MESSAGE_INTERVAL), PX4 SIH ``HIL_STATE_QUATERNION`` (its ground-truth topics).
+    Never sent by a real aircraft."""
+
+    t_s: float  # companion arrival time
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    vel_ned_mps: tuple[float, float, float]
+    source: str  # "SIM_STATE" / "HIL_STATE_QUATERNION"
+
+
+@dataclass(frozen=True, slots=True)
 class GpsInfo:
     t_s: float
     fix_type: int  # GPS_FIX_TYPE (0 none, 1 no fix, 2 2D, 3 3D, 4 DGPS, 5 RTK float, 6 RTK fixed)
@@ -204,6 +221,7 @@ class VehicleState:
     firmware_custom: str | None = None  # AUTOPILOT_VERSION.flight_custom_version (git hash)
     capabilities: int | None = None  # MAV_PROTOCOL_CAPABILITY bitmask
     autopilot_unix_time_s: float | None = None  # SYSTEM_TIME.time_unix_usec
+    sim_truth: SimTruth | None = None  # a SITL's truth (never from a real aircraft)
 
     @property
     def ekf_ok(self) -> bool | None:

@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+import pytest
 
 from companion.app import camera_from_config
 from companion.camera_source import FolderSource, WorldSource, open_source
@@ -70,3 +71,47 @@ def test_camera_from_config_fov_and_bad_calibration(tmp_path) -> None:
     bad.write_text("nonsense: [")
     with pytest.raises(ConfigError, match="camera.calibration_file"):
         camera_from_config(AppConfig(camera=CameraConfig(calibration_file=str(bad))))
+
+
+def test_synthetic_camera_renders_at_the_simulator_truth_moved_to_the_capture_time() -> None:
+    """ArduPilot SIM_STATE / PX4 HIL_STATE_QUATERNION decoded into ``sim_truth``; the render
+    pose is the truth moved on by its velocity (0.2 s at 5 m/s north = 1.0 m), the autopilot's
+    estimate only when the truth is missing or stale."""
+    import pymap3d
+    from pymavlink.dialects.v20 import ardupilotmega as m
+
+    from companion.camera_source import render_pose
+    from flight.state import StateTracker
+
+    mav = m.MAVLink(None, srcSystem=1, srcComponent=1)
+    tr = StateTracker()
+
+    def feed(msg, t):
+        (dec,) = m.MAVLink(None).parse_buffer(msg.pack(mav))
+        tr.update(dec, t)
+
+    feed(mav.heartbeat_encode(2, 3, 0x80, 4, 4, 3), 0.0)
+    feed(mav.global_position_int_encode(0, int(-35.3632 * 1e7), int(149.1652 * 1e7), 624000,
+                                        40000, 0, 0, 0, 0), 0.0)
+    feed(mav.attitude_encode(0, 0.01, 0.02, 0.3, 0, 0, 0), 0.0)
+    pose, src = render_pose(tr.state, 0.1)
+    assert src == "estimate" and pose[:3] == pytest.approx((-35.3632, 149.1652, 624.0))
+    feed(mav.sim_state_encode(1, 0, 0, 0, 0.05, -0.02, 0.31, 0, 0, 0, 0, 0, 0,
+                              -35.36321, 149.16521, 625.5, 0, 0, 5.0, 0.0, 0.0,
+                              -353632100, 1491652100), 1.0)  # degE7: float32 degrees are ~0.3 m
+    st = tr.state
+    assert st.sim_truth is not None and st.sim_truth.source == "SIM_STATE"
+    pose, src = render_pose(st, 1.2)
+    assert src == "truth"
+    n, e, d = pymap3d.geodetic2ned(pose[0], pose[1], pose[2], -35.36321, 149.16521, 625.5)
+    assert (n, e, d) == pytest.approx((1.0, 0.0, 0.0), abs=1e-3)
+    assert pose[3:] == pytest.approx((0.05, -0.02, 0.31))
+    assert render_pose(st, 2.5)[1] == "estimate"  # 1.5 s old: stale
+    # PX4 SIH: HIL_STATE_QUATERNION (degE7, mm, cm/s)
+    feed(mav.hil_state_quaternion_encode(0, [1.0, 0.0, 0.0, 0.0], 0, 0, 0,
+                                         int(47.3977 * 1e7), int(8.5456 * 1e7), 489000,
+                                         0, 250, -100, 0, 0, 0, 0, 0), 3.0)
+    t = tr.state.sim_truth
+    assert t is not None and t.source == "HIL_STATE_QUATERNION"
+    assert (t.lat_deg, t.lon_deg, t.alt_amsl_m, *t.vel_ned_mps) == pytest.approx(
+        (47.3977, 8.5456, 489.0, 0.0, 2.5, -1.0))

@@ -7,6 +7,7 @@ copter.parm). LOITER must stay, and the app must send nothing after the pilot's 
 
 from __future__ import annotations
 
+import math
 import signal
 import subprocess
 import sys
@@ -149,6 +150,12 @@ def test_pilot_after_rc_failsafe_on_real_arducopter(tmp_path: Path) -> None:
     sent = [r for r in recs if r["kind"] == "command"]
     assert sent and all(r["t_s"] < t_pilot for r in sent), [r for r in sent
                                                             if r["t_s"] >= t_pilot]
+    # the synthetic camera rendered at the firmware's own truth (SIM_STATE), not at the pose
+    # the app was told: the estimate's error against it is journalled, and small
+    truths = [r for r in recs if r["kind"] == "truth"]
+    assert len(truths) >= 2
+    errs = sorted(math.hypot(*r["est_err_ne_m"]) for r in truths)
+    assert errs[len(errs) // 2] < 3.0, truths
     states = [r["new"] for r in recs if r["kind"] == "state"]
     assert states[-1] == "YIELDED", states
     # on the wire (the app's own link.tlog, every packet in and out): not one command that

@@ -7,7 +7,6 @@ import math
 
 import numpy as np
 import pytest
-import pytest
 
 from companion.app import camera_from_config
 from companion.camera_source import FolderSource, WorldSource, open_source

@@ -54,6 +54,7 @@ import pymap3d
 
 from companion import statemachine as sm
 from companion.camera_source import Frame, FrameSource
+from companion.capture_pose import CapturePose
 from companion.config import AppConfig
 from companion.controllability import ControllabilityParams, ResponseCheck, assess
 from companion.journal import Journal
@@ -200,6 +201,9 @@ class ForcedLandingApp:
         self._site_ids: dict[tuple[float, float], int] = {}  # journal id of each site listed
         self._still_since: float | None = None
         self._own_landed = False
+        self._capture = CapturePose()
+        if self.tracker is not None and hasattr(self.tracker, "add_update_listener"):
+            self.tracker.add_update_listener(lambda _t: self._capture.observe(self.tracker.state))
 
     # ------------------------------------------------------------------ lifecycle
     def now(self) -> float:
@@ -831,11 +835,21 @@ class ForcedLandingApp:
                                                 name="fl-vision-preselect")
 
     def _pose_at(self, t_s: float) -> PoseAtCapture | None:
+        """The pose at a frame's capture time: interpolated between the bracketing samples
+        (:mod:`companion.capture_pose`), else the latest attitude with the position
+        extrapolated by the velocity (``camera.capture_pose = false``, or no bracket)."""
         st = self.tracker.state
         p, att = st.position, st.attitude
         g = self._ground_alt(st)
         if p is None or att is None or g is None:
             return None
+        cp = self._capture.at(t_s) if self.cfg.camera.capture_pose else None
+        if cp is not None:
+            sig = float(math.sqrt(max(0.0, (cp.cov_pos_ned_m2[0, 0] + cp.cov_pos_ned_m2[1, 1])
+                                      / 2.0)))
+            return PoseAtCapture(t_s, cp.lat_deg, cp.lon_deg, cp.alt_amsl_m, cp.roll_rad,
+                                 cp.pitch_rad, cp.yaw_rad, g, pos_sigma_m=sig,
+                                 vel_ned_mps=cp.vel_ned_mps)
         dt = max(-0.5, min(0.5, t_s - p.t_s))
         import pymap3d
 

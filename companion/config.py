@@ -157,6 +157,8 @@ class CameraConfig(_Section):
     mount_pitch_deg: float = _f(0.0, -180.0, 180.0, "deg", "mount pitch from nadir")
     mount_yaw_deg: float = _f(0.0, -180.0, 180.0, "deg", "mount yaw (0 = image top to nose)")
     latency_s: float = _f(0.03, 0.0, 2.0, "s", "capture-to-timestamp latency")
+    capture_pose: bool = _f(True, doc="geolocate at the pose interpolated to each frame's "
+                            "capture time (false: the latest attitude, position extrapolated)")
     fps: float = _f(10.0, 0.5, 60.0, "Hz", "frames processed per second")
     dead_after_s: float = _f(2.0, 0.2, 30.0, "s", "no frame for this long = camera dead")
 

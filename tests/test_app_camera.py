@@ -114,3 +114,24 @@ def test_synthetic_camera_renders_at_the_simulator_truth_moved_to_the_capture_ti
     assert t is not None and t.source == "HIL_STATE_QUATERNION"
     assert (t.lat_deg, t.lon_deg, t.alt_amsl_m, *t.vel_ned_mps) == pytest.approx(
         (47.3977, 8.5456, 489.0, 0.0, 2.5, -1.0))
+
+
+def test_capture_pose_interpolates_to_the_frame_time() -> None:
+    """Two position samples 0.1 s apart (5 m/s north) and two attitudes (yaw 0 → 0.2 rad): at
+    the midpoint the pose is half-way in position and yaw; outside the bracket (beyond the
+    allowed 0.1 s) there is no answer and the app falls back."""
+    from companion.capture_pose import CapturePose
+    from flight.telemetry import Attitude, Position, VehicleState
+
+    cp = CapturePose()
+    lat0, lon0 = -35.3632, 149.1652
+    dlat = 0.5 / 111_000  # 0.5 m north
+    for t, lat, yaw in ((0.0, lat0, 0.0), (0.1, lat0 + dlat, 0.2)):
+        cp.observe(VehicleState(
+            t_s=t, position=Position(t, lat, lon0, 624.0, 40.0, (5.0, 0.0, 0.0)),
+            attitude=Attitude(t, 0.0, 0.0, yaw)))
+    mid = cp.at(0.05)
+    assert mid is not None
+    assert mid.yaw_rad == pytest.approx(0.1, abs=1e-6)
+    assert (mid.lat_deg - lat0) * 111_000 == pytest.approx(0.25, abs=0.01)
+    assert cp.at(0.5) is None and cp.misses == 1

@@ -55,7 +55,7 @@ import pymap3d
 from companion import statemachine as sm
 from companion.camera_source import Frame, FrameSource
 from companion.capture_pose import CapturePose
-from companion.config import AppConfig
+from companion.config import AppConfig, ConfigError
 from companion.controllability import ControllabilityParams, ResponseCheck, assess
 from companion.journal import Journal
 from companion.observe import ground_alt_m, observe, position_ok
@@ -74,7 +74,8 @@ from companion.triggers import (
     TriggerInputs,
     TriggerMonitor,
 )
-from flight.camera import CameraIntrinsics, Mount
+from flight.camera import CameraIntrinsics, Mount, load_calibration
+from flight.errors import CommandRejected, LinkTimeout, NotSupported
 from flight.modes import CommandKind, ModeAttribution, ModeCause
 from flight.telemetry import FlightMode, LandedState, VehicleState
 
@@ -91,9 +92,6 @@ MAV_TYPE_GCS = 6
 def camera_from_config(cfg: AppConfig) -> tuple[CameraIntrinsics, Mount]:
     """Intrinsics (OpenCV calibration file, or the FOV model) and mount from the configuration.
     An unreadable calibration file is refused (:class:`companion.config.ConfigError`)."""
-    from companion.config import ConfigError
-    from flight.camera import load_calibration
-
     c = cfg.camera
     if c.calibration_file:
         try:
@@ -600,8 +598,6 @@ class ForcedLandingApp:
         return dataclasses.replace(a, lat_deg=la, lon_deg=lo)
 
     async def _run_command(self, kind: CommandKind, a: Any) -> None:
-        from flight.errors import CommandRejected, LinkTimeout, NotSupported
-
         ap = self.cfg.autopilot
         timeout = ap.command_timeout_s * (ap.command_retries + 1) + 3.5
         t0 = self.now()
@@ -730,8 +726,6 @@ class ForcedLandingApp:
             return
         tg = m.target
         d = sm.horizontal_m(v.lat_deg, v.lon_deg, tg.lat_deg, tg.lon_deg)
-        import pymap3d
-
         n, e, _ = pymap3d.geodetic2ned(tg.lat_deg, tg.lon_deg, 0, v.lat_deg, v.lon_deg, 0)
         vn, ve, _vd = st.position.vel_ned_mps
         closing = (vn * n + ve * e) / max(1e-6, math.hypot(n, e))
@@ -851,8 +845,6 @@ class ForcedLandingApp:
                                  cp.pitch_rad, cp.yaw_rad, g, pos_sigma_m=sig,
                                  vel_ned_mps=cp.vel_ned_mps)
         dt = max(-0.5, min(0.5, t_s - p.t_s))
-        import pymap3d
-
         vn, ve, vd = p.vel_ned_mps
         lat, lon, alt = pymap3d.ned2geodetic(vn * dt, ve * dt, vd * dt, p.lat_deg, p.lon_deg,
                                              p.alt_amsl_m)

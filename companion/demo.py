@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from companion.report import write_report
 from companion.scenarios import SCENARIOS, ScenarioResult, run_scenario
 
 
@@ -82,8 +83,6 @@ def run_demo(autopilot: str = "ardupilot", seed: int = 1, scenario: str = "batte
     res = run_scenario(scenario, autopilot, seed, d)
     path = None
     if report:
-        from companion.report import write_report
-
         try:
             path = str(write_report(d))
         except Exception as e:  # noqa: BLE001 - the flight result stands without the page

@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.decision.model import compass
 from flight.validation import check_range
 
 
@@ -120,8 +121,6 @@ class DriftPrediction:
     def words(self) -> str:
         n, e = self.drift_ne_m
         d = math.hypot(n, e)
-        from companion.statemachine import compass
-
         where = f"{d:.0f} m {compass(math.degrees(math.atan2(e, n)))}" if d >= 0.5 else "here"
         return f"touchdown in {self.t_air_s:.0f} s, {where}"
 

@@ -17,6 +17,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+import pymap3d
+
 from companion.journal import GEOJSON_NAME, read_journal
 
 _TIMELINE_KINDS = ("trigger", "state", "status", "command", "ack", "mode", "verify", "yield",
@@ -25,8 +27,6 @@ _TIMELINE_KINDS = ("trigger", "state", "status", "command", "ack", "mode", "veri
 
 
 def _ne(lat: float, lon: float, lat0: float, lon0: float) -> tuple[float, float]:
-    import pymap3d
-
     n, e, _ = pymap3d.geodetic2ned(lat, lon, 0.0, lat0, lon0, 0.0)
     return float(n), float(e)
 

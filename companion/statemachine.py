@@ -28,9 +28,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-import pymap3d
-
 from companion.triggers import CAUSE_WORDS, Cause, Severity, TriggerEvent
+from flight.geodesy import horizontal_m, offset_latlon
 from flight.modes import CommandKind, ModeCause, Word
 from flight.telemetry import FlightMode
 
@@ -323,16 +322,6 @@ class Machine:
 
 
 # --------------------------------------------------------------------------------- helpers
-def horizontal_m(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
-    n, e, _ = pymap3d.geodetic2ned(lat2, lon2, 0.0, lat1, lon1, 0.0)
-    return math.hypot(n, e)
-
-
-def offset_latlon(lat: float, lon: float, north_m: float, east_m: float) -> tuple[float, float]:
-    la, lo, _ = pymap3d.ned2geodetic(north_m, east_m, 0.0, lat, lon, 0.0)
-    return float(la), float(lo)
-
-
 _COMPASS = ("N", "NE", "E", "SE", "S", "SW", "W", "NW")
 
 

@@ -18,6 +18,7 @@ import random
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
+from flight.geodesy import FlatEarthFrame
 from sitl.failures import Failure
 from sitl.vehicle import (
     Battery,
@@ -36,8 +37,6 @@ AUTOPILOTS = ("ardupilot", "px4")
 VEHICLES = ("copter", "plane")
 ARDUPILOT_HOME = (-35.363261, 149.165230, 584.0)
 PX4_HOME = (47.397743, 8.545594, 489.0)
-_R_EARTH_M = 6378137.0
-_E2 = 6.69437999014e-3
 
 
 @dataclass(frozen=True)
@@ -155,31 +154,6 @@ ARDUPILOT_EARTH_RADIUS_M = 6378100.0  # LOCATION_SCALING_FACTOR 0.01113188450214
 PX4_EARTH_RADIUS_M = 6371000.0  # CONSTANTS_RADIUS_OF_EARTH (map_projection)
 
 
-class LocalFrame:
-    """Flat-earth NED around a geodetic origin, the way the firmware converts (ArduPilot:
-    sphere of 6378100 m; PX4: 6371000 m); ``radius_m=None``: WGS84 radii of curvature."""
-
-    def __init__(self, lat_deg: float, lon_deg: float, alt_m: float,
-                 radius_m: float | None = None) -> None:
-        self.lat0, self.lon0, self.alt0 = lat_deg, lon_deg, alt_m
-        if radius_m is not None:
-            self.m_per_rad_lat = radius_m
-            self.m_per_rad_lon = radius_m * math.cos(math.radians(lat_deg))
-            return
-        s = math.sin(math.radians(lat_deg))
-        den = math.sqrt(1.0 - _E2 * s * s)
-        self.m_per_rad_lat = _R_EARTH_M * (1.0 - _E2) / den**3
-        self.m_per_rad_lon = _R_EARTH_M / den * math.cos(math.radians(lat_deg))
-
-    def to_geodetic(self, n: float, e: float, d: float) -> tuple[float, float, float]:
-        return (self.lat0 + math.degrees(n / self.m_per_rad_lat),
-                self.lon0 + math.degrees(e / self.m_per_rad_lon), self.alt0 - d)
-
-    def to_ned(self, lat: float, lon: float, alt: float) -> tuple[float, float, float]:
-        return (math.radians(lat - self.lat0) * self.m_per_rad_lat,
-                math.radians(lon - self.lon0) * self.m_per_rad_lon, self.alt0 - alt)
-
-
 @dataclass(slots=True)
 class LinkStats:
     rx_bytes: int = 0
@@ -206,8 +180,8 @@ class Simulator:
         self.config = config = config or SimConfig()
         self.rng = random.Random(config.seed)
         self.t_s = 0.0
-        self.frame = LocalFrame(*config.home, radius_m=ARDUPILOT_EARTH_RADIUS_M if
-                                config.autopilot == "ardupilot" else PX4_EARTH_RADIUS_M)
+        self.frame = FlatEarthFrame(*config.home, radius_m=ARDUPILOT_EARTH_RADIUS_M if
+                                    config.autopilot == "ardupilot" else PX4_EARTH_RADIUS_M)
         self.terrain_height_m = terrain_height_m
         self.wind = Wind(config.wind, random.Random(config.seed * 7919 + 1))
         self.battery = Battery(config.battery_params)

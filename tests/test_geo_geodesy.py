@@ -22,7 +22,7 @@ from flight.camera import (
     save_calibration,
 )
 from flight.errors import TelemetryInvalid
-from flight.geodesy import LocalFrame
+from flight.geodesy import FlatEarthFrame, LocalFrame, distance_m, horizontal_m, offset_latlon
 
 
 @settings(max_examples=200, deadline=None)
@@ -64,6 +64,63 @@ def test_non_finite_is_typed() -> None:
         f.to_geodetic([0.0, math.inf, 0.0])
     with pytest.raises(ValueError, match="lat0_deg"):
         LocalFrame(91.0, 0.0, 0.0)
+
+
+@pytest.mark.parametrize(("range_m", "worst_m"), [(100.0, 1.0e-3), (300.0, 9.0e-3), (1000.0, 0.1)])
+def test_flat_earth_frame_wgs84_radii_against_the_ellipsoid(range_m: float, worst_m: float) -> None:
+    """Equirectangular with WGS84 radii at lat0: error quadratic in the distance (measured
+    0.94 mm at 100 m, 8.5 mm at 300 m, 9.4 cm at 1 km, lat 47, 16 bearings)."""
+    exact, flat = LocalFrame(47.0, 8.0, 0.0), FlatEarthFrame(47.0, 8.0, 0.0)
+    errs = []
+    for k in range(16):
+        b = math.radians(22.5 * k)
+        n, e = range_m * math.cos(b), range_m * math.sin(b)
+        lat, lon, alt = exact.to_geodetic([n, e, 0.0])
+        fn, fe, _ = flat.to_ned(lat, lon, alt)
+        errs.append(math.hypot(fn - n, fe - e))
+        assert flat.to_geodetic(fn, fe, 0.0)[:2] == pytest.approx((lat, lon), abs=1e-12)
+    assert worst_m / 2 < max(errs) < worst_m
+    la, lo = flat.from_ne_many(*flat.to_ne_many(np.array([47.001, 46.999]), np.array([8.0, 8.002])))
+    assert la == pytest.approx([47.001, 46.999], abs=1e-12) and lo == pytest.approx([8.0, 8.002])
+
+
+def test_flat_earth_frame_as_the_firmware_converts() -> None:
+    ap = FlatEarthFrame(-35.363261, 149.165230, 584.0, radius_m=6378100.0)
+    lat, lon, alt = ap.to_geodetic(40.0, -25.0, -30.0)
+    assert ap.to_ned(lat, lon, alt) == pytest.approx((40.0, -25.0, -30.0), abs=1e-6)
+    assert alt == pytest.approx(614.0) and ap.alt0 == 584.0
+    # ArduPilot's own scaling: 40 m north of CMAC home is -35.3629017 (nominal.tlog target)
+    assert ap.to_geodetic(40.0, 0.0, 0.0)[0] == pytest.approx(-35.3629017, abs=1e-7)
+    # 1e-4 deg of latitude: r * pi / 180 * 1e-4 on each firmware's sphere
+    px4 = FlatEarthFrame(47.397743, 8.545594, 489.0, radius_m=6371000.0)
+    assert px4.to_ned(47.397843, 8.545594, 489.0)[0] == pytest.approx(6371000.0 * math.pi / 180 * 1e-4)
+    with pytest.raises(ValueError, match="radius_m"):
+        FlatEarthFrame(0.0, 0.0, 0.0, radius_m=6378.1)
+    with pytest.raises(ValueError, match="lat0_deg"):
+        FlatEarthFrame(-91.0, 0.0, 0.0)
+
+
+def test_horizontal_distance_and_offset() -> None:
+    # 1e-3 deg of latitude at 47 deg: M * pi / 180 * 1e-3 = 111.171 m (WGS84 meridian radius)
+    assert horizontal_m(47.0, 8.0, 47.001, 8.0) == pytest.approx(111.1709, abs=1e-3)
+    assert distance_m is horizontal_m
+    la, lo = offset_latlon(47.0, 8.0, 30.0, -40.0)
+    assert horizontal_m(47.0, 8.0, la, lo) == pytest.approx(50.0, abs=1e-6)
+    n = LocalFrame(47.0, 8.0, 0.0).to_ned(la, lo, 0.0)
+    assert n[:2] == pytest.approx([30.0, -40.0], abs=1e-3)
+
+
+def test_one_distance_kernel_everywhere() -> None:
+    """The adapters and the decision core use flight.geodesy's functions, not copies."""
+    import companion.statemachine as sm
+    import flight.adapters as fa
+    import flight.adapters.base as base
+    import sitl.sim
+
+    assert sm.horizontal_m is horizontal_m and sm.offset_latlon is offset_latlon
+    assert base.distance_m is horizontal_m and fa.distance_m is horizontal_m
+    assert isinstance(sitl.sim.Simulator().frame, FlatEarthFrame)
+    assert not hasattr(sitl.sim, "LocalFrame")
 
 
 CAM = CameraIntrinsics(812.5, 809.25, 322.1, 241.7, 640, 480, (-0.12, 0.031, 1e-4, -2e-4, 0.002))

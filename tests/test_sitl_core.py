@@ -16,7 +16,7 @@ from companion.cli import main as cli_main
 from sitl import vtime
 from sitl.failures import Failure, parse_failure
 from sitl.harness import DirectLink, sim_session
-from sitl.sim import LocalFrame, SimConfig, Simulator
+from sitl.sim import SimConfig, Simulator
 from sitl.vehicle import Battery, BatteryParams, Wind, WindParams
 
 
@@ -73,17 +73,6 @@ def test_wind_is_seeded_and_bounded() -> None:
     mean = sum(xs) / len(xs)
     std = math.sqrt(sum((x - mean) ** 2 for x in xs) / len(xs))
     assert abs(mean - 3.0) < 1.0 and 0.7 < std < 2.3
-
-
-def test_local_frame_roundtrip() -> None:
-    f = LocalFrame(-35.363261, 149.165230, 584.0, radius_m=6378100.0)
-    lat, lon, alt = f.to_geodetic(40.0, -25.0, -30.0)
-    n, e, d = f.to_ned(lat, lon, alt)
-    assert (n, e, d) == pytest.approx((40.0, -25.0, -30.0), abs=1e-6)
-    assert alt == pytest.approx(614.0)
-    # ArduPilot's own scaling: 40 m north of CMAC home is -35.3629017 (nominal.tlog target)
-    lat40, _, _ = f.to_geodetic(40.0, 0.0, 0.0)
-    assert lat40 == pytest.approx(-35.3629017, abs=1e-7)
 
 
 def _flying(autopilot: str = "ardupilot") -> tuple[Simulator, DirectLink]:

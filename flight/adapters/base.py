@@ -23,9 +23,8 @@ import math
 from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
-import pymap3d
-
 from flight.errors import CommandRejected, LinkTimeout, NotSupported, PilotInControl
+from flight.geodesy import distance_m
 from flight.link import MavLink, mavlink
 from flight.modes import ModeAttribution, ModeAttributor, ModeCause
 from flight.state import StateTracker
@@ -70,12 +69,6 @@ class AutopilotAdapter(Protocol):
 
     @property
     def last_commanded_mode(self) -> FlightMode | None: ...
-
-
-def distance_m(lat1_deg: float, lon1_deg: float, lat2_deg: float, lon2_deg: float) -> float:
-    """Horizontal distance on the WGS84 ellipsoid (local ENU at point 1), metres."""
-    e, n, _u = pymap3d.geodetic2enu(lat2_deg, lon2_deg, 0.0, lat1_deg, lon1_deg, 0.0)
-    return float(math.hypot(e, n))
 
 
 class AdapterBase:

@@ -1,7 +1,7 @@
 """Pose at capture time: time-indexed buffers of fused position and autopilot attitude,
 interpolated to a frame's exposure time (linear for position/velocity/covariance, slerp for
-attitude — Shoemake, "Animating rotation with quaternion curves", SIGGRAPH 1985), plus the
-autopilot-to-companion clock mapping.
+attitude — Shoemake, "Animating rotation with quaternion curves", SIGGRAPH 1985). The
+autopilot-to-companion clock mapping is :class:`flight.clock.TimeMapper`.
 
 Frame timestamps are taken when the frame reaches the companion; the exposure happened
 ``camera_latency_s`` earlier, so ``pose_at_frame(t_frame)`` looks up ``t_frame - latency``.
@@ -196,32 +196,3 @@ class PoseBuffer:
     def pose_at_frame(self, frame_t_s: float) -> CameraPose:
         """Pose at the exposure of a frame stamped ``frame_t_s`` (minus camera latency)."""
         return self.pose_at(frame_t_s - self.params.camera_latency_s)
-
-
-class ClockMap:
-    """Autopilot boot time -> companion time: offset = min over a window of
-    (t_companion_rx - t_autopilot) (transport delay is >= 0, so the minimum is the best
-    estimate; cf. NTP's minimum-delay filter). ``window`` in [1, 10000] samples."""
-
-    def __init__(self, window: int = 200) -> None:
-        if not 1 <= window <= 10000:
-            raise ValueError(f"ClockMap.window={window} outside [1, 10000]")
-        self._offsets: deque[float] = deque(maxlen=window)
-        self._last_remote = -math.inf
-
-    def observe(self, t_autopilot_s: float, t_companion_s: float) -> None:
-        if not (math.isfinite(t_autopilot_s) and math.isfinite(t_companion_s)):
-            raise TelemetryInvalid(f"ClockMap: non-finite times {t_autopilot_s}, {t_companion_s}")
-        if t_autopilot_s < self._last_remote - 1.0:  # autopilot rebooted: restart the estimate
-            self._offsets.clear()
-        self._last_remote = t_autopilot_s
-        self._offsets.append(t_companion_s - t_autopilot_s)
-
-    @property
-    def offset_s(self) -> float:
-        if not self._offsets:
-            raise LookupError("ClockMap: no observations yet")
-        return min(self._offsets)
-
-    def to_companion(self, t_autopilot_s: float) -> float:
-        return t_autopilot_s + self.offset_s

@@ -1,4 +1,4 @@
-"""Pose buffer: interpolation to the capture time, slerp, latency, ordering, clock map."""
+"""Pose buffer: interpolation to the capture time, slerp, latency, ordering."""
 
 from __future__ import annotations
 
@@ -11,7 +11,6 @@ from flight.camera import rot_zyx
 from flight.errors import TelemetryInvalid
 from flight.geodesy import LocalFrame
 from flight.posebuffer import (
-    ClockMap,
     PoseBuffer,
     PoseBufferParams,
     PoseOutOfRange,
@@ -86,18 +85,6 @@ def test_out_of_range_gap_and_invalid() -> None:
         b.push_position(3.0, [math.inf, 0, 0], [0, 0, 0], np.eye(3))
     with pytest.raises(ValueError, match="camera_latency_s"):
         PoseBufferParams(camera_latency_s=-0.1)
-
-
-def test_clock_map_uses_minimum_delay() -> None:
-    cm = ClockMap(window=50)
-    rng = np.random.default_rng(0)
-    for k in range(50):
-        t_ap = 100.0 + 0.02 * k
-        cm.observe(t_ap, t_ap + 5.0 + 0.002 + rng.exponential(0.01))
-    assert cm.offset_s == pytest.approx(5.002, abs=1e-3)
-    assert cm.to_companion(101.0) == pytest.approx(106.002, abs=1e-3)
-    cm.observe(1.0, 2.0)  # autopilot reboot: estimate restarts
-    assert cm.offset_s == pytest.approx(1.0)
 
 
 def test_fusion_to_buffer_to_geolocation_pipeline() -> None:

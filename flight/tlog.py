@@ -2,7 +2,8 @@
 unsigned timestamp in microseconds since the Unix epoch followed by one raw MAVLink packet.
 
 Reading is done by framing each packet from its own header (v1 0xFE / v2 0xFD, signed
-packets included), so a corrupt record is skipped and counted instead of derailing the rest.
+packets included; :func:`flight.framing.packet_len`), so a corrupt record is skipped and
+counted instead of derailing the rest.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
+
+from flight.framing import packet_len
 
 log = logging.getLogger(__name__)
 
@@ -25,23 +28,6 @@ class TlogRecord:
     packet: bytes  # one raw MAVLink packet (v1 or v2)
 
 
-def _packet_len(buf: bytes, i: int) -> int | None:
-    """Length of the MAVLink packet starting at ``buf[i]``, or None when not a packet start."""
-    if i >= len(buf):
-        return None
-    magic = buf[i]
-    if magic == 0xFD:
-        if i + 3 > len(buf):
-            return None
-        payload_len, incompat = buf[i + 1], buf[i + 2]
-        return 10 + payload_len + 2 + (13 if incompat & 0x01 else 0)
-    if magic == 0xFE:
-        if i + 2 > len(buf):
-            return None
-        return 6 + buf[i + 1] + 2
-    return None
-
-
 def iter_tlog(path: str | Path) -> Iterator[TlogRecord]:
     """Yield the records of a .tlog in file order. Bytes that do not frame as
     ``timestamp + packet`` are skipped one at a time (logged once with a count)."""
@@ -49,7 +35,7 @@ def iter_tlog(path: str | Path) -> Iterator[TlogRecord]:
     i, n, skipped = 0, len(data), 0
     while i + 8 < n:
         (ts_us,) = _TS.unpack_from(data, i)
-        plen = _packet_len(data, i + 8)
+        plen = packet_len(data, i + 8)
         if plen is None or i + 8 + plen > n:
             i += 1
             skipped += 1

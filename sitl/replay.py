@@ -4,7 +4,7 @@
   :class:`flight.transport.Transport` at its recorded offset (divided by ``speed``) on an
   injected :class:`flight.clock.Clock`, so it runs on ``sitl.vtime`` virtual time too.
 * :class:`TlogRecorder` wraps any Transport and records every MAVLink packet read from and
-  written to it (framed per direction, CRC-checked for known message ids; bytes that do not
+  written to it (framed per direction by :class:`flight.framing.Framer`, CRC-checked for known message ids; bytes that do not
   frame are counted in ``garbage_bytes``, not recorded — a .tlog holds packets only).
 """
 
@@ -19,31 +19,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from flight.clock import Clock, LoopClock
+from flight.framing import HEADER_LEN, Framer, packet_msgid, packet_sysid
 from flight.tlog import TlogRecord, TlogWriter, iter_tlog
 from flight.transport import Transport
 
 log = logging.getLogger(__name__)
-
-_V1, _V2 = 0xFE, 0xFD
-
-
-def packet_sysid(packet: bytes) -> int | None:
-    """Sender system id of a raw MAVLink v1/v2 packet (None if too short / not a packet)."""
-    if len(packet) >= 6 and packet[0] == _V2:
-        return packet[5]
-    if len(packet) >= 4 and packet[0] == _V1:
-        return packet[3]
-    return None
-
-
-def packet_msgid(packet: bytes) -> int | None:
-    """Message id of a raw MAVLink v1/v2 packet."""
-    if len(packet) >= 10 and packet[0] == _V2:
-        return packet[7] | (packet[8] << 8) | (packet[9] << 16)
-    if len(packet) >= 6 and packet[0] == _V1:
-        return packet[5]
-    return None
-
 
 @dataclass(frozen=True, slots=True)
 class ReplayStats:
@@ -154,65 +134,26 @@ def _crc_extras() -> dict[int, int]:
     return _CRC_EXTRA
 
 
-class _Framer:
-    """Incremental MAVLink v1/v2 framer for one direction of a byte stream."""
+def _crc_check(check_crc: bool) -> Callable[[bytes], bool | None]:
+    """``accept`` for :class:`flight.framing.Framer`: True when the packet's CRC (with its
+    message's CRC_EXTRA) matches or its id is unknown (framed by length only), else None."""
+    if not check_crc:
+        return lambda pkt: True
+    extras = _crc_extras()
 
-    def __init__(self, check_crc: bool) -> None:
-        self._buf = bytearray()
-        self.garbage = 0
-        self._crc_extra: dict[int, int] | None = _crc_extras() if check_crc else None
-
-    def feed(self, data: bytes) -> list[bytes]:
-        self._buf += data
-        out: list[bytes] = []
-        buf = self._buf
-        i = 0
-        n = len(buf)
-        while i < n:
-            magic = buf[i]
-            if magic not in (_V1, _V2):
-                i += 1
-                self.garbage += 1
-                continue
-            if magic == _V2:
-                if i + 3 > n:
-                    break
-                if buf[i + 2] & ~0x01:  # only MAVLINK_IFLAG_SIGNED is defined
-                    i += 1
-                    self.garbage += 1
-                    continue
-                plen = 12 + buf[i + 1] + (13 if buf[i + 2] & 0x01 else 0)
-                hdr = 10
-            else:
-                if i + 2 > n:
-                    break
-                plen = 8 + buf[i + 1]
-                hdr = 6
-            if i + plen > n:
-                break
-            pkt = bytes(buf[i : i + plen])
-            if self._crc_ok(pkt, hdr):
-                out.append(pkt)
-                i += plen
-            else:
-                i += 1
-                self.garbage += 1
-        del buf[:i]
-        return out
-
-    def _crc_ok(self, pkt: bytes, hdr: int) -> bool:
-        if self._crc_extra is None:
-            return True
+    def accept(pkt: bytes) -> bool | None:
         mid = packet_msgid(pkt)
-        extra = self._crc_extra.get(mid) if mid is not None else None
+        extra = extras.get(mid) if mid is not None else None
         if extra is None:
             return True  # unknown message id: framed by length only
         from pymavlink.generator.mavcrc import x25crc
 
-        payload_end = hdr + pkt[1]
+        payload_end = HEADER_LEN[pkt[0]] + pkt[1]
         crc = x25crc(pkt[1:payload_end])
         crc.accumulate(bytes([extra]))
-        return crc.crc == (pkt[payload_end] | (pkt[payload_end + 1] << 8))
+        return True if crc.crc == (pkt[payload_end] | (pkt[payload_end + 1] << 8)) else None
+
+    return accept
 
 
 class TlogRecorder:
@@ -233,8 +174,8 @@ class TlogRecorder:
         self.inner = inner
         self.writer = TlogWriter(path)
         self.wall_clock = wall_clock
-        self._rx = _Framer(check_crc)
-        self._tx = _Framer(check_crc)
+        self._rx = Framer(_crc_check(check_crc))
+        self._tx = Framer(_crc_check(check_crc))
         self._recording = True
 
     @property
@@ -256,7 +197,8 @@ class TlogRecorder:
             self._record(self._tx.feed(data))
         self.inner.write(data)
 
-    def _record(self, packets: list[bytes]) -> None:
+    def _record(self, pieces: list[tuple[bytes, bool | None]]) -> None:
+        packets = [p for p, ok in pieces if ok]
         if not packets or not self._recording:
             return
         t = self.wall_clock()

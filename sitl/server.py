@@ -31,6 +31,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from flight.framing import Framer
 from sitl.sim import Simulator
 
 log = logging.getLogger(__name__)
@@ -72,58 +73,24 @@ def _same(proto: _Udp) -> _Udp:
     return proto
 
 
-class _Framer:
+class _Framer(Framer[mavlink.MAVLink_message]):
     """Splits one link's byte stream into whole MAVLink frames (CRC-checked with pymavlink's
     decoder; unknown message ids count as garbage, as they fail the firmware's CRC_EXTRA
-    check) and the garbage between them, keeping every byte in order."""
+    check) and the garbage between them, keeping every byte in order
+    (:class:`flight.framing.Framer`; token = the decoded message, None for garbage)."""
 
     def __init__(self) -> None:
-        self.buf = bytearray()
+        super().__init__(self._decode)
         self.mav = mavlink.MAVLink(None)
 
-    def feed(self, data: bytes) -> list[tuple[bytes, mavlink.MAVLink_message | None]]:
-        """``(chunk, message)`` pieces: message is the decoded frame, None for garbage."""
-        self.buf += data
-        out: list[tuple[bytes, mavlink.MAVLink_message | None]] = []
-        buf = self.buf
-        junk_start = 0
-        i = 0
-        while i < len(buf):
-            b0 = buf[i]
-            if b0 not in (0xFD, 0xFE):
-                i += 1
-                continue
-            if b0 == 0xFE:
-                if len(buf) - i < 2:
-                    break
-                n = 8 + buf[i + 1]
-            else:
-                if len(buf) - i < 3:
-                    break
-                if buf[i + 2] & ~0x01:  # only the "signed" incompat flag exists
-                    i += 1
-                    continue
-                n = 12 + buf[i + 1] + (13 if buf[i + 2] & 0x01 else 0)
-            if len(buf) - i < n:
-                break
-            frame = bytes(buf[i:i + n])
-            try:
-                msg = self.mav.decode(bytearray(frame))
-            except Exception:  # noqa: BLE001 - bad CRC: resync at the next byte
-                msg = None
-            if msg is None or isinstance(msg, mavlink.MAVLink_unknown):
-                i += 1  # bad CRC, or an id without CRC_EXTRA (the firmware drops those too)
-                continue
-            if i > junk_start:
-                out.append((bytes(buf[junk_start:i]), None))
-            out.append((frame, msg))
-            i += n
-            junk_start = i
-        if i > junk_start:  # skipped bytes before a partial frame (or the end): garbage
-            out.append((bytes(buf[junk_start:i]), None))
-            junk_start = i
-        del buf[:junk_start]
-        return out
+    def _decode(self, frame: bytes) -> mavlink.MAVLink_message | None:
+        try:
+            msg = self.mav.decode(bytearray(frame))
+        except Exception:  # noqa: BLE001 - bad CRC: resync at the next byte
+            return None
+        if msg is None or isinstance(msg, mavlink.MAVLink_unknown):
+            return None  # an id without CRC_EXTRA (the firmware drops those too)
+        return msg
 
 
 class _Link:

@@ -18,6 +18,7 @@ import math
 from dataclasses import dataclass
 
 from flight.telemetry import VehicleState
+from flight.validation import check_range
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,9 +41,7 @@ class ControllabilityParams:
                              ("max_sink_mps", 1, 50), ("link_timeout_s", 0.5, 60),
                              ("window_s", 1, 60), ("min_progress_m", 0.1, 50),
                              ("min_speed_mps", 0.05, 20)):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and lo <= v <= hi):
-                raise ValueError(f"ControllabilityParams.{name} = {v!r} outside [{lo}, {hi}]")
+            check_range(f"ControllabilityParams.{name}", getattr(self, name), lo, hi)
 
 
 @dataclass(frozen=True, slots=True)

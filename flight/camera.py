@@ -23,6 +23,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from flight.validation import check_range
+
 F64 = npt.NDArray[np.float64]
 
 R_BODY_FROM_CAM_NADIR: F64 = np.array(
@@ -81,8 +83,7 @@ class CameraIntrinsics:
     @classmethod
     def from_fov(cls, width_px: int, height_px: int, hfov_deg: float) -> CameraIntrinsics:
         """Square-pixel, centred, undistorted camera with horizontal FOV ``hfov_deg`` (0, 180)."""
-        if not 0.0 < hfov_deg < 180.0:
-            raise ValueError(f"hfov_deg must be in (0, 180), got {hfov_deg}")
+        check_range("hfov_deg", hfov_deg, 0.0, 180.0, lo_open=True, hi_open=True)
         f = (width_px / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
         return cls(f, f, (width_px - 1) / 2.0, (height_px - 1) / 2.0, width_px, height_px)
 

@@ -50,6 +50,7 @@ from scipy.stats import chi2
 
 from flight.camera import rot_body_to_ned
 from flight.geodesy import LocalFrame
+from flight.validation import check_range
 
 log = logging.getLogger(__name__)
 
@@ -111,17 +112,11 @@ class FusionParams:
             "max_dt_s": (0.0, 10.0, False),
         }
         for name, (lo, hi, inc) in rng.items():
-            v = getattr(self, name)
-            ok = math.isfinite(v) and (v >= lo if inc else v > lo) and v <= hi
-            if not ok:
-                raise ValueError(f"FusionParams.{name}={v} outside {'[' if inc else '('}{lo}, {hi}]")
-        if not 0.5 < self.gate_probability < 1.0:
-            raise ValueError(f"FusionParams.gate_probability={self.gate_probability} outside (0.5, 1)")
-        if not 1 <= self.max_consecutive_gps_rejects <= 1000:
-            raise ValueError(
-                f"FusionParams.max_consecutive_gps_rejects={self.max_consecutive_gps_rejects} "
-                "outside [1, 1000]"
-            )
+            check_range(f"FusionParams.{name}", getattr(self, name), lo, hi, lo_open=not inc)
+        check_range("FusionParams.gate_probability", self.gate_probability, 0.5, 1.0,
+                    lo_open=True, hi_open=True)
+        check_range("FusionParams.max_consecutive_gps_rejects", self.max_consecutive_gps_rejects,
+                    1, 1000)
 
 
 @dataclass(frozen=True, slots=True)

@@ -55,10 +55,8 @@ class LocalFrame:
 
     def __post_init__(self) -> None:
         _check_finite(lat0_deg=self.lat0_deg, lon0_deg=self.lon0_deg, alt0_m=self.alt0_m)
-        if not -90.0 <= self.lat0_deg <= 90.0:
-            raise ValueError(f"LocalFrame.lat0_deg must be in [-90, 90], got {self.lat0_deg}")
-        if not -180.0 <= self.lon0_deg <= 360.0:
-            raise ValueError(f"LocalFrame.lon0_deg must be in [-180, 360], got {self.lon0_deg}")
+        check_range("LocalFrame.lat0_deg", self.lat0_deg, -90.0, 90.0)
+        check_range("LocalFrame.lon0_deg", self.lon0_deg, -180.0, 360.0)
 
     def to_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> F64:
         """NED position (3,) m of a geodetic point."""

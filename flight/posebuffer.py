@@ -22,6 +22,7 @@ from flight.errors import FlightError, TelemetryInvalid
 from flight.fusion import FusedState
 from flight.geodesy import LocalFrame
 from flight.geometry import CameraPose
+from flight.validation import check_range
 
 F64 = npt.NDArray[np.float64]
 
@@ -49,16 +50,11 @@ class PoseBufferParams:
     att_sigma_rad: float = math.radians(0.5)
 
     def __post_init__(self) -> None:
-        checks = {
-            "camera_latency_s": (0.0 <= self.camera_latency_s <= 2.0),
-            "capacity": (2 <= self.capacity <= 100000),
-            "max_extrapolation_s": (0.0 <= self.max_extrapolation_s <= 1.0),
-            "max_gap_s": (0.0 < self.max_gap_s <= 10.0),
-            "att_sigma_rad": (0.0 <= self.att_sigma_rad <= 0.5),
-        }
-        for name, ok in checks.items():
-            if not ok:
-                raise ValueError(f"PoseBufferParams.{name}={getattr(self, name)} out of range")
+        check_range("PoseBufferParams.camera_latency_s", self.camera_latency_s, 0.0, 2.0)
+        check_range("PoseBufferParams.capacity", self.capacity, 2, 100000)
+        check_range("PoseBufferParams.max_extrapolation_s", self.max_extrapolation_s, 0.0, 1.0)
+        check_range("PoseBufferParams.max_gap_s", self.max_gap_s, 0.0, 10.0, lo_open=True)
+        check_range("PoseBufferParams.att_sigma_rad", self.att_sigma_rad, 0.0, 0.5)
 
 
 def quat_from_rot(r: F64) -> F64:

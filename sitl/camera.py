@@ -31,6 +31,7 @@ from flight.camera import (
     rays_cam_from_pixels,
     rot_body_to_ned,
 )
+from flight.validation import check_range
 from sitl.world import UNLABELED, World
 
 log = logging.getLogger(__name__)
@@ -61,13 +62,13 @@ class SensorParams:
 
     def __post_init__(self) -> None:
         for name, lo, hi in (("noise_std_dn", 0, 50), ("gain", 0, 4), ("blur_sigma_px", 0, 10)):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and lo <= v <= hi):
-                raise ValueError(f"SensorParams.{name} must be in [{lo}, {hi}], got {v}")
+            check_range(f"SensorParams.{name}", getattr(self, name), lo, hi)
         for name in ("fill_bgr", "sky_bgr"):
             c = getattr(self, name)
-            if len(c) != 3 or not all(0 <= int(v) <= 255 for v in c):
+            if len(c) != 3:
                 raise ValueError(f"SensorParams.{name} must be 3 values in [0, 255], got {c}")
+            for k, v in enumerate(c):
+                check_range(f"SensorParams.{name}[{k}]", int(v), 0, 255)
 
 
 @dataclass(frozen=True, slots=True)
@@ -145,10 +146,8 @@ class SyntheticCamera:
         antialias: bool = True,
         march_step_m: float = 0.5,
     ) -> None:
-        if not (math.isfinite(latency_s) and 0 <= latency_s <= 10):
-            raise ValueError(f"SyntheticCamera.latency_s must be in [0, 10] s, got {latency_s}")
-        if not (math.isfinite(march_step_m) and 0 < march_step_m <= 10):
-            raise ValueError(f"SyntheticCamera.march_step_m must be in (0, 10] m, got {march_step_m}")
+        check_range("SyntheticCamera.latency_s", latency_s, 0, 10)
+        check_range("SyntheticCamera.march_step_m", march_step_m, 0, 10, lo_open=True)
         if max(world.width_px, world.height_px) > 32000:
             raise ValueError(f"world too large for cv2.remap: {world.width_px}x{world.height_px} px")
         self.world = world
@@ -212,8 +211,7 @@ class SyntheticCamera:
     ) -> StereoFrame:
         """Left frame at the camera, right frame ``baseline_m`` (0, 10] along the camera +x
         (a rectified pair: same intrinsics and orientation)."""
-        if not (math.isfinite(baseline_m) and 0 < baseline_m <= 10):
-            raise ValueError(f"render_stereo: baseline_m must be in (0, 10] m, got {baseline_m}")
+        check_range("render_stereo: baseline_m", baseline_m, 0, 10, lo_open=True)
         pose = (lat_deg, lon_deg, alt_amsl_m, roll_rad, pitch_rad, yaw_rad)
         self._check_pose(t_s, pose)
         c_ned, r = self._camera_pose(pose)
@@ -246,8 +244,8 @@ class SyntheticCamera:
         for n, v in zip(names, pose, strict=True):
             if not math.isfinite(v):
                 raise ValueError(f"render: {n} must be finite, got {v}")
-        if not -90 <= pose[0] <= 90 or not -180 <= pose[1] <= 180:
-            raise ValueError(f"render: lat/lon out of range: {pose[0]}, {pose[1]}")
+        check_range("render: lat_deg", pose[0], -90, 90)
+        check_range("render: lon_deg", pose[1], -180, 180)
 
     def _camera_pose(self, pose: tuple[float, ...]) -> tuple[F64, F64]:
         lat, lon, alt, roll, pitch, yaw = pose

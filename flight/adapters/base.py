@@ -29,6 +29,7 @@ from flight.link import MavLink, mavlink
 from flight.modes import ModeAttribution, ModeAttributor, ModeCause
 from flight.state import StateTracker
 from flight.telemetry import FlightMode, LandedState, VehicleState
+from flight.validation import check_range
 
 log = logging.getLogger(__name__)
 
@@ -261,8 +262,7 @@ class AdapterBase:
     def _check_target(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> None:
         for name, v, lo, hi in (("lat_deg", lat_deg, -90, 90), ("lon_deg", lon_deg, -180, 180),
                                 ("alt_amsl_m", alt_amsl_m, -500, 10000)):
-            if not (math.isfinite(v) and lo <= v <= hi):
-                raise ValueError(f"{name} = {v!r} outside {lo}..{hi}")
+            check_range(name, float(v), lo, hi)
 
     async def land_at(
         self, lat_deg: float, lon_deg: float, alt_amsl_m: float | None = None,

@@ -26,13 +26,15 @@ import asyncio
 import collections
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypedDict
 
 from flight.errors import CommandRejected, LinkTimeout
 
 if TYPE_CHECKING:
+    from typing_extensions import Unpack
+
     from flight.link import MavLink
 
 log = logging.getLogger(__name__)
@@ -58,6 +60,24 @@ class CommandAck:
         return self.result == 0
 
 
+class CommandOptions(TypedDict, total=False):
+    """Keyword options of :meth:`CommandClient.command_long` / ``command_int`` (default):
+    want (""): what the command is for, in errors and logs (default the command's name);
+    timeout_s (1.0): wait for an ACK per transmission, s; retries (3): re-sends after silence;
+    acks (1): 2 = wait ``second_ack_timeout_s`` (0.5 s) for a second ACK;
+    in_progress_timeout_s (30.0): wait after MAV_RESULT_IN_PROGRESS, s; check (True): raise
+    :class:`CommandRejected` unless ACCEPTED; target (the link's target): (sysid, compid)."""
+
+    want: str
+    timeout_s: float
+    retries: int
+    acks: int
+    second_ack_timeout_s: float
+    in_progress_timeout_s: float
+    check: bool
+    target: tuple[int, int] | None
+
+
 class CommandClient:
     """Sends commands on a :class:`flight.link.MavLink` and waits for their COMMAND_ACK."""
 
@@ -69,49 +89,22 @@ class CommandClient:
     # -- public ------------------------------------------------------------------------------
 
     async def command_long(
-        self,
-        command: int,
-        params: Sequence[float] = (),
-        *,
-        want: str = "",
-        timeout_s: float = 1.0,
-        retries: int = 3,
-        acks: int = 1,
-        second_ack_timeout_s: float = 0.5,
-        in_progress_timeout_s: float = 30.0,
-        check: bool = True,
-        target: tuple[int, int] | None = None,
+        self, command: int, params: Sequence[float] = (), **opts: Unpack[CommandOptions],
     ) -> CommandAck:
         """COMMAND_LONG ``command`` with up to 7 ``params`` (missing = 0, NaN allowed)."""
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         if len(p) != 7:
             raise ValueError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
-        sysid, compid = target or self.link.target_ids()
         mav = self.link.mav
 
-        def build(attempt: int) -> Any:
+        def build(attempt: int, sysid: int, compid: int) -> Any:
             return mav.command_long_encode(sysid, compid, command, min(attempt, 255), *p)
 
-        return await self._run(command, build, want, timeout_s, retries, acks,
-                               second_ack_timeout_s, in_progress_timeout_s, check)
+        return await self._run(command, build, **opts)
 
     async def command_int(
-        self,
-        command: int,
-        frame: int,
-        params: Sequence[float] = (),
-        x: int = 0,
-        y: int = 0,
-        z: float = 0.0,
-        *,
-        want: str = "",
-        timeout_s: float = 1.0,
-        retries: int = 3,
-        acks: int = 1,
-        second_ack_timeout_s: float = 0.5,
-        in_progress_timeout_s: float = 30.0,
-        check: bool = True,
-        target: tuple[int, int] | None = None,
+        self, command: int, frame: int, params: Sequence[float] = (), x: int = 0, y: int = 0,
+        z: float = 0.0, **opts: Unpack[CommandOptions],
     ) -> CommandAck:
         """COMMAND_INT ``command`` in ``frame`` with params 1-4 and x/y (degE7) and z."""
         p = [float(v) for v in params] + [0.0] * (4 - len(params))
@@ -119,14 +112,12 @@ class CommandClient:
             raise ValueError(f"COMMAND_INT takes at most 4 params, got {len(params)}")
         if not math.isfinite(z):
             raise ValueError(f"COMMAND_INT z must be finite, got {z}")
-        sysid, compid = target or self.link.target_ids()
         mav = self.link.mav
 
-        def build(_attempt: int) -> Any:
+        def build(_attempt: int, sysid: int, compid: int) -> Any:
             return mav.command_int_encode(sysid, compid, frame, command, 0, 0, *p, int(x), int(y), float(z))
 
-        return await self._run(command, build, want, timeout_s, retries, acks,
-                               second_ack_timeout_s, in_progress_timeout_s, check)
+        return await self._run(command, build, **opts)
 
     async def set_message_interval(self, msg: str | int, hz: float, **kw: Any) -> CommandAck:
         """MAV_CMD_SET_MESSAGE_INTERVAL (``hz`` 0 = stop, < 0 = firmware default)."""
@@ -151,11 +142,16 @@ class CommandClient:
     # -- machinery ---------------------------------------------------------------------------
 
     async def _run(
-        self, command: int, build: Any, want: str, timeout_s: float, retries: int, acks: int,
-        second_ack_timeout_s: float, in_progress_timeout_s: float, check: bool,
+        self, command: int, build: Callable[[int, int, int], Any], *, want: str = "",
+        timeout_s: float = 1.0, retries: int = 3, acks: int = 1,
+        second_ack_timeout_s: float = 0.5, in_progress_timeout_s: float = 30.0,
+        check: bool = True, target: tuple[int, int] | None = None,
     ) -> CommandAck:
+        """Send ``build(attempt, sysid, compid)`` until its final COMMAND_ACK (options and
+        defaults: :class:`CommandOptions`)."""
         from flight.link import command_name, result_name
 
+        sysid, compid = target or self.link.target_ids()
         name = command_name(command)
         want_s = want or name
         me_sys, me_comp = self.link.config.sysid, self.link.config.compid
@@ -180,7 +176,7 @@ class CommandClient:
                     if progress_deadline is None:
                         if attempts > retries:
                             break
-                        self.link.send(build(attempts))
+                        self.link.send(build(attempts, sysid, compid))
                         attempts += 1
                         deadline = clock.now_s() + timeout_s
                     else:

@@ -317,6 +317,32 @@ def test_command_in_progress_then_result_and_errors() -> None:
     vtime.run(main())
 
 
+def test_command_options_are_the_same_for_long_and_int() -> None:
+    """target / retries / timeout_s / want / check mean the same for COMMAND_LONG and _INT."""
+    async def main() -> None:
+        link, fake = await _pair()
+        await link.wait_target(5.0)
+        fake.on_command = lambda m: []
+        for send in (
+            lambda **kw: link.commands.command_int(mavlink.MAV_CMD_DO_REPOSITION, 6, (-1,),
+                                                   1, 2, 3.0, **kw),
+            lambda **kw: link.commands.command_long(mavlink.MAV_CMD_DO_REPOSITION, (-1,), **kw),
+        ):
+            fake.received.clear()
+            with pytest.raises(LinkTimeout) as et:
+                await send(target=(1, 5), retries=1, timeout_s=0.2, want="over the site")
+            assert "over the site" in et.value.want and et.value.timeout_s == pytest.approx(0.4)
+            cmds = [m for m in fake.received if m.get_type().startswith("COMMAND_")]
+            assert [(m.target_system, m.target_component) for m in cmds] == [(1, 5), (1, 5)]
+        fake.on_command = lambda m: [(mavlink.MAV_RESULT_DENIED, 0)]
+        ack = await link.commands.command_int(mavlink.MAV_CMD_DO_REPOSITION, 6, (), check=False)
+        assert ack.result_name == "MAV_RESULT_DENIED" and ack.attempts == 1
+        await link.close()
+        fake.stop()
+
+    vtime.run(main())
+
+
 # ---------------------------------------------------------------------------- robustness
 
 

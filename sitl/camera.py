@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 import numpy.typing as npt
-import pymap3d
 
 from flight.camera import (
     CameraIntrinsics,
@@ -31,6 +30,7 @@ from flight.camera import (
     rays_cam_from_pixels,
     rot_body_to_ned,
 )
+from flight.geodesy import LocalFrame
 from flight.validation import check_range
 from sitl.world import UNLABELED, World
 
@@ -250,10 +250,7 @@ class SyntheticCamera:
     def _camera_pose(self, pose: tuple[float, ...]) -> tuple[F64, F64]:
         lat, lon, alt, roll, pitch, yaw = pose
         w = self.world
-        n, e, d = pymap3d.geodetic2ned(
-            lat, lon, alt, w.origin_lat_deg, w.origin_lon_deg, w.ground_alt_amsl_m
-        )
-        c = np.array([float(n), float(e), float(d)])
+        c = LocalFrame(w.origin_lat_deg, w.origin_lon_deg, w.ground_alt_amsl_m).to_ned(lat, lon, alt)
         lever = np.asarray(self.mount.lever_arm_m, dtype=np.float64)
         if lever.any():
             c = c + rot_body_to_ned(roll, pitch, yaw) @ lever

@@ -115,12 +115,14 @@ def test_one_distance_kernel_everywhere() -> None:
     import companion.statemachine as sm
     import flight.adapters as fa
     import flight.adapters.base as base
+    import sitl.camera
     import sitl.sim
 
     assert sm.horizontal_m is horizontal_m and sm.offset_latlon is offset_latlon
     assert base.distance_m is horizontal_m and fa.distance_m is horizontal_m
     assert isinstance(sitl.sim.Simulator().frame, FlatEarthFrame)
     assert not hasattr(sitl.sim, "LocalFrame")
+    assert not hasattr(sitl.camera, "pymap3d")  # the synthetic camera's pose: LocalFrame
 
 
 CAM = CameraIntrinsics(812.5, 809.25, 322.1, 241.7, 640, 480, (-0.12, 0.031, 1e-4, -2e-4, 0.002))

@@ -141,10 +141,9 @@ from companion.decision.model import (
     Vehicle,
     Verify,
     compass,
-    horizontal_m,
-    offset_latlon,
     site_words,
 )
+from flight.geodesy import horizontal_m, offset_latlon
 
 log = logging.getLogger(__name__)
 

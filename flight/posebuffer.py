@@ -1,7 +1,7 @@
 """Pose at capture time: time-indexed buffers of fused position and autopilot attitude,
 interpolated to a frame's exposure time (linear for position/velocity/covariance, slerp for
-attitude — Shoemake, "Animating rotation with quaternion curves", SIGGRAPH 1985), plus the
-autopilot-to-companion clock mapping.
+attitude — Shoemake, "Animating rotation with quaternion curves", SIGGRAPH 1985). The
+autopilot-to-companion clock mapping is :class:`flight.clock.TimeMapper`.
 
 Frame timestamps are taken when the frame reaches the companion; the exposure happened
 ``camera_latency_s`` earlier, so ``pose_at_frame(t_frame)`` looks up ``t_frame - latency``.
@@ -22,6 +22,7 @@ from flight.errors import FlightError, TelemetryInvalid
 from flight.fusion import FusedState
 from flight.geodesy import LocalFrame
 from flight.geometry import CameraPose
+from flight.validation import check_range
 
 F64 = npt.NDArray[np.float64]
 
@@ -49,16 +50,11 @@ class PoseBufferParams:
     att_sigma_rad: float = math.radians(0.5)
 
     def __post_init__(self) -> None:
-        checks = {
-            "camera_latency_s": (0.0 <= self.camera_latency_s <= 2.0),
-            "capacity": (2 <= self.capacity <= 100000),
-            "max_extrapolation_s": (0.0 <= self.max_extrapolation_s <= 1.0),
-            "max_gap_s": (0.0 < self.max_gap_s <= 10.0),
-            "att_sigma_rad": (0.0 <= self.att_sigma_rad <= 0.5),
-        }
-        for name, ok in checks.items():
-            if not ok:
-                raise ValueError(f"PoseBufferParams.{name}={getattr(self, name)} out of range")
+        check_range("PoseBufferParams.camera_latency_s", self.camera_latency_s, 0.0, 2.0)
+        check_range("PoseBufferParams.capacity", self.capacity, 2, 100000)
+        check_range("PoseBufferParams.max_extrapolation_s", self.max_extrapolation_s, 0.0, 1.0)
+        check_range("PoseBufferParams.max_gap_s", self.max_gap_s, 0.0, 10.0, lo_open=True)
+        check_range("PoseBufferParams.att_sigma_rad", self.att_sigma_rad, 0.0, 0.5)
 
 
 def quat_from_rot(r: F64) -> F64:
@@ -196,32 +192,3 @@ class PoseBuffer:
     def pose_at_frame(self, frame_t_s: float) -> CameraPose:
         """Pose at the exposure of a frame stamped ``frame_t_s`` (minus camera latency)."""
         return self.pose_at(frame_t_s - self.params.camera_latency_s)
-
-
-class ClockMap:
-    """Autopilot boot time -> companion time: offset = min over a window of
-    (t_companion_rx - t_autopilot) (transport delay is >= 0, so the minimum is the best
-    estimate; cf. NTP's minimum-delay filter). ``window`` in [1, 10000] samples."""
-
-    def __init__(self, window: int = 200) -> None:
-        if not 1 <= window <= 10000:
-            raise ValueError(f"ClockMap.window={window} outside [1, 10000]")
-        self._offsets: deque[float] = deque(maxlen=window)
-        self._last_remote = -math.inf
-
-    def observe(self, t_autopilot_s: float, t_companion_s: float) -> None:
-        if not (math.isfinite(t_autopilot_s) and math.isfinite(t_companion_s)):
-            raise TelemetryInvalid(f"ClockMap: non-finite times {t_autopilot_s}, {t_companion_s}")
-        if t_autopilot_s < self._last_remote - 1.0:  # autopilot rebooted: restart the estimate
-            self._offsets.clear()
-        self._last_remote = t_autopilot_s
-        self._offsets.append(t_companion_s - t_autopilot_s)
-
-    @property
-    def offset_s(self) -> float:
-        if not self._offsets:
-            raise LookupError("ClockMap: no observations yet")
-        return min(self._offsets)
-
-    def to_companion(self, t_autopilot_s: float) -> float:
-        return t_autopilot_s + self.offset_s

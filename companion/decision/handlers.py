@@ -45,11 +45,10 @@ from companion.decision.model import (
     _reachable,
     _remaining_heights,
     _status,
-    horizontal_m,
-    offset_latlon,
     site_words,
 )
 from companion.triggers import CAUSE_WORDS, Cause, Severity
+from flight.geodesy import horizontal_m, offset_latlon
 from flight.modes import CommandKind
 
 # --------------------------------------------------------------------------------- handlers

@@ -23,14 +23,14 @@ import math
 from collections.abc import Awaitable, Callable
 from typing import Any, Protocol, runtime_checkable
 
-import pymap3d
-
 from flight.errors import CommandRejected, LinkTimeout, NotSupported, PilotInControl
+from flight.geodesy import distance_m
 from flight.link import MavLink, mavlink
 from flight.modes import ModeAttribution, ModeAttributor, ModeCause
 from flight.readiness import ReadinessParams, UnmetCheck, unmet_checks
 from flight.state import StateTracker
 from flight.telemetry import FlightMode, LandedState, VehicleState
+from flight.validation import check_range
 
 log = logging.getLogger(__name__)
 
@@ -71,12 +71,6 @@ class AutopilotAdapter(Protocol):
 
     @property
     def last_commanded_mode(self) -> FlightMode | None: ...
-
-
-def distance_m(lat1_deg: float, lon1_deg: float, lat2_deg: float, lon2_deg: float) -> float:
-    """Horizontal distance on the WGS84 ellipsoid (local ENU at point 1), metres."""
-    e, n, _u = pymap3d.geodetic2enu(lat2_deg, lon2_deg, 0.0, lat1_deg, lon1_deg, 0.0)
-    return float(math.hypot(e, n))
 
 
 class AdapterBase:
@@ -295,8 +289,7 @@ class AdapterBase:
     def _check_target(self, lat_deg: float, lon_deg: float, alt_amsl_m: float) -> None:
         for name, v, lo, hi in (("lat_deg", lat_deg, -90, 90), ("lon_deg", lon_deg, -180, 180),
                                 ("alt_amsl_m", alt_amsl_m, -500, 10000)):
-            if not (math.isfinite(v) and lo <= v <= hi):
-                raise ValueError(f"{name} = {v!r} outside {lo}..{hi}")
+            check_range(name, float(v), lo, hi)
 
     async def land_at(
         self, lat_deg: float, lon_deg: float, alt_amsl_m: float | None = None,

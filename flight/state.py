@@ -52,9 +52,11 @@ from flight.telemetry import (
     LandedState,
     LocalPosition,
     Position,
+    Rpm,
     ServoOutputs,
     StatusText,
     VehicleState,
+    Wind,
 )
 
 log = logging.getLogger(__name__)
@@ -329,6 +331,11 @@ class StateTracker:
             "TIMESYNC": self._timesync,
             "CURRENT_MODE": self._current_mode,
             "AUTOPILOT_VERSION": self._autopilot_version,
+            "WIND": self._wind,
+            "WIND_COV": self._wind_cov,
+            "ESC_TELEMETRY_1_TO_4": self._esc_telemetry,
+            "EFI_STATUS": self._efi_status,
+            "RPM": self._rpm,
         }
 
     # -- wiring ------------------------------------------------------------------------------
@@ -731,23 +738,62 @@ class StateTracker:
                   firmware_custom=custom, capabilities=int(msg.capabilities))
 
 
+    def _wind(self, msg: Any, t_s: float) -> None:
+        d, v, vz = _f(msg.direction), _f(msg.speed), _f(msg.speed_z)
+        if d is None or v is None or v < 0 or v > 100:
+            return self._bad("WIND")
+        self._set(t_s, wind=Wind(t_s, d % 360.0, v, -(vz or 0.0), "WIND"))
+
+    def _wind_cov(self, msg: Any, t_s: float) -> None:
+        wn, we, wd = _f(msg.wind_x), _f(msg.wind_y), _f(msg.wind_z)
+        if wn is None or we is None or math.hypot(wn, we) > 100:
+            return self._bad("WIND_COV")
+        from_deg = math.degrees(math.atan2(-we, -wn)) % 360.0
+        self._set(t_s, wind=Wind(self._stamp_us(msg.time_usec, t_s), from_deg,
+                                 math.hypot(wn, we), wd or 0.0, "WIND_COV"))
+
+    def _esc_telemetry(self, msg: Any, t_s: float) -> None:
+        rpm = tuple(float(r) for r in msg.rpm)
+        if any(r < 0 for r in rpm):
+            return self._bad("ESC_TELEMETRY_1_TO_4")
+        self._set(t_s, esc_rpm=Rpm(t_s, rpm, "ESC_TELEMETRY"))
+
+    def _efi_status(self, msg: Any, t_s: float) -> None:
+        r = _f(msg.rpm)
+        if r is None or r < 0:
+            return self._bad("EFI_STATUS")
+        self._set(t_s, engine_rpm=Rpm(t_s, (r,), "EFI_STATUS"))
+
+    def _rpm(self, msg: Any, t_s: float) -> None:
+        r1, r2 = _f(msg.rpm1), _f(msg.rpm2)
+        vals = tuple(max(0.0, r) for r in (r1, r2) if r is not None)  # -1 = sensor unhealthy
+        if not vals:
+            return self._bad("RPM")
+        self._set(t_s, engine_rpm=Rpm(t_s, vals, "RPM"))
+
+
 def _describe(st: VehicleState) -> str:
     pos = st.position
     p = f"rel_alt {pos.alt_rel_m:.1f} m" if pos else "no position"
     return f"mode {st.mode.value} ({st.mode_name}), armed {st.armed}, {p}"
 
 
-def tlog_messages(path: Any) -> Any:
+def tlog_messages(path: Any, msg_ids: Any = None) -> Any:
     """Yield ``(t_s, msg)`` for every decodable packet of a .tlog (``t_s`` = record time,
-    Unix seconds). Corrupt records are skipped."""
+    Unix seconds). Corrupt records are skipped. ``msg_ids``: a set of message ids to decode
+    (the others are skipped unparsed, which is several times faster); None = all."""
     from flight.link import mavlink
     from flight.tlog import iter_tlog
 
     mav = mavlink.MAVLink(None)
     mav.robust_parsing = True
     for rec in iter_tlog(path):
+        pkt = rec.packet
+        if msg_ids is not None and len(pkt) >= 10 and pkt[0] == 0xFD and (
+                pkt[7] | (pkt[8] << 8) | (pkt[9] << 16)) not in msg_ids:
+            continue
         try:
-            msgs = mav.parse_buffer(rec.packet) or []
+            msgs = mav.parse_buffer(pkt) or []
         except Exception:  # noqa: BLE001
             mav.buf = bytearray()
             mav.buf_index = 0
@@ -759,10 +805,10 @@ def tlog_messages(path: Any) -> Any:
             yield rec.t_s, m
 
 
-def replay_tlog(path: Any, tracker: StateTracker | None = None) -> Any:
+def replay_tlog(path: Any, tracker: StateTracker | None = None, msg_ids: Any = None) -> Any:
     """Feed a .tlog through a :class:`StateTracker`; yields ``(t_s, msg, state)`` after each
-    decoded message."""
+    decoded message (``msg_ids`` as in :func:`tlog_messages`)."""
     tr = tracker or StateTracker()
-    for t_s, m in tlog_messages(path):
+    for t_s, m in tlog_messages(path, msg_ids):
         if tr.update(m, t_s):
             yield t_s, m, tr.state

@@ -11,6 +11,7 @@ This module is the contract between ``flight`` (which fills it) and ``companion`
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 
 
@@ -156,6 +157,37 @@ class ServoOutputs:
 
 
 @dataclass(frozen=True, slots=True)
+class Wind:
+    """The autopilot's wind estimate (ArduPilot WIND / PX4 WIND_COV), normalised.
+
+    ``from_deg`` is where the wind comes from (0..360, true), ``speed_mps`` its horizontal
+    speed; :attr:`vel_ne_mps` is the air-mass velocity (where it blows to), north/east.
+    """
+
+    t_s: float
+    from_deg: float
+    speed_mps: float
+    speed_down_mps: float = 0.0
+    source: str = ""  # "WIND" or "WIND_COV"
+
+    @property
+    def vel_ne_mps(self) -> tuple[float, float]:
+        r = math.radians(self.from_deg)
+        return (-self.speed_mps * math.cos(r), -self.speed_mps * math.sin(r))
+
+
+@dataclass(frozen=True, slots=True)
+class Rpm:
+    """Propulsion speed telemetry: one value per ESC / engine, rev/min (0 = stopped or not
+    fitted). ``source``: "ESC_TELEMETRY" (ArduPilot ESC_TELEMETRY_1_TO_4), "EFI_STATUS" or
+    "RPM" (ArduPilot RPM sensor)."""
+
+    t_s: float
+    rpm: tuple[float, ...]
+    source: str = ""
+
+
+@dataclass(frozen=True, slots=True)
 class VehicleState:
     """The latest known state of the vehicle, as one immutable snapshot stamped ``t_s``
     (companion clock). Built by :class:`flight.state.StateTracker`; ``None`` = never received.
@@ -204,6 +236,10 @@ class VehicleState:
     firmware_custom: str | None = None  # AUTOPILOT_VERSION.flight_custom_version (git hash)
     capabilities: int | None = None  # MAV_PROTOCOL_CAPABILITY bitmask
     autopilot_unix_time_s: float | None = None  # SYSTEM_TIME.time_unix_usec
+    # --- added for the fixed-wing engine-out work (issue 17) ---
+    wind: Wind | None = None  # WIND (ArduPilot) / WIND_COV (PX4)
+    esc_rpm: Rpm | None = None  # ESC_TELEMETRY_1_TO_4
+    engine_rpm: Rpm | None = None  # EFI_STATUS / RPM
 
     @property
     def ekf_ok(self) -> bool | None:

@@ -32,6 +32,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from companion.glide import GlideParams, GlideState, ground_speed_mps, turn, usable_height_m
+from flight.geodesy import LocalFrame
+from flight.mission import GlideApproach
 from flight.validation import check_range
 
 NE = tuple[float, float]
@@ -367,3 +369,18 @@ def choose(gs: GlideState, sites: Sequence[StripSite], gp: GlideParams,
     plans, refused = rank_strips(gs, sites, gp, sp)
     return Choice(gs.t_s, plans[0] if plans else None, tuple(plans), tuple(refused),
                   straight_ahead(gs, gp))
+
+
+def to_glide_approach(pl: ApproachPlan, frame: LocalFrame, strip_alt_amsl_m: float,
+                      home_alt_amsl_m: float, airspeed_mps: float | None) -> GlideApproach:
+    """The plan in geodetic terms for :func:`flight.mission.glide_mission` (``frame``: the
+    local NE frame of the plan; heights become relative to home)."""
+    dh = strip_alt_amsl_m - home_alt_amsl_m
+
+    def ll(p: NE) -> tuple[float, float]:
+        lat, lon, _ = frame.to_geodetic((p[0], p[1], 0.0))
+        return lat, lon
+
+    c, wp, a = ll(pl.loiter_centre_ne_m), ll(pl.final_wp_ne_m), ll(pl.aim_ne_m)
+    return GlideApproach(c[0], c[1], pl.loiter_alt_m + dh, pl.loiter_radius_m, pl.clockwise,
+                         wp[0], wp[1], pl.final_wp_height_m + dh, a[0], a[1], dh, airspeed_mps)

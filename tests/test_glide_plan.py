@@ -19,6 +19,7 @@ from companion.glide_plan import (
     plan_approach,
     rank_strips,
     straight_ahead,
+    to_glide_approach,
 )
 
 GP = GlideParams(best_glide_mps=12.0, glide_ratio=4.5, bank_deg=30.0, reserve_m=0.0)
@@ -122,3 +123,22 @@ def test_ranking_risk_first_then_margin_then_headwind() -> None:
 def test_params_refuse_bad_values() -> None:
     with pytest.raises(ValueError, match="StripParams.final_max_m"):
         StripParams(final_min_m=300.0, final_max_m=200.0)
+
+
+def test_plan_to_mission_geodetic_and_heights_relative_to_home() -> None:
+    from flight.geodesy import LocalFrame
+    from flight.mission import glide_mission
+
+    frame = LocalFrame(-35.363261, 149.165230, 584.0)
+    ld = landing_for(site(), (0.0, 0.0), SP)
+    pl = plan_approach(state(h=250.0, hdg=0.0), ld, GP, SP)
+    ap = to_glide_approach(pl, frame, strip_alt_amsl_m=590.0, home_alt_amsl_m=584.0,
+                           airspeed_mps=12.0)
+    assert ap.loiter_alt_rel_m == pytest.approx(pl.loiter_alt_m + 6.0)
+    assert ap.land_alt_rel_m == pytest.approx(6.0)
+    n, e, _ = frame.to_ned(ap.land_lat_deg, ap.land_lon_deg, 584.0)
+    assert (n, e) == pytest.approx(pl.aim_ne_m, abs=0.01)
+    n, e, _ = frame.to_ned(ap.loiter_lat_deg, ap.loiter_lon_deg, 584.0)
+    assert (n, e) == pytest.approx(pl.loiter_centre_ne_m, abs=0.01)
+    assert ap.clockwise == pl.clockwise
+    assert len(glide_mission(ap, (frame.lat0_deg, frame.lon0_deg, 584.0))) == 6

@@ -1,0 +1,329 @@
+"""The MAVLink mission protocol (upload, read-back, set current) and the glide-landing mission.
+
+Public API
+----------
+``MissionItem`` — one item in SI units (lat/lon deg, alt m in its frame); builders
+    :func:`home_item`, :func:`land_start`, :func:`loiter_to_alt`, :func:`waypoint`,
+    :func:`land`, :func:`change_speed`.
+``GlideApproach`` + :func:`glide_mission` — the energy-managed approach as items: [home,
+    DO_LAND_START, DO_CHANGE_SPEED, NAV_LOITER_TO_ALT, NAV_WAYPOINT, NAV_LAND].
+``MissionClient(link)``
+    ``await upload(items)`` — MISSION_COUNT, then answer each MISSION_REQUEST (id 40, what
+    ArduPlane 4.7 sends) or MISSION_REQUEST_INT with MISSION_ITEM_INT until MISSION_ACK; on
+    silence the last message is re-sent (``retries``). A MISSION_ACK other than ACCEPTED
+    raises :class:`MissionRejected` (want/got).
+    ``await download()`` — MISSION_REQUEST_LIST / COUNT / REQUEST_INT / ITEM_INT, ACK.
+    ``await upload_verified(items, skip_home=True)`` — upload, read back, compare
+    (:class:`MissionMismatch` names the item and field); ArduPilot rewrites item 0 with its home.
+    ``await set_current(seq)`` — MAV_CMD_DO_SET_MISSION_CURRENT (COMMAND_ACK checked).
+
+MAVLink integer encodings (degE7, MAV_CMD, MAV_FRAME, MAV_MISSION_RESULT) live only here.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from flight.errors import FlightError, LinkTimeout
+
+if TYPE_CHECKING:
+    from flight.link import MavLink
+
+log = logging.getLogger(__name__)
+
+# MAVLink constants used here (common.xml)
+CMD_NAV_WAYPOINT = 16
+CMD_NAV_LOITER_TO_ALT = 31
+CMD_NAV_LAND = 21
+CMD_DO_LAND_START = 189
+CMD_DO_CHANGE_SPEED = 178
+CMD_DO_SET_MISSION_CURRENT = 224
+FRAME_GLOBAL = 0
+FRAME_GLOBAL_RELATIVE_ALT = 3
+MISSION_TYPE_MISSION = 0
+MISSION_RESULTS = {
+    0: "ACCEPTED", 1: "ERROR", 2: "UNSUPPORTED_FRAME", 3: "UNSUPPORTED", 4: "NO_SPACE",
+    5: "INVALID", 6: "INVALID_PARAM1", 7: "INVALID_PARAM2", 8: "INVALID_PARAM3",
+    9: "INVALID_PARAM4", 10: "INVALID_PARAM5_X", 11: "INVALID_PARAM6_Y", 12: "INVALID_PARAM7",
+    13: "INVALID_SEQUENCE", 14: "DENIED", 15: "OPERATION_CANCELLED"}
+COMMAND_NAMES = {CMD_NAV_WAYPOINT: "NAV_WAYPOINT", CMD_NAV_LOITER_TO_ALT: "NAV_LOITER_TO_ALT",
+                 CMD_NAV_LAND: "NAV_LAND", CMD_DO_LAND_START: "DO_LAND_START",
+                 CMD_DO_CHANGE_SPEED: "DO_CHANGE_SPEED"}
+
+
+class MissionError(FlightError):
+    """A mission transfer failed: ``want`` what we asked for, ``got`` what came back."""
+
+    def __init__(self, want: str, got: str) -> None:
+        self.want = want
+        self.got = got
+        super().__init__(f"mission: wanted {want}, got {got}")
+
+
+class MissionRejected(MissionError):
+    """The vehicle answered with a MISSION_ACK other than ACCEPTED."""
+
+
+class MissionMismatch(MissionError):
+    """The mission read back differs from the one uploaded."""
+
+
+@dataclass(frozen=True, slots=True)
+class MissionItem:
+    """One mission item: MAV_CMD ``command``, MAV_FRAME ``frame``, params 1–4, position
+    (deg, deg, m in the frame; 0/0 = none)."""
+
+    command: int
+    frame: int = FRAME_GLOBAL_RELATIVE_ALT
+    params: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    lat_deg: float = 0.0
+    lon_deg: float = 0.0
+    alt_m: float = 0.0
+    autocontinue: bool = True
+
+    @property
+    def name(self) -> str:
+        return COMMAND_NAMES.get(self.command, f"MAV_CMD_{self.command}")
+
+
+def home_item(lat_deg: float, lon_deg: float, alt_amsl_m: float) -> MissionItem:
+    """Item 0 for ArduPilot (its home; the firmware overwrites it)."""
+    return MissionItem(CMD_NAV_WAYPOINT, FRAME_GLOBAL, (0, 0, 0, 0), lat_deg, lon_deg, alt_amsl_m)
+
+
+def land_start(lat_deg: float, lon_deg: float) -> MissionItem:
+    return MissionItem(CMD_DO_LAND_START, FRAME_GLOBAL_RELATIVE_ALT, (0, 0, 0, 0), lat_deg,
+                       lon_deg, 0.0)
+
+
+def change_speed(airspeed_mps: float) -> MissionItem:
+    """DO_CHANGE_SPEED: speed type 0 (airspeed), throttle −1 (no change)."""
+    return MissionItem(CMD_DO_CHANGE_SPEED, FRAME_GLOBAL_RELATIVE_ALT, (0.0, airspeed_mps, -1.0, 0.0))
+
+
+def loiter_to_alt(lat_deg: float, lon_deg: float, alt_rel_m: float, radius_m: float,
+                  clockwise: bool, heading_required: bool = True) -> MissionItem:
+    """NAV_LOITER_TO_ALT: p1 heading required (leave when lined up with the next waypoint),
+    p2 radius (m, negative = counter-clockwise), p4 exit at the tangent (xtrack 0)."""
+    r = abs(radius_m) if clockwise else -abs(radius_m)
+    return MissionItem(CMD_NAV_LOITER_TO_ALT, FRAME_GLOBAL_RELATIVE_ALT,
+                       (1.0 if heading_required else 0.0, r, 0.0, 0.0), lat_deg, lon_deg, alt_rel_m)
+
+
+def waypoint(lat_deg: float, lon_deg: float, alt_rel_m: float) -> MissionItem:
+    return MissionItem(CMD_NAV_WAYPOINT, FRAME_GLOBAL_RELATIVE_ALT, (0, 0, 0, 0), lat_deg,
+                       lon_deg, alt_rel_m)
+
+
+def land(lat_deg: float, lon_deg: float, alt_rel_m: float = 0.0) -> MissionItem:
+    return MissionItem(CMD_NAV_LAND, FRAME_GLOBAL_RELATIVE_ALT, (0, 0, 0, 0), lat_deg, lon_deg,
+                       alt_rel_m)
+
+
+@dataclass(frozen=True, slots=True)
+class GlideApproach:
+    """The approach in geodetic terms (from ``companion.glide_plan.ApproachPlan``); heights
+    relative to home, m."""
+
+    loiter_lat_deg: float
+    loiter_lon_deg: float
+    loiter_alt_rel_m: float
+    loiter_radius_m: float
+    clockwise: bool
+    wp_lat_deg: float
+    wp_lon_deg: float
+    wp_alt_rel_m: float
+    land_lat_deg: float
+    land_lon_deg: float
+    land_alt_rel_m: float = 0.0
+    airspeed_mps: float | None = None  # best glide; None = no DO_CHANGE_SPEED
+
+
+def glide_mission(ap: GlideApproach, home: tuple[float, float, float] | None) -> list[MissionItem]:
+    """Items for ``ap``; ``home`` (lat, lon, alt AMSL) adds item 0 (ArduPilot convention)."""
+    items: list[MissionItem] = []
+    if home is not None:
+        items.append(home_item(*home))
+    items.append(land_start(ap.land_lat_deg, ap.land_lon_deg))
+    if ap.airspeed_mps is not None:
+        items.append(change_speed(ap.airspeed_mps))
+    items.append(loiter_to_alt(ap.loiter_lat_deg, ap.loiter_lon_deg, ap.loiter_alt_rel_m,
+                               ap.loiter_radius_m, ap.clockwise))
+    items.append(waypoint(ap.wp_lat_deg, ap.wp_lon_deg, ap.wp_alt_rel_m))
+    items.append(land(ap.land_lat_deg, ap.land_lon_deg, ap.land_alt_rel_m))
+    return items
+
+
+def compare_items(want: Sequence[MissionItem], got: Sequence[MissionItem], start: int = 0,
+                  pos_tol_deg: float = 2e-7, tol: float = 0.01) -> None:
+    """Raise :class:`MissionMismatch` naming the first differing item/field (from ``start``)."""
+    if len(want) != len(got):
+        raise MissionMismatch(f"{len(want)} items read back", f"{len(got)}")
+    for i in range(start, len(want)):
+        a, b = want[i], got[i]
+        checks: list[tuple[str, float, float, float]] = [
+            ("command", a.command, b.command, 0), ("frame", a.frame, b.frame, 0),
+            ("lat_deg", a.lat_deg, b.lat_deg, pos_tol_deg),
+            ("lon_deg", a.lon_deg, b.lon_deg, pos_tol_deg), ("alt_m", a.alt_m, b.alt_m, tol)]
+        checks += [(f"param{k + 1}", a.params[k], b.params[k], tol) for k in range(4)]
+        for field, x, y, t in checks:
+            nan_x, nan_y = math.isnan(x), math.isnan(y)
+            if nan_x and nan_y:
+                continue
+            if nan_x != nan_y or abs(x - y) > t:
+                raise MissionMismatch(f"item {i} ({a.name}) {field} = {x:g}",
+                                      f"{y:g}")
+
+
+@dataclass(frozen=True, slots=True)
+class UploadResult:
+    """How an upload went: items, the request message the vehicle used, transmissions,
+    time from MISSION_COUNT to the ACK (s)."""
+
+    count: int
+    request_kind: str
+    transmissions: int
+    latency_s: float
+
+
+class MissionClient:
+    """The mission protocol on a :class:`flight.link.MavLink` (mission_type 0)."""
+
+    def __init__(self, link: MavLink, timeout_s: float = 1.5, retries: int = 5) -> None:
+        self.link = link
+        self.timeout_s = timeout_s
+        self.retries = retries
+        self._lock = asyncio.Lock()
+
+    def _item_msg(self, seq: int, it: MissionItem, current: int = 0) -> Any:
+        sysid, compid = self.link.target_ids()
+        return self.link.mav.mission_item_int_encode(
+            sysid, compid, seq, it.frame, it.command, current, int(it.autocontinue),
+            *(float(p) for p in it.params), int(round(it.lat_deg * 1e7)),
+            int(round(it.lon_deg * 1e7)), float(it.alt_m), MISSION_TYPE_MISSION)
+
+    def _mine(self, m: Any) -> bool:
+        me = (self.link.config.sysid, self.link.mav.srcSystem)
+        ts, tc = getattr(m, "target_system", 0), getattr(m, "target_component", 0)
+        return (ts in (0, *me) and tc in (0, self.link.config.compid)
+                and getattr(m, "mission_type", 0) == MISSION_TYPE_MISSION)
+
+    async def _next(self, sub: Any, deadline: float) -> Any:
+        clock = self.link.clock
+        while True:
+            remaining = deadline - clock.now_s()
+            if remaining <= 0:
+                return None
+            try:
+                m = await sub.get(timeout_s=remaining)
+            except LinkTimeout:
+                return None
+            if self._mine(m):
+                return m
+
+    async def upload(self, items: Sequence[MissionItem]) -> UploadResult:
+        """Upload ``items`` (see module docstring)."""
+        if not items:
+            raise ValueError("upload: no mission items")
+        for i, it in enumerate(items):
+            vals = (*it.params, it.lat_deg, it.lon_deg, it.alt_m)
+            if any(math.isinf(v) for v in vals) or any(math.isnan(v) for v in vals[4:]):
+                raise ValueError(f"upload: item {i} ({it.name}) has a non-finite value: {vals}")
+        sysid, compid = self.link.target_ids()
+        n = len(items)
+        clock = self.link.clock
+        async with self._lock:
+            with self.link.subscribe("MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_ACK",
+                                     maxsize=64) as sub:
+                t0 = clock.now_s()
+                last = self.link.mav.mission_count_encode(sysid, compid, n, MISSION_TYPE_MISSION)
+                self.link.send(last)
+                sent, silent, kind, asked = 1, 0, "", -1
+                while True:
+                    m = await self._next(sub, clock.now_s() + self.timeout_s)
+                    if m is None:
+                        silent += 1
+                        if silent > self.retries:
+                            raise LinkTimeout(
+                                f"MISSION_REQUEST/ACK for a {n}-item upload", self.timeout_s
+                                * silent, f"last request seq {asked}" if asked >= 0 else None)
+                        self.link.send(last)  # re-send what is unanswered
+                        sent += 1
+                        continue
+                    silent = 0
+                    if m.get_type() == "MISSION_ACK":
+                        if m.type == 0 and asked >= n - 1:
+                            return UploadResult(n, kind, sent, clock.now_s() - t0)
+                        if m.type == 0:
+                            continue  # a stale ACK from an earlier transfer
+                        raise MissionRejected(f"MISSION_ACK ACCEPTED for {n} items",
+                                              MISSION_RESULTS.get(m.type, str(m.type)))
+                    seq = int(m.seq)
+                    if not 0 <= seq < n:
+                        raise MissionRejected(f"requests for items 0..{n - 1}", f"request {seq}")
+                    kind = m.get_type()
+                    asked = max(asked, seq)
+                    last = self._item_msg(seq, items[seq])
+                    self.link.send(last)
+                    sent += 1
+
+    async def download(self) -> list[MissionItem]:
+        """Read the vehicle's mission back."""
+        sysid, compid = self.link.target_ids()
+        mav = self.link.mav
+        clock = self.link.clock
+        async with self._lock:
+            with self.link.subscribe("MISSION_COUNT", "MISSION_ITEM_INT", maxsize=64) as sub:
+                n: int | None = None
+                tries = 0
+                while n is None:
+                    self.link.send(mav.mission_request_list_encode(sysid, compid,
+                                                                   MISSION_TYPE_MISSION))
+                    m = await self._next(sub, clock.now_s() + self.timeout_s)
+                    if m is not None and m.get_type() == "MISSION_COUNT":
+                        n = int(m.count)
+                    else:
+                        tries += 1
+                        if tries > self.retries:
+                            raise LinkTimeout("MISSION_COUNT", self.timeout_s * tries)
+                out: list[MissionItem] = []
+                while len(out) < n:
+                    seq = len(out)
+                    tries = 0
+                    got = None
+                    while got is None:
+                        self.link.send(mav.mission_request_int_encode(sysid, compid, seq,
+                                                                      MISSION_TYPE_MISSION))
+                        m = await self._next(sub, clock.now_s() + self.timeout_s)
+                        if m is not None and m.get_type() == "MISSION_ITEM_INT" and m.seq == seq:
+                            got = m
+                        else:
+                            tries += 1
+                            if tries > self.retries:
+                                raise LinkTimeout(f"MISSION_ITEM_INT {seq} of {n}",
+                                                  self.timeout_s * tries)
+                    out.append(MissionItem(
+                        int(got.command), int(got.frame),
+                        (float(got.param1), float(got.param2), float(got.param3),
+                         float(got.param4)), got.x / 1e7, got.y / 1e7, float(got.z),
+                        bool(got.autocontinue)))
+                self.link.send(mav.mission_ack_encode(sysid, compid, 0, MISSION_TYPE_MISSION))
+                return out
+
+    async def upload_verified(self, items: Sequence[MissionItem],
+                              skip_home: bool = True) -> UploadResult:
+        """Upload, read back and compare (item 0 skipped when ``skip_home``)."""
+        res = await self.upload(items)
+        back = await self.download()
+        compare_items(list(items), back, start=1 if skip_home else 0)
+        return res
+
+    async def set_current(self, seq: int) -> None:
+        """Make ``seq`` the current item (MAV_CMD_DO_SET_MISSION_CURRENT, ACK checked)."""
+        await self.link.commands.command_long(CMD_DO_SET_MISSION_CURRENT, (float(seq),),
+                                              want=f"mission item {seq} current")

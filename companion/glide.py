@@ -21,7 +21,7 @@ Frames: local north/east metres (``*_ne_m``), headings in degrees true, clockwis
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from flight.telemetry import VehicleState
 from flight.validation import check_range
@@ -40,6 +40,8 @@ class GlideParams:
     n_vertices: vertices of the footprint polygon, [8, 720].
     max_wind_frac: wind above this fraction of the airspeed is clamped (no progress upwind is
       still representable: the footprint just drifts), [0.1, 0.99].
+    polar_a / polar_b: optional sink polar sink(V) = a V³ + b / V (SI; 0 = not known), used by
+      :meth:`at_airspeed` to fly faster into a wind (speed to fly), [0, 1] / [0, 100].
     """
 
     best_glide_mps: float = 12.0
@@ -48,6 +50,8 @@ class GlideParams:
     reserve_m: float = 30.0
     n_vertices: int = 72
     max_wind_frac: float = 0.95
+    polar_a: float = 0.0
+    polar_b: float = 0.0
 
     def __post_init__(self) -> None:
         n = "GlideParams."
@@ -57,6 +61,17 @@ class GlideParams:
         check_range(n + "reserve_m", self.reserve_m, 0.0, 500.0)
         check_range(n + "n_vertices", self.n_vertices, 8, 720)
         check_range(n + "max_wind_frac", self.max_wind_frac, 0.1, 0.99)
+        check_range(n + "polar_a", self.polar_a, 0.0, 1.0)
+        check_range(n + "polar_b", self.polar_b, 0.0, 100.0)
+
+    def at_airspeed(self, airspeed_mps: float) -> GlideParams:
+        """The same airframe flown at ``airspeed_mps``: its L/D from the polar (ValueError
+        without one)."""
+        if self.polar_a <= 0.0 and self.polar_b <= 0.0:
+            raise ValueError("GlideParams.at_airspeed: no polar (polar_a, polar_b) given")
+        v = airspeed_mps
+        ld = v / (self.polar_a * v ** 3 + self.polar_b / v)
+        return replace(self, best_glide_mps=v, glide_ratio=max(1.5, min(60.0, ld)))
 
     @property
     def sink_mps(self) -> float:

@@ -27,6 +27,7 @@ Frames: local NE metres, headings in degrees true; heights AGL at the strip (fla
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -48,7 +49,9 @@ class StripParams:
     max_crosswind_mps: strips with more crosswind are refused, m/s [0, 30].
     aim_margin_m: touchdown aim point past the near end, m [0, 500].
     final_min_m / final_max_m: final-leg length range, m [30, 3000].
-    loiter_radius_m: loiter circle radius (ArduPlane WP_LOITER_RAD), m [20, 1000].
+    loiter_radius_m: smallest loiter circle radius (ArduPlane WP_LOITER_RAD), m [20, 1000];
+      radii up to ``loiter_radius_max_m`` in ``n_radii`` steps are tried too (a lap's height
+      changes with the radius: with the final length it fills the gaps between whole laps).
     max_laps: most loiter laps planned, [0, 50].
     exit_lead_deg: the loiter's target altitude is the height planned this far (arc) before
       ``T``, so the autopilot has reached it and leaves when lined up at ``T``, deg [0, 270].
@@ -56,22 +59,27 @@ class StripParams:
     risk_bin: risk values within one bin rank equal, [0.01, 1].
     margin_bin_m: reach margins within one bin rank equal, m [1, 500].
     step_m: final-length search step, m [1, 100].
+    direct_max_turn_deg: a straight-in (no loiter) is planned only with turns up to this,
+      deg [0, 180].
     """
 
     width_m: float = 15.0
     length_m: float = 40.0
     runout_m: float = 20.0
     max_crosswind_mps: float = 6.0
-    aim_margin_m: float = 10.0
-    final_min_m: float = 150.0
-    final_max_m: float = 700.0
-    loiter_radius_m: float = 80.0
+    aim_margin_m: float = 20.0
+    final_min_m: float = 80.0
+    final_max_m: float = 1200.0
+    loiter_radius_m: float = 60.0
+    loiter_radius_max_m: float = 160.0
+    n_radii: int = 4
     max_laps: int = 10
     exit_lead_deg: float = 90.0
     alt_tolerance_m: float = 5.0
     risk_bin: float = 0.1
     margin_bin_m: float = 20.0
     step_m: float = 5.0
+    direct_max_turn_deg: float = 60.0
 
     def __post_init__(self) -> None:
         n = "StripParams."
@@ -83,16 +91,27 @@ class StripParams:
         check_range(n + "final_min_m", self.final_min_m, 30.0, 3000.0)
         check_range(n + "final_max_m", self.final_max_m, self.final_min_m, 3000.0)
         check_range(n + "loiter_radius_m", self.loiter_radius_m, 20.0, 1000.0)
+        check_range(n + "loiter_radius_max_m", self.loiter_radius_max_m, self.loiter_radius_m,
+                    2000.0)
+        check_range(n + "n_radii", self.n_radii, 1, 10)
         check_range(n + "max_laps", self.max_laps, 0, 50)
         check_range(n + "exit_lead_deg", self.exit_lead_deg, 0.0, 270.0)
         check_range(n + "alt_tolerance_m", self.alt_tolerance_m, 0.0, 50.0)
         check_range(n + "risk_bin", self.risk_bin, 0.01, 1.0)
         check_range(n + "margin_bin_m", self.margin_bin_m, 1.0, 500.0)
         check_range(n + "step_m", self.step_m, 1.0, 100.0)
+        check_range(n + "direct_max_turn_deg", self.direct_max_turn_deg, 0.0, 180.0)
 
     @property
     def min_length_m(self) -> float:
         return self.length_m + self.runout_m
+
+    @property
+    def radii_m(self) -> tuple[float, ...]:
+        if self.n_radii == 1:
+            return (self.loiter_radius_m,)
+        step = (self.loiter_radius_max_m - self.loiter_radius_m) / (self.n_radii - 1)
+        return tuple(self.loiter_radius_m + i * step for i in range(self.n_radii))
 
 
 @dataclass(frozen=True, slots=True)
@@ -182,6 +201,7 @@ class ApproachPlan:
     excess_m: float
     margin_m: float
     path_ne_m: tuple[NE, ...]
+    direct: bool = False  # no loiter: straight to the final's start (laps = 0)
 
     @property
     def feasible(self) -> bool:
@@ -226,11 +246,11 @@ def _arc_time_s(c: NE, r: float, a0: float, sweep: float, cw: bool, wind: NE, va
 
 
 def _plan_geometry(gs: GlideState, ld: Landing, L: float, cw: bool, gp: GlideParams,
-                   sp: StripParams) -> tuple[NE, NE, NE, float, float, float] | None:
-    """(centre, T, E, height at E, arc sweep E→T rad, arc start angle) for final length L."""
+                   r: float) -> tuple[NE, NE, NE, float, float, float] | None:
+    """(centre, T, E, height at E, arc sweep E→T rad, arc start angle) for final length L and
+    loiter radius r."""
     u = _unit(ld.heading_deg)
     right: NE = (-u[1], u[0])
-    r = sp.loiter_radius_m
     t_pt = _add(ld.aim_ne_m, u, -L)
     c = _add(t_pt, right, r if cw else -r)
     e = _tangent_entry(gs.pos_ne_m, c, r, cw)
@@ -251,44 +271,113 @@ def _plan_geometry(gs: GlideState, ld: Landing, L: float, cw: bool, gp: GlidePar
     return c, t_pt, e, h_e, sweep, a_e
 
 
+def plan_direct(gs: GlideState, ld: Landing, gp: GlideParams,
+                sp: StripParams) -> ApproachPlan | None:
+    """Straight-in without a loiter (low and close): turn toward ``T`` on the extended centre
+    line, glide there, turn onto the final, final of length L; L chosen so the height matches
+    (excess ≥ 0 preferred). None without progress into the wind."""
+    w = gs.wind_ne_mps
+    vg_f = ground_speed_mps(ld.heading_deg, w, gp.best_glide_mps)
+    if vg_f <= 0.3:
+        return None
+    g_f = vg_f / gp.sink_mps
+    u = _unit(ld.heading_deg)
+    h0 = usable_height_m(gs, gp) + gp.reserve_m
+    best: tuple[float, float, NE, float, float] | None = None
+    margin = -math.inf
+    n_steps = int((sp.final_max_m - sp.final_min_m) // sp.step_m) + 1
+    for i in range(n_steps):
+        L = sp.final_min_m + i * sp.step_m
+        t_pt = _add(ld.aim_ne_m, u, -L)
+        dn, de = t_pt[0] - gs.pos_ne_m[0], t_pt[1] - gs.pos_ne_m[1]
+        if math.hypot(dn, de) < 2 * gp.turn_radius_m:
+            continue  # too close to turn onto the final there
+        course = math.degrees(math.atan2(de, dn))
+        t1 = turn(gs.heading_deg, course, gp, w)
+        dist = math.hypot(dn - t1.offset_ne_m[0], de - t1.offset_ne_m[1])
+        vg = ground_speed_mps(course, w, gp.best_glide_mps)
+        if vg <= 0.3:
+            continue
+        t2 = turn(course, ld.heading_deg, gp, w)
+        if abs(t1.angle_deg) > sp.direct_max_turn_deg or abs(t2.angle_deg) > sp.direct_max_turn_deg:
+            continue  # big turns fly differently from the model (and the waypoint radius)
+        h_t = h0 - t1.height_m - dist / vg * gp.sink_mps - t2.height_m
+        excess = h_t - L / g_f
+        if i == 0:
+            margin = excess
+        score = excess if excess >= 0 else -2.0 * excess
+        if best is None or score < best[0]:
+            best = (score, L, t_pt, h_t, excess)
+    if best is None:
+        return None
+    _s, L, t_pt, h_t, excess = best
+    f_wp = _add(t_pt, u, 0.3 * L)
+    return ApproachPlan(
+        t_s=gs.t_s, landing=ld, loiter_centre_ne_m=t_pt, loiter_radius_m=0.0, clockwise=True,
+        laps=0, loiter_alt_m=h_t, entry_ne_m=t_pt, entry_height_m=h_t, tangent_ne_m=t_pt,
+        exit_height_m=h_t, final_wp_ne_m=f_wp, final_wp_height_m=max(0.0, h_t - 0.3 * L / g_f),
+        aim_ne_m=ld.aim_ne_m, final_m=L, excess_m=excess, margin_m=margin,
+        path_ne_m=(gs.pos_ne_m, t_pt, ld.aim_ne_m), direct=True)
+
+
 def plan_approach(gs: GlideState, ld: Landing, gp: GlideParams,
                   sp: StripParams) -> ApproachPlan | None:
-    """The energy-matched approach to ``ld`` from ``gs`` (see module docstring); None when no
-    geometry exists (the aircraft is inside every circle)."""
+    """The better of the loiter plan (:func:`plan_loiter`) and the straight-in
+    (:func:`plan_direct`): the feasible one with the smaller excess; margin = the larger."""
+    a, b = plan_loiter(gs, ld, gp, sp), plan_direct(gs, ld, gp, sp)
+    if a is None or b is None:
+        return a or b
+    margin = max(a.margin_m, b.margin_m)
+
+    def score(p: ApproachPlan) -> float:
+        return p.excess_m if p.excess_m >= 0 else -2.0 * p.excess_m
+
+    pick = min((a, b), key=score)
+    return dataclasses.replace(pick, margin_m=margin)
+
+
+def plan_loiter(gs: GlideState, ld: Landing, gp: GlideParams,
+                sp: StripParams) -> ApproachPlan | None:
+    """The energy-matched loiter approach to ``ld`` from ``gs`` (see module docstring); None
+    when no geometry exists (the aircraft is inside every circle)."""
     w = gs.wind_ne_mps
     va = gp.best_glide_mps
-    r = sp.loiter_radius_m
-    s_r = gp.turn_sink_at_radius_mps(r)
     vg_f = ground_speed_mps(ld.heading_deg, w, va)
     if vg_f <= 0.3:
         return None
     g_f = vg_f / gp.sink_mps  # ground glide ratio on the final
-    best: tuple[float, float, bool, int, tuple[NE, NE, NE, float, float, float], float] | None = None
+    best: tuple[float, float, bool, int, float, tuple[NE, NE, NE, float, float, float],
+                float] | None = None
     margin = -math.inf
     n_steps = int((sp.final_max_m - sp.final_min_m) // sp.step_m) + 1
-    for cw in (True, False):
-        for i in range(n_steps):
-            L = sp.final_min_m + i * sp.step_m
-            geo = _plan_geometry(gs, ld, L, cw, gp, sp)
-            if geo is None:
-                continue
-            c, _t, _e, h_e, sweep, a_e = geo
-            h_arc = s_r * _arc_time_s(c, r, a_e, sweep, cw, w, va)
-            h_lap = s_r * _arc_time_s(c, r, 0.0, 2 * math.pi, cw, w, va)
-            need = L / g_f
-            if i == 0:
-                margin = max(margin, h_e - h_arc - need)
-            for n in range(sp.max_laps + 1):
-                excess = h_e - h_arc - n * h_lap - need
-                if n > 0 and excess < -h_lap:
-                    break
-                # prefer a small non-negative excess; a shortfall counts double
-                score = excess if excess >= 0 else -2.0 * excess
-                if best is None or score < best[0]:
-                    best = (score, L, cw, n, geo, excess)
+    for r in sp.radii_m:
+        s_r = gp.turn_sink_at_radius_mps(r)
+        for cw in (True, False):
+            h_lap = -1.0
+            for i in range(n_steps):
+                L = sp.final_min_m + i * sp.step_m
+                geo = _plan_geometry(gs, ld, L, cw, gp, r)
+                if geo is None:
+                    continue
+                c, _t, _e, h_e, sweep, a_e = geo
+                h_arc = s_r * _arc_time_s(c, r, a_e, sweep, cw, w, va)
+                if h_lap < 0:
+                    h_lap = s_r * _arc_time_s(c, r, 0.0, 2 * math.pi, cw, w, va)
+                need = L / g_f
+                if i == 0 and r == sp.radii_m[0]:
+                    margin = max(margin, h_e - h_arc - need)
+                for n in range(sp.max_laps + 1):
+                    excess = h_e - h_arc - n * h_lap - need
+                    if n > 0 and excess < -h_lap:
+                        break
+                    # prefer a small non-negative excess; a shortfall counts double
+                    score = excess if excess >= 0 else -2.0 * excess
+                    if best is None or score < best[0]:
+                        best = (score, L, cw, n, r, geo, excess)
     if best is None:
         return None
-    _score, L, cw, n, geo, excess = best
+    _score, L, cw, n, r, geo, excess = best
+    s_r = gp.turn_sink_at_radius_mps(r)
     c, t_pt, e, h_e, sweep, a_e = geo
     h_arc = s_r * _arc_time_s(c, r, a_e, sweep, cw, w, va)
     h_lap = s_r * _arc_time_s(c, r, 0.0, 2 * math.pi, cw, w, va)
@@ -383,4 +472,5 @@ def to_glide_approach(pl: ApproachPlan, frame: LocalFrame, strip_alt_amsl_m: flo
 
     c, wp, a = ll(pl.loiter_centre_ne_m), ll(pl.final_wp_ne_m), ll(pl.aim_ne_m)
     return GlideApproach(c[0], c[1], pl.loiter_alt_m + dh, pl.loiter_radius_m, pl.clockwise,
-                         wp[0], wp[1], pl.final_wp_height_m + dh, a[0], a[1], dh, airspeed_mps)
+                         wp[0], wp[1], pl.final_wp_height_m + dh, a[0], a[1], dh, airspeed_mps,
+                         loiter=not pl.direct)

@@ -142,6 +142,8 @@ class GlideApproach:
     land_lon_deg: float
     land_alt_rel_m: float = 0.0
     airspeed_mps: float | None = None  # best glide; None = no DO_CHANGE_SPEED
+    loiter: bool = True  # False: straight in (no NAV_LOITER_TO_ALT; the loiter point is the
+    # final's start and becomes a NAV_WAYPOINT)
 
 
 def glide_mission(ap: GlideApproach, home: tuple[float, float, float] | None) -> list[MissionItem]:
@@ -152,8 +154,11 @@ def glide_mission(ap: GlideApproach, home: tuple[float, float, float] | None) ->
     items.append(land_start(ap.land_lat_deg, ap.land_lon_deg))
     if ap.airspeed_mps is not None:
         items.append(change_speed(ap.airspeed_mps))
-    items.append(loiter_to_alt(ap.loiter_lat_deg, ap.loiter_lon_deg, ap.loiter_alt_rel_m,
-                               ap.loiter_radius_m, ap.clockwise))
+    if ap.loiter:
+        items.append(loiter_to_alt(ap.loiter_lat_deg, ap.loiter_lon_deg, ap.loiter_alt_rel_m,
+                                   ap.loiter_radius_m, ap.clockwise))
+    else:
+        items.append(waypoint(ap.loiter_lat_deg, ap.loiter_lon_deg, ap.loiter_alt_rel_m))
     items.append(waypoint(ap.wp_lat_deg, ap.wp_lon_deg, ap.wp_alt_rel_m))
     items.append(land(ap.land_lat_deg, ap.land_lon_deg, ap.land_alt_rel_m))
     return items

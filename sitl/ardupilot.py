@@ -13,6 +13,8 @@ import math
 from typing import Any
 
 from sitl.autopilot import Firmware, M
+from sitl.fixedwing import FixedWing, FwSetpoint
+from sitl.plane_nav import PlaneNav
 from sitl.vehicle import CopterSetpoint, PlaneSetpoint
 
 COPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
@@ -972,6 +974,14 @@ class ArduCopter(ArduPilotBase):
                 self.goto = None
 
 
+# ArduPlane parameters the fixed-wing model uses (plane.parm / firmware defaults, plane/README.md)
+FW_DEFAULTS = {"AIRSPEED_MIN": 10.0, "AIRSPEED_MAX": 30.0, "TECS_LAND_ARSPD": -1.0,
+               "TECS_PITCH_MAX": 15.0, "PTCH_LIM_MIN_DEG": -20.0, "WP_RADIUS": 50,
+               "LAND_FLARE_ALT": 3.0, "LAND_FLARE_SEC": 3.0, "LAND_DISARMDELAY": 20,
+               "THR_MIN": 0}
+FW_INT_PARAMS = {"WP_RADIUS", "LAND_DISARMDELAY", "THR_MIN"}
+
+
 class ArduPlane(ArduPilotBase):
     MAV_TYPE = M.MAV_TYPE_FIXED_WING
     MODES = PLANE_MODES
@@ -980,6 +990,8 @@ class ArduPlane(ArduPilotBase):
     RTL_MODE = 11
     BANNER = ("ArduPlane V4.7.0-dev (90700977)", "7d1219c7c4c5404aaa1f6d2a48adfda4")
 
+    MISSION_REQUEST_LEGACY = True  # BEHAVIOUR.md: MISSION_REQUEST (id 40), never _INT
+
     def __init__(self, sim: Any) -> None:
         super().__init__(sim)
         self.target_ne = (0.0, 0.0)
@@ -987,6 +999,13 @@ class ArduPlane(ArduPilotBase):
         self.took_off = False
         self._hit_reported = 0
         self._land_slope: float | None = None
+        self.nav = PlaneNav()
+        self._fw_landed_t: float | None = None
+        for k, v in FW_DEFAULTS.items():
+            self.set_param_default(k, v, k in FW_INT_PARAMS)
+
+    def on_mission_received(self) -> None:
+        self.statustext(M.MAV_SEVERITY_INFO, "Flight plan received")
 
     AUTO_MODE = 10
 
@@ -997,6 +1016,9 @@ class ArduPlane(ArduPilotBase):
         super().enter_mode(num)
         p = self.sim.plane
         assert p is not None
+        if num == 10:
+            self.nav.reset(self.mission_current or 1)
+            self.mission_current = self.nav.s.current
         if num in (12, 1):
             self.target_ne = (p.pos_ned_m[0], p.pos_ned_m[1])
             self.target_d = p.pos_ned_m[2]
@@ -1071,9 +1093,59 @@ class ArduPlane(ArduPilotBase):
             return M.MAV_LANDED_STATE_TAKEOFF
         return M.MAV_LANDED_STATE_IN_AIR
 
+    def _update_fixedwing(self, dt: float, p: FixedWing) -> None:
+        """sitl.fixedwing airframe: TECS/L1 inner loops, AUTO by :class:`PlaneNav`."""
+        if self.armed and self.mode == 13 and p.on_ground and not self.took_off:
+            self.took_off = True
+            p.launch(p.ground_d_m - 1.0, 18.0)
+            self.landed = False
+            hd = p.heading_rad
+            self.target_ne = (p.pos_ned_m[0] + 2000 * math.cos(hd),
+                              p.pos_ned_m[1] + 2000 * math.sin(hd))
+            self.target_d = self.home_ned[2] - self.p("TKOFF_ALT")
+        if self.mode == 13 and not p.on_ground and p.pos_ned_m[2] - self.target_d < 2.0:
+            self.enter_mode(12)
+        thr_max = self.p("THR_MAX") / 100.0
+        sp = FwSetpoint(
+            kind="loiter" if self.armed and not p.on_ground else "idle",
+            centre_ne_m=self.target_ne, alt_d_m=self.target_d,
+            radius_m=self.p("WP_LOITER_RAD") * (1.9 if self.mode == 15 else 1.0),
+            airspeed_mps=self.p("AIRSPEED_CRUISE"), min_airspeed_mps=self.p("AIRSPEED_MIN"),
+            gliding=thr_max <= 0.0, thr_max=thr_max, pitch_min_deg=self.p("PTCH_LIM_MIN_DEG"),
+            pitch_max_deg=self.p("TECS_PITCH_MAX"))
+        if self.mode == 13:
+            sp.kind, sp.a_ne_m, sp.b_ne_m = "line", (0.0, 0.0), self.target_ne
+        if self.mode == 10 and self.armed:
+            sp = self.nav.step(p, self.mission, self.p, self.item_ned,
+                               lambda t: self.statustext(M.MAV_SEVERITY_INFO, t), sp)
+            self.mission_current = min(self.nav.s.current, max(0, len(self.mission) - 1))
+        if not self.armed:
+            sp.kind = "idle"
+            sp.thr_max = 0.0
+        if p.engine_mul < 1.0 and sp.kind != "idle" and not sp.gliding:
+            pass  # TECS keeps asking (the throttle demand runs to thr_max by itself)
+        p.ground_d_m = self.sim.ground_d_m(p.pos_ned_m[0], p.pos_ned_m[1])
+        p.step(dt, sp, self.sim.wind.ned_mps)
+        if p.impacts > self._hit_reported:
+            self._hit_reported = p.impacts
+            self.statustext(M.MAV_SEVERITY_INFO, f"SIM Hit ground at {p.last_impact_mps:f} m/s")
+        if p.on_ground and self.took_off and p.ground_speed_roll_mps < 0.5:
+            if self._fw_landed_t is None:
+                self._fw_landed_t = self.t
+            if not self.landed and self.t - self._fw_landed_t >= 7.7:
+                self.landed = True  # BEHAVIOUR.md: ON_GROUND 7.7-10.3 s after contact
+            if (self.armed and self.mode == 10 and self.nav.s.complete and
+                    self.t - self._fw_landed_t >= self.p("LAND_DISARMDELAY")):
+                self.do_disarm()
+                self.statustext(M.MAV_SEVERITY_INFO, "Auto disarmed")
+        self.sim.battery.step(dt, 15.0 * p.throttle if self.armed else 0.0)
+
     def update_plane(self, dt: float) -> None:
         p = self.sim.plane
         assert p is not None
+        if isinstance(p, FixedWing):
+            self._update_fixedwing(dt, p)
+            return
         if self.armed and self.mode == 13 and p.on_ground and not self.took_off:
             self.took_off = True
             p.launch(-0.5, p.p.cruise_airspeed_mps * 0.8)

@@ -340,26 +340,37 @@ class Firmware:
             self._mission_ack(msg, M.MAV_MISSION_ACCEPTED, mtype)
             return
         self._upload = (msg.count, [], msg.get_srcSystem(), msg.get_srcComponent())
-        self.send(self.mav.mission_request_int_encode(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                      0, 0))
+        self._mission_request(msg.get_srcSystem(), msg.get_srcComponent(), 0)
 
     def on_msg_MISSION_ITEM_INT(self, msg: Any, scale: float = 1e-7) -> None:
         if not self._addressed_to_me(msg) or self._upload is None:
             return
         count, items, sysid, compid = self._upload
         if msg.seq != len(items):  # out of order: ask again for the one we need
-            self.send(self.mav.mission_request_int_encode(sysid, compid, len(items), 0))
+            self._mission_request(sysid, compid, len(items))
             return
         items.append(MissionItem(msg.seq, msg.frame, msg.command,
                                  (msg.param1, msg.param2, msg.param3, msg.param4),
                                  msg.x * scale, msg.y * scale, msg.z))
         if len(items) < count:
-            self.send(self.mav.mission_request_int_encode(sysid, compid, len(items), 0))
+            self._mission_request(sysid, compid, len(items))
             return
         self._upload = None
         self.mission = items
         self.mission_current = min(self.mission_current, len(items) - 1)
         self._mission_ack(msg, M.MAV_MISSION_ACCEPTED)
+        self.on_mission_received()
+
+    # ArduPlane 4.7 asks for items with MISSION_REQUEST (id 40), the others with _INT
+    MISSION_REQUEST_LEGACY = False
+
+    def _mission_request(self, sysid: int, compid: int, seq: int) -> None:
+        enc = (self.mav.mission_request_encode if self.MISSION_REQUEST_LEGACY
+               else self.mav.mission_request_int_encode)
+        self.send(enc(sysid, compid, seq, 0))
+
+    def on_mission_received(self) -> None:
+        pass
 
     def on_msg_MISSION_ITEM(self, msg: Any) -> None:
         self.on_msg_MISSION_ITEM_INT(msg, scale=1.0)

@@ -19,6 +19,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from sitl.failures import Failure
+from sitl.fixedwing import FixedWing, FixedWingParams
 from sitl.vehicle import (
     Battery,
     BatteryParams,
@@ -72,6 +73,8 @@ class SimConfig:
     battery: BatteryParams | None = None
     copter: CopterParams = field(default_factory=CopterParams)
     plane: PlaneParams = field(default_factory=PlaneParams)
+    plane_model: str = "glider"  # "glider" (sitl.vehicle.Glider) | "tecs" (sitl.fixedwing)
+    fixedwing: FixedWingParams = field(default_factory=FixedWingParams)
     sysid: int = 1
     compid: int = 1
     px4_default_streams: bool = True
@@ -81,6 +84,8 @@ class SimConfig:
             raise ValueError(f"SimConfig.autopilot={self.autopilot!r}; one of {AUTOPILOTS}")
         if self.vehicle not in VEHICLES:
             raise ValueError(f"SimConfig.vehicle={self.vehicle!r}; one of {VEHICLES}")
+        if self.plane_model not in ("glider", "tecs"):
+            raise ValueError(f"SimConfig.plane_model={self.plane_model!r}; 'glider' or 'tecs'")
         if self.vehicle == "plane" and self.autopilot != "ardupilot":
             raise ValueError("SimConfig.vehicle='plane' is only simulated for autopilot='ardupilot'")
         for name, lo, hi in (("home_lat_deg", -90.0, 90.0), ("home_lon_deg", -180.0, 180.0),
@@ -213,9 +218,11 @@ class Simulator:
         self.battery = Battery(config.battery_params)
         yaw0 = math.radians(config.home_yaw_deg if config.autopilot == "ardupilot" else 0.0)
         self.copter: Multicopter | None = None
-        self.plane: Glider | None = None
+        self.plane: Glider | FixedWing | None = None
         if config.vehicle == "copter":
             self.copter = Multicopter(config.copter, yaw0)
+        elif config.plane_model == "tecs":
+            self.plane = FixedWing(config.fixedwing, yaw0)
         else:
             self.plane = Glider(config.plane, yaw0)
         self.stats = LinkStats()

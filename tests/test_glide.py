@@ -109,3 +109,12 @@ def test_wind_from_telemetry_and_state() -> None:
     assert g is not None
     assert (g.height_agl_m, g.heading_deg, g.pos_ne_m) == (150.0, 90.0, (10.0, 20.0))
     assert glide_state_from(VehicleState(t_s=0.0), (0.0, 0.0), 0.0) is None
+
+
+def test_speed_to_fly_from_the_polar() -> None:
+    p = GlideParams(best_glide_mps=11.0, glide_ratio=4.7, polar_a=0.00148, polar_b=4.08)
+    fast = p.at_airspeed(16.0)
+    assert fast.best_glide_mps == 16.0
+    assert fast.glide_ratio == pytest.approx(16.0 / (0.00148 * 16 ** 3 + 4.08 / 16))
+    with pytest.raises(ValueError, match="no polar"):
+        GlideParams().at_airspeed(14.0)

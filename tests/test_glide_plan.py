@@ -41,7 +41,7 @@ def test_landing_direction_into_the_wind_and_aim_point() -> None:
     assert ld.heading_deg == 0.0 and ld.headwind_mps == pytest.approx(5.0)
     assert ld.crosswind_mps == pytest.approx(0.0)
     assert ld.near_end_ne_m == pytest.approx((-50.0, 0.0))
-    assert ld.aim_ne_m == pytest.approx((-40.0, 0.0))
+    assert ld.aim_ne_m == pytest.approx((-30.0, 0.0))
 
 
 def test_strip_refusals_say_why() -> None:
@@ -81,7 +81,8 @@ def test_plan_energy_matches_and_geometry_is_consistent(h: float, wind) -> None:
     assert SP.final_min_m <= pl.final_m <= SP.final_max_m
     # T on the circle, centre beside the final: heading at T = landing heading
     c, t = pl.loiter_centre_ne_m, pl.tangent_ne_m
-    assert math.dist(c, t) == pytest.approx(SP.loiter_radius_m)
+    assert pl.loiter_radius_m in SP.radii_m
+    assert math.dist(c, t) == pytest.approx(pl.loiter_radius_m)
     u = (math.cos(math.radians(ld.heading_deg)), math.sin(math.radians(ld.heading_deg)))
     assert (c[0] - t[0]) * u[0] + (c[1] - t[1]) * u[1] == pytest.approx(0.0, abs=1e-6)
     assert (t[0] + pl.final_m * u[0], t[1] + pl.final_m * u[1]) == pytest.approx(pl.aim_ne_m)
@@ -92,7 +93,8 @@ def test_plan_energy_matches_and_geometry_is_consistent(h: float, wind) -> None:
 def test_more_height_more_laps() -> None:
     ld = landing_for(site(), (0.0, 0.0), SP)
     assert isinstance(ld, Landing)
-    laps = [plan_approach(state(h=h), ld, GP, SP).laps for h in (150.0, 400.0, 800.0)]
+    sp1 = StripParams(n_radii=1)
+    laps = [plan_approach(state(h=h), ld, GP, sp1).laps for h in (150.0, 600.0, 1200.0)]
     assert laps[0] < laps[1] < laps[2]
 
 

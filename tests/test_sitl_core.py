@@ -358,7 +358,8 @@ def test_px4_pilot_takeover_needs_manual_control() -> None:
 
 
 def _upload(link: DirectLink, items: list[tuple[int, int, float, float, float]]) -> list[object]:
-    """MISSION_COUNT / MISSION_REQUEST_INT / MISSION_ITEM_INT handshake; returns replies."""
+    """MISSION_COUNT / MISSION_REQUEST(_INT) / MISSION_ITEM_INT handshake; returns replies
+    (ArduPlane asks with MISSION_REQUEST, id 40, like the real one)."""
     link.send(link.mav.mission_count_encode(1, 1, len(items), 0))
     replies: list[object] = []
     for _ in range(len(items) + 1):
@@ -366,7 +367,7 @@ def _upload(link: DirectLink, items: list[tuple[int, int, float, float, float]])
                and r.msg.get_type() != "MISSION_CURRENT"]
         replies.extend(got)
         for m in got:
-            if m.get_type() == "MISSION_REQUEST_INT":
+            if m.get_type() in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
                 cmd, frame, lat, lon, alt = items[m.seq]
                 link.send(link.mav.mission_item_int_encode(
                     1, 1, m.seq, frame, cmd, 0, 1, 0, 0, 0, 0, int(lat * 1e7), int(lon * 1e7),

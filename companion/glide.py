@@ -9,7 +9,7 @@ of radius ``G·H`` centred ``w·H/s`` downwind (shrinking as height is lost). Tu
 ``u`` costs height: a coordinated turn at bank ``φ`` has radius ``V²/(g tan φ)`` and sinks at
 ``s / cos(φ)^1.5`` (load factor ``n = 1/cos φ``, sink ∝ ``n^1.5``); the turn's displacement and
 wind drift are included. A reserve (height kept for the approach pattern) is taken off first;
-speed above the best-glide speed counts as height ``(v² − V²)/2g``.
+speed above the best-glide speed counts as height ``f (v² − V²)/2g`` (f = speed_excess_frac).
 
 Public API: :class:`GlideParams`, :class:`GlideState`, :func:`glide_state_from` (from a
 :class:`flight.telemetry.VehicleState`), :func:`wind_estimate`, :func:`footprint`
@@ -40,6 +40,9 @@ class GlideParams:
     n_vertices: vertices of the footprint polygon, [8, 720].
     max_wind_frac: wind above this fraction of the airspeed is clamped (no progress upwind is
       still representable: the footprint just drifts), [0.1, 0.99].
+    speed_excess_frac: fraction of the energy of speed above best glide counted as height,
+      [0, 1]. 0 for a draggy airframe: the real ArduPlane SITL plane burnt its 16 → 11 m/s
+      excess in drag (energy height 155 → 114 m in 9 s vs 21 m for the glide alone).
     polar_a / polar_b: optional sink polar sink(V) = a V³ + b / V (SI; 0 = not known), used by
       :meth:`at_airspeed` to fly faster into a wind (speed to fly), [0, 1] / [0, 100].
     """
@@ -52,6 +55,7 @@ class GlideParams:
     max_wind_frac: float = 0.95
     polar_a: float = 0.0
     polar_b: float = 0.0
+    speed_excess_frac: float = 0.0
 
     def __post_init__(self) -> None:
         n = "GlideParams."
@@ -63,6 +67,7 @@ class GlideParams:
         check_range(n + "max_wind_frac", self.max_wind_frac, 0.1, 0.99)
         check_range(n + "polar_a", self.polar_a, 0.0, 1.0)
         check_range(n + "polar_b", self.polar_b, 0.0, 100.0)
+        check_range(n + "speed_excess_frac", self.speed_excess_frac, 0.0, 1.0)
 
     def at_airspeed(self, airspeed_mps: float) -> GlideParams:
         """The same airframe flown at ``airspeed_mps``: its L/D from the polar (ValueError
@@ -188,7 +193,8 @@ def turn(from_deg: float, to_deg: float, p: GlideParams,
 
 def usable_height_m(gs: GlideState, p: GlideParams) -> float:
     """Height available for reaching: AGL + speed excess as height − reserve (may be < 0)."""
-    excess = max(0.0, (gs.airspeed_mps ** 2 - p.best_glide_mps ** 2) / (2 * G_MPS2))
+    excess = p.speed_excess_frac * max(0.0, (gs.airspeed_mps ** 2 - p.best_glide_mps ** 2)
+                                       / (2 * G_MPS2))
     return gs.height_agl_m + excess - p.reserve_m
 
 

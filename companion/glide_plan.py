@@ -56,6 +56,8 @@ class StripParams:
     exit_lead_deg: the loiter's target altitude is the height planned this far (arc) before
       ``T``, so the autopilot has reached it and leaves when lined up at ``T``, deg [0, 270].
     alt_tolerance_m: the autopilot counts the loiter altitude reached within this, m [0, 50].
+    capture_deg: least arc from the entry to ``T`` (the autopilot must hold the circle before
+      its laps and the heading check count), deg [0, 360].
     risk_bin: risk values within one bin rank equal, [0.01, 1].
     margin_bin_m: reach margins within one bin rank equal, m [1, 500].
     step_m: final-length search step, m [1, 100].
@@ -76,6 +78,7 @@ class StripParams:
     max_laps: int = 10
     exit_lead_deg: float = 90.0
     alt_tolerance_m: float = 5.0
+    capture_deg: float = 45.0
     risk_bin: float = 0.1
     margin_bin_m: float = 20.0
     step_m: float = 5.0
@@ -97,6 +100,7 @@ class StripParams:
         check_range(n + "max_laps", self.max_laps, 0, 50)
         check_range(n + "exit_lead_deg", self.exit_lead_deg, 0.0, 270.0)
         check_range(n + "alt_tolerance_m", self.alt_tolerance_m, 0.0, 50.0)
+        check_range(n + "capture_deg", self.capture_deg, 0.0, 360.0)
         check_range(n + "risk_bin", self.risk_bin, 0.01, 1.0)
         check_range(n + "margin_bin_m", self.margin_bin_m, 1.0, 500.0)
         check_range(n + "step_m", self.step_m, 1.0, 100.0)
@@ -202,6 +206,8 @@ class ApproachPlan:
     margin_m: float
     path_ne_m: tuple[NE, ...]
     direct: bool = False  # no loiter: straight to the final's start (laps = 0)
+    lap_height_m: float = 0.0  # height one lap of the loiter costs
+    final_glide_ratio: float = 0.0  # ground distance per height on the final
 
     @property
     def feasible(self) -> bool:
@@ -317,7 +323,7 @@ def plan_direct(gs: GlideState, ld: Landing, gp: GlideParams,
         laps=0, loiter_alt_m=h_t, entry_ne_m=t_pt, entry_height_m=h_t, tangent_ne_m=t_pt,
         exit_height_m=h_t, final_wp_ne_m=f_wp, final_wp_height_m=max(0.0, h_t - 0.3 * L / g_f),
         aim_ne_m=ld.aim_ne_m, final_m=L, excess_m=excess, margin_m=margin,
-        path_ne_m=(gs.pos_ne_m, t_pt, ld.aim_ne_m), direct=True)
+        path_ne_m=(gs.pos_ne_m, t_pt, ld.aim_ne_m), direct=True, final_glide_ratio=g_f)
 
 
 def plan_approach(gs: GlideState, ld: Landing, gp: GlideParams,
@@ -370,6 +376,8 @@ def plan_loiter(gs: GlideState, ld: Landing, gp: GlideParams,
                     excess = h_e - h_arc - n * h_lap - need
                     if n > 0 and excess < -h_lap:
                         break
+                    if 360.0 * n + math.degrees(sweep) < sp.capture_deg:
+                        continue  # T comes before the autopilot holds the circle
                     # prefer a small non-negative excess; a shortfall counts double
                     score = excess if excess >= 0 else -2.0 * excess
                     if best is None or score < best[0]:
@@ -382,7 +390,7 @@ def plan_loiter(gs: GlideState, ld: Landing, gp: GlideParams,
     h_arc = s_r * _arc_time_s(c, r, a_e, sweep, cw, w, va)
     h_lap = s_r * _arc_time_s(c, r, 0.0, 2 * math.pi, cw, w, va)
     h_t = h_e - h_arc - n * h_lap
-    lead = math.radians(min(sp.exit_lead_deg, 360.0 * n + math.degrees(sweep)))
+    lead = math.radians(sp.exit_lead_deg)
     a_t = _bearing(c, t_pt)
     a_lead = a_t - lead if cw else a_t + lead
     h_lead = s_r * _arc_time_s(c, r, a_lead, lead, cw, w, va)
@@ -399,7 +407,40 @@ def plan_loiter(gs: GlideState, ld: Landing, gp: GlideParams,
         laps=n, loiter_alt_m=max(0.0, h_t + h_lead - sp.alt_tolerance_m), entry_ne_m=e,
         entry_height_m=h_e, tangent_ne_m=t_pt, exit_height_m=h_t, final_wp_ne_m=f_wp,
         final_wp_height_m=max(0.0, h_t - 0.3 * L / g_f), aim_ne_m=ld.aim_ne_m, final_m=L,
-        excess_m=excess, margin_m=margin, path_ne_m=tuple(path))
+        excess_m=excess, margin_m=margin, path_ne_m=tuple(path), lap_height_m=h_lap,
+        final_glide_ratio=g_f)
+
+
+def exit_excess_m(gs: GlideState, course_deg: float, pl: ApproachPlan,
+                  gp: GlideParams) -> float:
+    """Height left over at the aim point if the aircraft left the loiter now: turn toward the
+    final waypoint, glide there, then down the final (m; < 0: short)."""
+    f, a = pl.final_wp_ne_m, pl.aim_ne_m
+    brg = math.degrees(math.atan2(f[1] - gs.pos_ne_m[1], f[0] - gs.pos_ne_m[0]))
+    tr = turn(course_deg, brg, gp, gs.wind_ne_mps)
+    vg = ground_speed_mps(brg, gs.wind_ne_mps, gp.best_glide_mps)
+    if vg <= 0.3 or pl.final_glide_ratio <= 0:
+        return -math.inf
+    h = usable_height_m(gs, gp) + gp.reserve_m
+    need = (tr.height_m + math.dist(gs.pos_ne_m, f) / vg * gp.sink_mps
+            + math.dist(f, a) / pl.final_glide_ratio)
+    return h - need
+
+
+def loiter_exit_now(gs: GlideState, course_deg: float, pl: ApproachPlan, gp: GlideParams,
+                    margin_m: float = 3.0, max_turn_deg: float = 90.0) -> bool:
+    """Leave the loiter now? The app's energy-managed exit, judged from the actual state on
+    every snapshot (the firmware's own loiter exits are not relied on): leave as soon as the
+    height left over via the final waypoint (:func:`exit_excess_m`) has come down to
+    ``margin_m`` while the turn toward that waypoint is at most ``max_turn_deg``; and leave
+    anyway once it is short (< 0) with the turn that small."""
+    if pl.direct:
+        return False
+    f = pl.final_wp_ne_m
+    brg = math.degrees(math.atan2(f[1] - gs.pos_ne_m[1], f[0] - gs.pos_ne_m[0]))
+    if abs((brg - course_deg + 180.0) % 360.0 - 180.0) > max_turn_deg:
+        return False
+    return exit_excess_m(gs, course_deg, pl, gp) <= margin_m
 
 
 @dataclass(frozen=True, slots=True)
@@ -461,9 +502,13 @@ def choose(gs: GlideState, sites: Sequence[StripSite], gp: GlideParams,
 
 
 def to_glide_approach(pl: ApproachPlan, frame: LocalFrame, strip_alt_amsl_m: float,
-                      home_alt_amsl_m: float, airspeed_mps: float | None) -> GlideApproach:
+                      home_alt_amsl_m: float, airspeed_mps: float | None,
+                      loiter_item: str = "unlim") -> GlideApproach:
     """The plan in geodetic terms for :func:`flight.mission.glide_mission` (``frame``: the
-    local NE frame of the plan; heights become relative to home)."""
+    local NE frame of the plan; heights become relative to home). ``loiter_item``: "unlim"
+    (NAV_LOITER_UNLIM: the app leaves it by setting the next item current when
+    :func:`loiter_exit_now` says so — the real ArduPlane's own exits were not dependable),
+    "turns" (NAV_LOITER_TURNS of ``laps``) or "alt" (NAV_LOITER_TO_ALT at ``loiter_alt_m``)."""
     dh = strip_alt_amsl_m - home_alt_amsl_m
 
     def ll(p: NE) -> tuple[float, float]:
@@ -471,6 +516,8 @@ def to_glide_approach(pl: ApproachPlan, frame: LocalFrame, strip_alt_amsl_m: flo
         return lat, lon
 
     c, wp, a = ll(pl.loiter_centre_ne_m), ll(pl.final_wp_ne_m), ll(pl.aim_ne_m)
+    e = ll(pl.entry_ne_m)
     return GlideApproach(c[0], c[1], pl.loiter_alt_m + dh, pl.loiter_radius_m, pl.clockwise,
                          wp[0], wp[1], pl.final_wp_height_m + dh, a[0], a[1], dh, airspeed_mps,
-                         loiter=not pl.direct)
+                         loiter=not pl.direct, laps=pl.laps, loiter_item=loiter_item,
+                         entry=(e[0], e[1], pl.entry_height_m + dh))

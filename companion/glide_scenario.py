@@ -20,13 +20,29 @@ import logging
 import math
 import random
 from dataclasses import dataclass
+from typing import Any
 
 from companion.engine_out import EngineOutDetector
 from companion.glide import GlideParams, GlideState, footprint, wind_estimate
-from companion.glide_plan import StripParams, StripSite, choose, to_glide_approach
+from companion.glide_plan import (
+    StripParams,
+    StripSite,
+    choose,
+    loiter_exit_now,
+    to_glide_approach,
+)
+from flight.errors import LinkTimeout
 from flight.geodesy import LocalFrame
 from flight.link import LinkConfig, MavLink
-from flight.mission import MissionClient, glide_mission, home_item, land, land_start
+from flight.mission import (
+    MissionClient,
+    compare_items,
+    glide_mission,
+    home_item,
+    land,
+    land_start,
+    loiter_index,
+)
 from flight.params import glide_switch, set_param
 from flight.state import StateTracker
 from flight.telemetry import Autopilot
@@ -83,6 +99,55 @@ class GlideResult:
 def _ne(frame: LocalFrame, lat: float, lon: float) -> tuple[float, float]:
     v = frame.to_ned(lat, lon, frame.alt0_m)
     return float(v[0]), float(v[1])
+
+
+@dataclass(frozen=True, slots=True)
+class LoiterExit:
+    """When the app left the loiter: time, height AGL, position (NE m), excess at the exit."""
+
+    t_s: float
+    height_m: float
+    pos_ne_m: tuple[float, float]
+
+
+async def watch_loiter_exit(link: MavLink, tr: StateTracker, mc: MissionClient, pl: Any,
+                            frame: LocalFrame, strip_alt_amsl_m: float, gp: GlideParams,
+                            loiter_seq: int, timeout_s: float) -> LoiterExit | None:
+    """While the mission is on ``loiter_seq``, judge :func:`loiter_exit_now` on every
+    snapshot and, when it says so, make the next item current (the app's loiter exit)."""
+    seq = [loiter_seq]
+
+    def on_msg(m: Any, _t: float) -> None:
+        if m.get_type() == "MISSION_CURRENT" and m.get_srcSystem() == (link.target_ids()[0]):
+            seq[0] = int(m.seq)
+
+    link.add_listener(on_msg)
+    sub = tr.subscribe(maxsize=8)
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout_s
+    try:
+        while loop.time() < deadline:
+            try:
+                st = await sub.get(timeout_s=1.0)
+            except LinkTimeout:
+                continue
+            if seq[0] > loiter_seq:
+                return None  # the firmware left by itself
+            pos = st.position
+            if pos is None or st.attitude is None:
+                continue
+            ne = _ne(frame, pos.lat_deg, pos.lon_deg)
+            course = math.degrees(math.atan2(pos.vel_ned_mps[1], pos.vel_ned_mps[0]))
+            gs = GlideState(st.t_s, ne, pos.alt_amsl_m - strip_alt_amsl_m,
+                            st.airspeed_mps or gp.best_glide_mps,
+                            math.degrees(st.attitude.yaw_rad) % 360.0, wind_estimate(st) or (0, 0))
+            if loiter_exit_now(gs, course, pl, gp):
+                await mc.set_current(loiter_seq + 1)
+                return LoiterExit(st.t_s, gs.height_agl_m, ne)
+        return None
+    finally:
+        sub.close()
+        link.remove_listener(on_msg)
 
 
 async def _run(sc: GlideScenario) -> GlideResult:
@@ -168,9 +233,14 @@ async def _run(sc: GlideScenario) -> GlideResult:
             lat, lon, _ = frame.to_geodetic((aim[0], aim[1], 0.0))
             items = [home_item(*home_t), land_start(lat, lon),
                      land(lat, lon)]
-        await mc.upload_verified(items)
+        await mc.upload(items)
         await mc.set_current(1)
         await link.commands.command_long(176, (1, 10), want="AUTO")
+        compare_items(items, await mc.download(), start=1)  # read back once it is flying
+        if sc.strategy == "app" and not pl.direct:
+            li = loiter_index(items)
+            assert li is not None
+            await watch_loiter_exit(link, tr, mc, pl, frame, home.alt_amsl_m, gp, li, 400.0)
         await s.wait_until(lambda t: t.on_ground and math.hypot(*t.vel_ned_mps[:2]) < 0.5,
                            400.0, "stopped on the ground")
         truth = s.truth

@@ -6,7 +6,11 @@ Public API
     :func:`home_item`, :func:`land_start`, :func:`loiter_to_alt`, :func:`waypoint`,
     :func:`land`, :func:`change_speed`.
 ``GlideApproach`` + :func:`glide_mission` — the energy-managed approach as items: [home,
-    DO_LAND_START, DO_CHANGE_SPEED, NAV_LOITER_TO_ALT, NAV_WAYPOINT, NAV_LAND].
+    DO_LAND_START, DO_CHANGE_SPEED, loiter (NAV_LOITER_UNLIM left by the app, or NAV_LOITER_TURNS
+    / NAV_LOITER_TO_ALT; a NAV_WAYPOINT for a straight-in), NAV_WAYPOINT, NAV_LAND]. On the real
+    ArduPlane 4.7 neither firmware exit was dependable: LOITER_TO_ALT judges its altitude on the
+    held circle only (never completed in glide_thr_max_0.tlog, nor in our real-firmware test)
+    and a 0-turn LOITER_TURNS circled on to the ground; the app leaves the loiter itself.
 ``MissionClient(link)``
     ``await upload(items)`` — MISSION_COUNT, then answer each MISSION_REQUEST (id 40, what
     ArduPlane 4.7 sends) or MISSION_REQUEST_INT with MISSION_ITEM_INT until MISSION_ACK; on
@@ -39,6 +43,8 @@ log = logging.getLogger(__name__)
 # MAVLink constants used here (common.xml)
 CMD_NAV_WAYPOINT = 16
 CMD_NAV_LOITER_TO_ALT = 31
+CMD_NAV_LOITER_TURNS = 18
+CMD_NAV_LOITER_UNLIM = 17
 CMD_NAV_LAND = 21
 CMD_DO_LAND_START = 189
 CMD_DO_CHANGE_SPEED = 178
@@ -52,6 +58,7 @@ MISSION_RESULTS = {
     9: "INVALID_PARAM4", 10: "INVALID_PARAM5_X", 11: "INVALID_PARAM6_Y", 12: "INVALID_PARAM7",
     13: "INVALID_SEQUENCE", 14: "DENIED", 15: "OPERATION_CANCELLED"}
 COMMAND_NAMES = {CMD_NAV_WAYPOINT: "NAV_WAYPOINT", CMD_NAV_LOITER_TO_ALT: "NAV_LOITER_TO_ALT",
+                 CMD_NAV_LOITER_TURNS: "NAV_LOITER_TURNS", CMD_NAV_LOITER_UNLIM: "NAV_LOITER_UNLIM",
                  CMD_NAV_LAND: "NAV_LAND", CMD_DO_LAND_START: "DO_LAND_START",
                  CMD_DO_CHANGE_SPEED: "DO_CHANGE_SPEED"}
 
@@ -109,10 +116,31 @@ def change_speed(airspeed_mps: float) -> MissionItem:
 def loiter_to_alt(lat_deg: float, lon_deg: float, alt_rel_m: float, radius_m: float,
                   clockwise: bool, heading_required: bool = True) -> MissionItem:
     """NAV_LOITER_TO_ALT: p1 heading required (leave when lined up with the next waypoint),
-    p2 radius (m, negative = counter-clockwise), p4 exit at the tangent (xtrack 0)."""
-    r = abs(radius_m) if clockwise else -abs(radius_m)
+    p2 radius (whole m — ArduPilot stores an integer —, negative = counter-clockwise), p4 exit
+    at the tangent (xtrack 0)."""
+    r = float(round(abs(radius_m))) * (1.0 if clockwise else -1.0)
     return MissionItem(CMD_NAV_LOITER_TO_ALT, FRAME_GLOBAL_RELATIVE_ALT,
                        (1.0 if heading_required else 0.0, r, 0.0, 0.0), lat_deg, lon_deg, alt_rel_m)
+
+
+def loiter_turns(lat_deg: float, lon_deg: float, alt_rel_m: float, turns: int,
+                 radius_m: float, clockwise: bool) -> MissionItem:
+    """NAV_LOITER_TURNS: p1 whole turns (counted from when the circle is held), p2 heading
+    required 1 (leave when lined up with the next waypoint — ArduPlane always does), p3 radius
+    (whole m, negative = counter-clockwise), p4 xtrack 0."""
+    if not 0 <= turns <= 255:
+        raise ValueError(f"loiter_turns: want 0..255 turns, got {turns}")
+    r = float(round(abs(radius_m))) * (1.0 if clockwise else -1.0)
+    return MissionItem(CMD_NAV_LOITER_TURNS, FRAME_GLOBAL_RELATIVE_ALT, (float(turns), 1.0, r, 0.0),
+                       lat_deg, lon_deg, alt_rel_m)
+
+
+def loiter_unlim(lat_deg: float, lon_deg: float, alt_rel_m: float, radius_m: float,
+                 clockwise: bool) -> MissionItem:
+    """NAV_LOITER_UNLIM: circle until told otherwise (p3 radius, negative = counter-clockwise)."""
+    r = float(round(abs(radius_m))) * (1.0 if clockwise else -1.0)
+    return MissionItem(CMD_NAV_LOITER_UNLIM, FRAME_GLOBAL_RELATIVE_ALT, (0.0, 0.0, r, 0.0),
+                       lat_deg, lon_deg, alt_rel_m)
 
 
 def waypoint(lat_deg: float, lon_deg: float, alt_rel_m: float) -> MissionItem:
@@ -142,8 +170,14 @@ class GlideApproach:
     land_lon_deg: float
     land_alt_rel_m: float = 0.0
     airspeed_mps: float | None = None  # best glide; None = no DO_CHANGE_SPEED
-    loiter: bool = True  # False: straight in (no NAV_LOITER_TO_ALT; the loiter point is the
-    # final's start and becomes a NAV_WAYPOINT)
+    loiter: bool = True  # False: straight in (no loiter; the loiter point is the final's start
+    # and becomes a NAV_WAYPOINT)
+    laps: int = 0  # whole laps planned (NAV_LOITER_TURNS)
+    entry: tuple[float, float, float] | None = None  # (lat, lon, alt rel) of a NAV_WAYPOINT
+    # at the loiter's tangent entry: ArduPlane's L1 captures a loiter by flying at the circle,
+    # not along its tangent (real-firmware test), so the approach is flown onto the tangent
+    loiter_item: str = "unlim"  # "unlim" (the app sets the next item current to leave),
+    # "turns" (NAV_LOITER_TURNS of laps) or "alt" (NAV_LOITER_TO_ALT)
 
 
 def glide_mission(ap: GlideApproach, home: tuple[float, float, float] | None) -> list[MissionItem]:
@@ -154,9 +188,17 @@ def glide_mission(ap: GlideApproach, home: tuple[float, float, float] | None) ->
     items.append(land_start(ap.land_lat_deg, ap.land_lon_deg))
     if ap.airspeed_mps is not None:
         items.append(change_speed(ap.airspeed_mps))
-    if ap.loiter:
-        items.append(loiter_to_alt(ap.loiter_lat_deg, ap.loiter_lon_deg, ap.loiter_alt_rel_m,
-                                   ap.loiter_radius_m, ap.clockwise))
+    args = (ap.loiter_lat_deg, ap.loiter_lon_deg, ap.loiter_alt_rel_m)
+    if ap.loiter and ap.entry is not None:
+        items.append(waypoint(*ap.entry))
+    if ap.loiter and ap.loiter_item == "unlim":
+        items.append(loiter_unlim(*args, ap.loiter_radius_m, ap.clockwise))
+    elif ap.loiter and ap.loiter_item == "turns":
+        items.append(loiter_turns(*args, ap.laps, ap.loiter_radius_m, ap.clockwise))
+    elif ap.loiter and ap.loiter_item == "alt":
+        items.append(loiter_to_alt(*args, ap.loiter_radius_m, ap.clockwise))
+    elif ap.loiter:
+        raise ValueError(f"glide_mission: loiter_item {ap.loiter_item!r}: unlim, turns or alt")
     else:
         items.append(waypoint(ap.loiter_lat_deg, ap.loiter_lon_deg, ap.loiter_alt_rel_m))
     items.append(waypoint(ap.wp_lat_deg, ap.wp_lon_deg, ap.wp_alt_rel_m))
@@ -164,25 +206,52 @@ def glide_mission(ap: GlideApproach, home: tuple[float, float, float] | None) ->
     return items
 
 
+# the fields a firmware keeps per command (what it reads back as sent). Real ArduPlane 4.7
+# stores DO_* items with frame 0, drops NAV_LOITER_TO_ALT param1 (it always waits for the
+# heading to line up with the next waypoint) and returns NAV_LAND with param4 = 1.
+_ALL = ("frame", "lat_deg", "lon_deg", "alt_m", "param1", "param2", "param3", "param4")
+SIGNIFICANT: dict[int, tuple[str, ...]] = {
+    CMD_NAV_WAYPOINT: ("frame", "lat_deg", "lon_deg", "alt_m", "param1"),
+    CMD_NAV_LOITER_TO_ALT: ("frame", "lat_deg", "lon_deg", "alt_m", "param2"),
+    CMD_NAV_LOITER_TURNS: ("frame", "lat_deg", "lon_deg", "alt_m", "param1", "param3"),
+    CMD_NAV_LOITER_UNLIM: ("frame", "lat_deg", "lon_deg", "alt_m", "param3"),
+    CMD_NAV_LAND: ("frame", "lat_deg", "lon_deg", "alt_m"),
+    CMD_DO_LAND_START: ("lat_deg", "lon_deg"),
+    CMD_DO_CHANGE_SPEED: ("param1", "param2", "param3"),
+}
+
+
+def _field(it: MissionItem, name: str) -> float:
+    if name.startswith("param"):
+        return float(it.params[int(name[5]) - 1])
+    return float(getattr(it, name))
+
+
+def loiter_index(items: Sequence[MissionItem]) -> int | None:
+    """Sequence number of the first loiter item (None without one)."""
+    for i, it in enumerate(items):
+        if it.command in (CMD_NAV_LOITER_UNLIM, CMD_NAV_LOITER_TURNS, CMD_NAV_LOITER_TO_ALT):
+            return i
+    return None
+
+
 def compare_items(want: Sequence[MissionItem], got: Sequence[MissionItem], start: int = 0,
                   pos_tol_deg: float = 2e-7, tol: float = 0.01) -> None:
-    """Raise :class:`MissionMismatch` naming the first differing item/field (from ``start``)."""
+    """Raise :class:`MissionMismatch` naming the first differing item/field (from ``start``;
+    per command only the fields in :data:`SIGNIFICANT`)."""
     if len(want) != len(got):
         raise MissionMismatch(f"{len(want)} items read back", f"{len(got)}")
     for i in range(start, len(want)):
         a, b = want[i], got[i]
-        checks: list[tuple[str, float, float, float]] = [
-            ("command", a.command, b.command, 0), ("frame", a.frame, b.frame, 0),
-            ("lat_deg", a.lat_deg, b.lat_deg, pos_tol_deg),
-            ("lon_deg", a.lon_deg, b.lon_deg, pos_tol_deg), ("alt_m", a.alt_m, b.alt_m, tol)]
-        checks += [(f"param{k + 1}", a.params[k], b.params[k], tol) for k in range(4)]
-        for field, x, y, t in checks:
-            nan_x, nan_y = math.isnan(x), math.isnan(y)
-            if nan_x and nan_y:
+        if a.command != b.command:
+            raise MissionMismatch(f"item {i} command {a.name}", b.name)
+        for field in SIGNIFICANT.get(a.command, _ALL):
+            x, y = _field(a, field), _field(b, field)
+            t = pos_tol_deg if field in ("lat_deg", "lon_deg") else (0 if field == "frame" else tol)
+            if math.isnan(x) and math.isnan(y):
                 continue
-            if nan_x != nan_y or abs(x - y) > t:
-                raise MissionMismatch(f"item {i} ({a.name}) {field} = {x:g}",
-                                      f"{y:g}")
+            if math.isnan(x) != math.isnan(y) or abs(x - y) > t:
+                raise MissionMismatch(f"item {i} ({a.name}) {field} = {x:g}", f"{y:g}")
 
 
 @dataclass(frozen=True, slots=True)

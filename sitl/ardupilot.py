@@ -1007,6 +1007,13 @@ class ArduPlane(ArduPilotBase):
     def on_mission_received(self) -> None:
         self.statustext(M.MAV_SEVERITY_INFO, "Flight plan received")
 
+    def set_mission_current(self, seq: float) -> int:
+        res = super().set_mission_current(seq)
+        p = self.sim.plane
+        if res == M.MAV_RESULT_ACCEPTED and self.mode == 10 and isinstance(p, FixedWing):
+            self.nav.jump(self.mission_current, (p.pos_ned_m[0], p.pos_ned_m[1]), p.pos_ned_m[2])
+        return res
+
     AUTO_MODE = 10
 
     def mode_allowed(self, num: int) -> bool:

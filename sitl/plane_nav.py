@@ -8,11 +8,14 @@ What the real ArduPlane 4.7 does with the items of a glide landing (BEHAVIOUR.md
   changes). "Mission: N <name>" is announced per item.
 - NAV_WAYPOINT: track the line from the previous waypoint (or where AUTO started); done within
   WP_RADIUS or past the finish line; the height demand runs linearly along the leg.
+- NAV_LOITER_TURNS: circle (p3 radius, negative = counter-clockwise) p1 whole turns counted
+  from when the circle is held, then leave when lined up with the next waypoint.
 - NAV_LOITER_TO_ALT: circle the centre at |p2| (0 → WP_LOITER_RAD; negative = counter-
   clockwise) with the item's altitude as demand. The altitude counts as reached only while on
   the circle and within ``alt_tolerance_m`` (5 m) of it — passing it before joining the circle
-  does not count (glide_thr_max_0.tlog: never completed). With p1 = 1 the loiter is left when
-  the ground course is within 10° of the bearing to the next waypoint.
+  does not count (glide_thr_max_0.tlog: never completed). Then (always, p1 is not stored by
+  ArduPlane 4.7) the loiter is left when the ground course is within 10° of the bearing to
+  the next waypoint.
 - NAV_LAND: track the line from the previous waypoint to the land point (and beyond it), height
   on the glide slope from the previous waypoint's height down to the point; flare at
   LAND_FLARE_ALT or LAND_FLARE_SEC before touchdown (wings level, throttle 0, sink held);
@@ -29,10 +32,11 @@ from typing import Any
 
 from sitl.fixedwing import FixedWing, FwSetpoint
 
-CMD_WAYPOINT, CMD_LOITER_TO_ALT, CMD_LAND = 16, 31, 21
+CMD_WAYPOINT, CMD_LOITER_TO_ALT, CMD_LOITER_TURNS, CMD_LAND = 16, 31, 18, 21
+CMD_LOITER_UNLIM = 17
 CMD_LAND_START, CMD_CHANGE_SPEED = 189, 178
 LOITER_ALT_TOL_M = 5.0  # the loiter altitude counts as reached within this (BEHAVIOUR.md)
-NAMES = {16: "WP", 31: "LoitAltitude", 21: "Land", 189: "LandStart", 178: "ChangeSpeed"}
+NAMES = {16: "WP", 31: "LoitAltitude", 18: "LoitTurns", 17: "LoitUnlim", 21: "Land", 189: "LandStart", 178: "ChangeSpeed"}
 
 
 @dataclass
@@ -62,10 +66,17 @@ class PlaneNav:
     def reset(self, current: int = 1) -> None:
         self.s = NavState(current=max(1, current))
 
+    def jump(self, current: int, pos_ne: tuple[float, float], d: float) -> None:
+        """DO_SET_MISSION_CURRENT in AUTO: start item ``current`` from where the aircraft is."""
+        speed = self.s.speed_override_mps
+        self.s = NavState(current=max(1, current), prev_ne=pos_ne, prev_d=d,
+                          speed_override_mps=speed)
+
     def _next_nav_ne(self, items: list[Any], after: int,
                      item_ned: Callable[[Any], tuple[float, float, float]]) -> tuple[float, float] | None:
         for it in items[after + 1:]:
-            if it.command in (CMD_WAYPOINT, CMD_LAND, CMD_LOITER_TO_ALT):
+            if it.command in (CMD_WAYPOINT, CMD_LAND, CMD_LOITER_TO_ALT, CMD_LOITER_TURNS,
+                              CMD_LOITER_UNLIM):
                 n, e, _ = item_ned(it)
                 return (n, e)
         return None
@@ -117,9 +128,17 @@ class PlaneNav:
                 base.kind, base.a_ne_m, base.b_ne_m = "line", a, (n, e)
                 base.alt_d_m = d0 + f * (d - d0)
                 return base
-            if it.command == CMD_LOITER_TO_ALT:
-                r = abs(it.params[1]) or prm("WP_LOITER_RAD")
-                cw = it.params[1] >= 0
+            if it.command == CMD_LOITER_UNLIM:
+                rp = it.params[2]
+                base.kind, base.centre_ne_m, base.clockwise = "loiter", (n, e), rp >= 0
+                base.radius_m = abs(rp) or prm("WP_LOITER_RAD")
+                base.alt_d_m = d
+                return base
+            if it.command in (CMD_LOITER_TO_ALT, CMD_LOITER_TURNS):
+                turns = it.command == CMD_LOITER_TURNS
+                rp = it.params[2] if turns else it.params[1]
+                r = abs(rp) or prm("WP_LOITER_RAD")
+                cw = rp >= 0
                 dist = math.hypot(pos[0] - n, pos[1] - e)
                 bearing = math.atan2(pos[1] - e, pos[0] - n)
                 on_circle = abs(dist - r) < max(0.25 * r, 15.0)
@@ -128,13 +147,17 @@ class PlaneNav:
                         s.loiter_angle_rad += abs((bearing - s.loiter_last_bearing + math.pi)
                                                   % (2 * math.pi) - math.pi)
                     s.loiter_last_bearing = bearing
-                if (not s.loiter_reached_alt and on_circle and s.loiter_angle_rad > 0.01
+                if turns:
+                    if s.loiter_angle_rad >= 2 * math.pi * int(it.params[0]) and (
+                            on_circle or int(it.params[0]) == 0):
+                        s.loiter_reached_alt = True  # the turns are done: now the heading
+                elif (not s.loiter_reached_alt and on_circle and s.loiter_angle_rad > 0.01
                         and abs(fw.pos_ned_m[2] - d) < LOITER_ALT_TOL_M):
                     s.loiter_reached_alt = True
                 done = False
                 if s.loiter_reached_alt:
                     nxt = self._next_nav_ne(items, s.current, item_ned)
-                    if it.params[0] < 0.5 or nxt is None:
+                    if nxt is None:
                         done = True
                     else:
                         course = math.atan2(fw.vel_ned_mps[1], fw.vel_ned_mps[0])
@@ -142,7 +165,7 @@ class PlaneNav:
                         done = abs((to_next - course + math.pi) % (2 * math.pi) - math.pi) \
                             <= math.radians(10.0)
                 if done:
-                    say("Loiter to alt complete")
+                    say("Loiter orbits complete" if turns else "Loiter to alt complete")
                     s.prev_ne, s.prev_d = pos, fw.pos_ned_m[2]
                     self._advance(fw)
                     continue

@@ -81,13 +81,17 @@ def test_ground_speed_wind_triangle_and_no_progress() -> None:
 
 
 def test_reserve_speed_excess_and_margin() -> None:
-    p = GlideParams(best_glide_mps=10.0, glide_ratio=5.0, bank_deg=45.0, reserve_m=20.0)
+    p = GlideParams(best_glide_mps=10.0, glide_ratio=5.0, bank_deg=45.0, reserve_m=20.0,
+                    speed_excess_frac=1.0)
     st = gs(100.0, v=10.0)
     assert usable_height_m(st, p) == pytest.approx(80.0)
     fast = gs(100.0, v=20.0)
     assert usable_height_m(fast, p) == pytest.approx(80.0 + 300.0 / (2 * 9.80665))
     assert reach_margin_m(st, (300.0, 0.0), p) == pytest.approx(80.0 - 60.0)
     assert reach_margin_m(st, (500.0, 0.0), p) == pytest.approx(-20.0)
+    half = GlideParams(best_glide_mps=10.0, glide_ratio=5.0, reserve_m=20.0, speed_excess_frac=0.5)
+    assert usable_height_m(fast, half) == pytest.approx(80.0 + 150.0 / (2 * 9.80665))
+    assert usable_height_m(fast, GlideParams(best_glide_mps=10.0, reserve_m=20.0)) == 80.0
 
 
 def test_params_refuse_bad_values() -> None:

@@ -15,7 +15,9 @@ from companion.glide_plan import (
     _arc_time_s,
     _tangent_entry,
     choose,
+    exit_excess_m,
     landing_for,
+    loiter_exit_now,
     plan_approach,
     rank_strips,
     straight_ahead,
@@ -143,4 +145,20 @@ def test_plan_to_mission_geodetic_and_heights_relative_to_home() -> None:
     n, e, _ = frame.to_ned(ap.loiter_lat_deg, ap.loiter_lon_deg, 584.0)
     assert (n, e) == pytest.approx(pl.loiter_centre_ne_m, abs=0.01)
     assert ap.clockwise == pl.clockwise
-    assert len(glide_mission(ap, (frame.lat0_deg, frame.lon0_deg, 584.0))) == 6
+    assert len(glide_mission(ap, (frame.lat0_deg, frame.lon0_deg, 584.0))) == 7  # + entry WP
+
+
+def test_loiter_exit_when_the_excess_via_the_final_waypoint_runs_out() -> None:
+    ld = landing_for(site(), (0.0, 0.0), SP)
+    pl = plan_approach(state(h=400.0, hdg=0.0), ld, GP, SP)
+    assert pl is not None and not pl.direct
+    f = pl.final_wp_ne_m
+    # at T heading down the final: excess = h - |T F| / G - |F A| / G_f exactly
+    at_t = GlideState(0.0, pl.tangent_ne_m, 80.0, 12.0, ld.heading_deg)
+    want = 80.0 - math.dist(pl.tangent_ne_m, f) / 4.5 - math.dist(f, pl.aim_ne_m) / 4.5
+    assert exit_excess_m(at_t, ld.heading_deg, pl, GP) == pytest.approx(want, abs=0.2)
+    low = GlideState(0.0, pl.tangent_ne_m, -want + 80.0 + 2.0, 12.0, ld.heading_deg)
+    assert loiter_exit_now(low, ld.heading_deg, pl, GP)
+    assert not loiter_exit_now(at_t, ld.heading_deg, pl, GP)  # plenty left: stay
+    # heading away from the final waypoint: stay even when short (the turn would cost more)
+    assert not loiter_exit_now(low, ld.heading_deg + 180.0, pl, GP)

@@ -18,6 +18,8 @@ from flight.mission import (
     CMD_DO_LAND_START,
     CMD_NAV_LAND,
     CMD_NAV_LOITER_TO_ALT,
+    CMD_NAV_LOITER_TURNS,
+    CMD_NAV_LOITER_UNLIM,
     CMD_NAV_WAYPOINT,
     GlideApproach,
     MissionClient,
@@ -142,13 +144,20 @@ def run_with(fake_kw: dict[str, Any], body: Any) -> tuple[Any, FakePlane]:
 def test_glide_mission_items_in_order() -> None:
     items = glide_mission(AP, HOME)
     assert [i.command for i in items] == [CMD_NAV_WAYPOINT, CMD_DO_LAND_START,
-                                          CMD_DO_CHANGE_SPEED, CMD_NAV_LOITER_TO_ALT,
+                                          CMD_DO_CHANGE_SPEED, CMD_NAV_LOITER_UNLIM,
                                           CMD_NAV_WAYPOINT, CMD_NAV_LAND]
     loit = items[3]
-    assert loit.params == (1.0, 80.0, 0.0, 0.0) and loit.alt_m == 62.5
+    assert loit.params == (0.0, 0.0, 80.0, 0.0) and loit.alt_m == 62.5
     ccw = glide_mission(dataclasses.replace(AP, clockwise=False, airspeed_mps=None), None)
-    assert ccw[0].command == CMD_DO_LAND_START and ccw[1].params[1] == -80.0
+    assert ccw[0].command == CMD_DO_LAND_START and ccw[1].params[2] == -80.0
     assert items[2].params == (0.0, 12.0, -1.0, 0.0)
+    alt = glide_mission(dataclasses.replace(AP, loiter_item="alt"), None)[2]
+    assert alt.command == CMD_NAV_LOITER_TO_ALT and alt.params == (1.0, 80.0, 0.0, 0.0)
+    turns = glide_mission(dataclasses.replace(AP, loiter_item="turns", laps=2,
+                                              loiter_radius_m=79.6), None)[2]
+    assert turns.command == CMD_NAV_LOITER_TURNS and turns.params == (2.0, 1.0, 80.0, 0.0)
+    straight = glide_mission(dataclasses.replace(AP, loiter=False), None)
+    assert [i.command for i in straight[2:]] == [CMD_NAV_WAYPOINT] * 2 + [CMD_NAV_LAND]
 
 
 def test_upload_answers_mission_request_40_and_reads_back() -> None:

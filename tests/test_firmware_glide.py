@@ -205,5 +205,6 @@ if __name__ == "__main__":
     print("C", c, "T", t, "aim", p.aim_ne_m, "hdg", p.landing.heading_deg, "cw", p.clockwise)
     for row in r.trace[::10]:
         d = math.hypot(row[5] - c[0], row[6] - c[1])
-        print("%8.1f alt=%6.1f as=%5.1f climb=%5.2f seq=%d n=%7.1f e=%7.1f hdg=%3d dC=%6.1f dT=%6.1f"
-              % (*row, d, math.hypot(row[5] - t[0], row[6] - t[1])))
+        b, alt, asp, climb, seq, n, e, hdg = row
+        print(f"{b:8.1f} alt={alt:6.1f} as={asp:5.1f} climb={climb:5.2f} seq={seq:d} n={n:7.1f} "
+              f"e={e:7.1f} hdg={hdg:3.0f} dC={d:6.1f} dT={math.hypot(n - t[0], e - t[1]):6.1f}")

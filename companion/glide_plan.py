@@ -61,6 +61,8 @@ class StripParams:
     risk_bin: risk values within one bin rank equal, [0.01, 1].
     margin_bin_m: reach margins within one bin rank equal, m [1, 500].
     step_m: final-length search step, m [1, 100].
+    final_wp_frac: the waypoint on the final sits this fraction of the final past ``T``
+      (the landing line runs from it to the aim point), [0, 0.9].
     direct_max_turn_deg: a straight-in (no loiter) is planned only with turns up to this,
       deg [0, 180].
     """
@@ -83,6 +85,7 @@ class StripParams:
     margin_bin_m: float = 20.0
     step_m: float = 5.0
     direct_max_turn_deg: float = 60.0
+    final_wp_frac: float = 0.3
 
     def __post_init__(self) -> None:
         n = "StripParams."
@@ -105,6 +108,7 @@ class StripParams:
         check_range(n + "margin_bin_m", self.margin_bin_m, 1.0, 500.0)
         check_range(n + "step_m", self.step_m, 1.0, 100.0)
         check_range(n + "direct_max_turn_deg", self.direct_max_turn_deg, 0.0, 180.0)
+        check_range(n + "final_wp_frac", self.final_wp_frac, 0.0, 0.9)
 
     @property
     def min_length_m(self) -> float:
@@ -317,11 +321,11 @@ def plan_direct(gs: GlideState, ld: Landing, gp: GlideParams,
     if best is None:
         return None
     _s, L, t_pt, h_t, excess = best
-    f_wp = _add(t_pt, u, 0.3 * L)
+    f_wp = _add(t_pt, u, sp.final_wp_frac * L)
     return ApproachPlan(
         t_s=gs.t_s, landing=ld, loiter_centre_ne_m=t_pt, loiter_radius_m=0.0, clockwise=True,
         laps=0, loiter_alt_m=h_t, entry_ne_m=t_pt, entry_height_m=h_t, tangent_ne_m=t_pt,
-        exit_height_m=h_t, final_wp_ne_m=f_wp, final_wp_height_m=max(0.0, h_t - 0.3 * L / g_f),
+        exit_height_m=h_t, final_wp_ne_m=f_wp, final_wp_height_m=max(0.0, h_t - sp.final_wp_frac * L / g_f),
         aim_ne_m=ld.aim_ne_m, final_m=L, excess_m=excess, margin_m=margin,
         path_ne_m=(gs.pos_ne_m, t_pt, ld.aim_ne_m), direct=True, final_glide_ratio=g_f)
 
@@ -395,7 +399,7 @@ def plan_loiter(gs: GlideState, ld: Landing, gp: GlideParams,
     a_lead = a_t - lead if cw else a_t + lead
     h_lead = s_r * _arc_time_s(c, r, a_lead, lead, cw, w, va)
     u = _unit(ld.heading_deg)
-    f_wp = _add(t_pt, u, 0.3 * L)
+    f_wp = _add(t_pt, u, sp.final_wp_frac * L)
     path = [gs.pos_ne_m, e]
     k = max(2, int(12 * sweep / math.pi))
     sgn = 1.0 if cw else -1.0
@@ -406,29 +410,35 @@ def plan_loiter(gs: GlideState, ld: Landing, gp: GlideParams,
         t_s=gs.t_s, landing=ld, loiter_centre_ne_m=c, loiter_radius_m=r, clockwise=cw,
         laps=n, loiter_alt_m=max(0.0, h_t + h_lead - sp.alt_tolerance_m), entry_ne_m=e,
         entry_height_m=h_e, tangent_ne_m=t_pt, exit_height_m=h_t, final_wp_ne_m=f_wp,
-        final_wp_height_m=max(0.0, h_t - 0.3 * L / g_f), aim_ne_m=ld.aim_ne_m, final_m=L,
+        final_wp_height_m=max(0.0, h_t - sp.final_wp_frac * L / g_f), aim_ne_m=ld.aim_ne_m, final_m=L,
         excess_m=excess, margin_m=margin, path_ne_m=tuple(path), lap_height_m=h_lap,
         final_glide_ratio=g_f)
 
 
-def exit_excess_m(gs: GlideState, course_deg: float, pl: ApproachPlan,
-                  gp: GlideParams) -> float:
+def exit_excess_m(gs: GlideState, course_deg: float, pl: ApproachPlan, gp: GlideParams,
+                  wp_radius_m: float = 0.0) -> float:
     """Height left over at the aim point if the aircraft left the loiter now: turn toward the
-    final waypoint, glide there, then down the final (m; < 0: short)."""
+    final waypoint, glide until ``wp_radius_m`` short of it (where the autopilot takes it as
+    reached: ArduPlane WP_RADIUS), then straight to the aim point (m; < 0: short)."""
     f, a = pl.final_wp_ne_m, pl.aim_ne_m
     brg = math.degrees(math.atan2(f[1] - gs.pos_ne_m[1], f[0] - gs.pos_ne_m[0]))
     tr = turn(course_deg, brg, gp, gs.wind_ne_mps)
     vg = ground_speed_mps(brg, gs.wind_ne_mps, gp.best_glide_mps)
     if vg <= 0.3 or pl.final_glide_ratio <= 0:
         return -math.inf
+    p0 = (gs.pos_ne_m[0] + tr.offset_ne_m[0], gs.pos_ne_m[1] + tr.offset_ne_m[1])  # turn done
+    d = math.dist(p0, f)
+    k = max(0.0, d - wp_radius_m) / d if d > 1e-6 else 0.0
+    sw = (p0[0] + k * (f[0] - p0[0]), p0[1] + k * (f[1] - p0[1]))
     h = usable_height_m(gs, gp) + gp.reserve_m
-    need = (tr.height_m + math.dist(gs.pos_ne_m, f) / vg * gp.sink_mps
-            + math.dist(f, a) / pl.final_glide_ratio)
+    need = (tr.height_m + math.dist(p0, sw) / vg * gp.sink_mps
+            + math.dist(sw, a) / pl.final_glide_ratio)
     return h - need
 
 
 def loiter_exit_now(gs: GlideState, course_deg: float, pl: ApproachPlan, gp: GlideParams,
-                    margin_m: float = 3.0, max_turn_deg: float = 90.0) -> bool:
+                    margin_m: float = 1.0, max_turn_deg: float = 180.0,
+                    wp_radius_m: float = 0.0) -> bool:
     """Leave the loiter now? The app's energy-managed exit, judged from the actual state on
     every snapshot (the firmware's own loiter exits are not relied on): leave as soon as the
     height left over via the final waypoint (:func:`exit_excess_m`) has come down to
@@ -440,7 +450,7 @@ def loiter_exit_now(gs: GlideState, course_deg: float, pl: ApproachPlan, gp: Gli
     brg = math.degrees(math.atan2(f[1] - gs.pos_ne_m[1], f[0] - gs.pos_ne_m[0]))
     if abs((brg - course_deg + 180.0) % 360.0 - 180.0) > max_turn_deg:
         return False
-    return exit_excess_m(gs, course_deg, pl, gp) <= margin_m
+    return exit_excess_m(gs, course_deg, pl, gp, wp_radius_m) <= margin_m
 
 
 @dataclass(frozen=True, slots=True)

@@ -28,6 +28,7 @@ from companion.glide_plan import (
     StripParams,
     StripSite,
     choose,
+    exit_excess_m,
     loiter_exit_now,
     to_glide_approach,
 )
@@ -55,9 +56,10 @@ log = logging.getLogger(__name__)
 
 # the sitl airframe (fitted to ArduPlane SITL "plane"): 11 m/s (1 m/s above AIRSPEED_MIN),
 # polar sink 0.00148 V³ + 4.08 / V = 2.34 m/s -> L/D 4.7
-SITL_GLIDE = GlideParams(best_glide_mps=11.0, glide_ratio=4.7, bank_deg=20.0, reserve_m=10.0,
+SITL_GLIDE = GlideParams(best_glide_mps=11.0, glide_ratio=4.7, bank_deg=35.0, reserve_m=10.0,
                          polar_a=0.00148, polar_b=4.08)
 MAX_GLIDE_MPS = 16.0
+WP_RADIUS_M = 50.0  # ArduPlane WP_RADIUS (plane.parm): a waypoint counts as reached this early
 
 
 def speed_to_fly(gp: GlideParams, wind_mps: float) -> GlideParams:
@@ -141,7 +143,8 @@ async def watch_loiter_exit(link: MavLink, tr: StateTracker, mc: MissionClient, 
             gs = GlideState(st.t_s, ne, pos.alt_amsl_m - strip_alt_amsl_m,
                             st.airspeed_mps or gp.best_glide_mps,
                             math.degrees(st.attitude.yaw_rad) % 360.0, wind_estimate(st) or (0, 0))
-            if loiter_exit_now(gs, course, pl, gp):
+            if loiter_exit_now(gs, course, pl, gp, wp_radius_m=WP_RADIUS_M):
+                log.info("loiter exit: excess %.1f m at %.1f m, course %.0f", exit_excess_m(gs, course, pl, gp, WP_RADIUS_M), gs.height_agl_m, course)
                 await mc.set_current(loiter_seq + 1)
                 return LoiterExit(st.t_s, gs.height_agl_m, ne)
         return None

@@ -261,6 +261,11 @@ class FixedWing:
                 t_need = drag + G_MPS2 * edot / v
                 thr_cmd = _clamp(t_need / p.thrust_max_mps2 / max(self.engine_mul, 1e-3) if
                                  self.engine_mul > 1e-3 else 1.0, 0.0, sp.thr_max)
+        if gliding and v > v_dem and sp.kind != "flare":
+            # the real ArduPlane in gliding mode does not zoom: too fast, it holds about the
+            # steady path of its speed and lets drag take the excess (real-firmware test:
+            # 16.4 -> 11.7 m/s in 9 s sinking 5 -> 2 m/s)
+            gamma_cmd = min(gamma_cmd, -math.asin(min(0.9, p.sink_mps(v, load) / v)) + 0.05)
         aoa = self._aoa_rad(v)
         gamma_cmd = _clamp(gamma_cmd, math.radians(sp.pitch_min_deg) - aoa,
                            math.radians(sp.pitch_max_deg) - aoa)

@@ -157,8 +157,14 @@ def test_loiter_exit_when_the_excess_via_the_final_waypoint_runs_out() -> None:
     at_t = GlideState(0.0, pl.tangent_ne_m, 80.0, 12.0, ld.heading_deg)
     want = 80.0 - math.dist(pl.tangent_ne_m, f) / 4.5 - math.dist(f, pl.aim_ne_m) / 4.5
     assert exit_excess_m(at_t, ld.heading_deg, pl, GP) == pytest.approx(want, abs=0.2)
-    low = GlideState(0.0, pl.tangent_ne_m, -want + 80.0 + 2.0, 12.0, ld.heading_deg)
+    low = GlideState(0.0, pl.tangent_ne_m, -want + 80.0 + 0.5, 12.0, ld.heading_deg)
     assert loiter_exit_now(low, ld.heading_deg, pl, GP)
     assert not loiter_exit_now(at_t, ld.heading_deg, pl, GP)  # plenty left: stay
-    # heading away from the final waypoint: stay even when short (the turn would cost more)
-    assert not loiter_exit_now(low, ld.heading_deg + 180.0, pl, GP)
+    # with a turn limit, heading away from the final waypoint: stay
+    assert not loiter_exit_now(low, ld.heading_deg + 180.0, pl, GP, max_turn_deg=90.0)
+    # the autopilot takes the waypoint WP_RADIUS early: off the line that path is shorter
+    beside = GlideState(0.0, (pl.tangent_ne_m[0], pl.tangent_ne_m[1] + 80.0), 80.0, 12.0, 0.0)
+    assert exit_excess_m(beside, 0.0, pl, GP, wp_radius_m=50.0) > \
+        exit_excess_m(beside, 0.0, pl, GP) + 1.0
+    assert exit_excess_m(at_t, 0.0, pl, GP, wp_radius_m=50.0) == pytest.approx(
+        exit_excess_m(at_t, 0.0, pl, GP))  # on the line nothing is cut

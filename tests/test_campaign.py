@@ -29,7 +29,7 @@ CI_SIZE = (
     "campaign.scenarios=['pilot_override','camera_dead','motor_failure','gps_loss',"
     "'battery_critical']",
     "campaign.seeds=[1, 2, 3]", "campaign.camera=[480, 270]", "campaign.timeout_s=240",
-    "fixed.failure_agl_m=12.0", "fixed.max_sim_s=45.0", "campaign.overlays=2",
+    "fixed.failure_agl_m=12.0", "fixed.max_sim_s=75.0", "campaign.overlays=2",
 )
 # fields that must be equal for the same parameters wherever the run ran (the wall-clock
 # ones — wall_s, trigger_to_reposition_real_s, vision_ms_p50 — may not)

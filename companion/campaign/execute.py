@@ -78,12 +78,22 @@ def base_row(params: dict[str, Any]) -> dict[str, Any]:
     for k, v in params.items():
         if k not in ("run_id", "scenario", "autopilot", "seed"):
             row["p_" + k] = v
-    combined = list(params.get("combined") or [])
-    row["fault"] = "+".join([params["scenario"], *combined])
+    row["fault"] = fault_label(params)
     row["host"] = socket.gethostname()
     row["pid"] = os.getpid()
     row["finished_unix_s"] = time.time()
     return row
+
+
+def fault_label(params: dict[str, Any]) -> str:
+    """The run's faults: its scenario, the combined faults and any link degradation, e.g.
+    ``battery_critical+gps_glitch`` or ``battery_critical+packet_loss20+ack_loss50``."""
+    parts = [params["scenario"], *(params.get("combined") or [])]
+    for key, name in (("packet_loss_pct", "packet_loss"), ("ack_loss_pct", "ack_loss")):
+        v = params.get(key) or 0.0
+        if v > 0:
+            parts.append(f"{name}{v:g}")
+    return "+".join(parts)
 
 
 def failed_row(params: dict[str, Any], status: str, tb: str, log_dir: str = "",

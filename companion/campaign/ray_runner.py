@@ -18,7 +18,7 @@ from typing import Any, TextIO
 
 from companion.campaign import results
 from companion.campaign.execute import STATUS_CRASH, STATUS_HANG, failed_row
-from companion.campaign.runner import Progress, RunSummary, Sink, pending_runs
+from companion.campaign.runner import WORKER_ENV, Progress, RunSummary, Sink, pending_runs
 
 
 def _import_ray() -> Any:
@@ -38,8 +38,7 @@ def init(address: str | None = None, num_cpus: int | None = None) -> Any:
         return ray
     src = str(Path(__file__).resolve().parents[2])
     path = os.pathsep.join(p for p in (src, os.environ.get("PYTHONPATH", "")) if p)
-    env = {"PYTHONPATH": path, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
-           "MKL_NUM_THREADS": "1"}
+    env = {"PYTHONPATH": path, **WORKER_ENV}
     kw: dict[str, Any] = {"runtime_env": {"env_vars": env}, "log_to_driver": False,
                           "configure_logging": False}
     if address is None:
@@ -53,7 +52,11 @@ def init(address: str | None = None, num_cpus: int | None = None) -> Any:
 
 
 def _task(params: dict[str, Any], log_root: str) -> dict[str, Any]:
+    import logging
+
     from companion.campaign.execute import execute
+
+    logging.getLogger().setLevel(logging.ERROR)  # ERROR records reach the run's collector
 
     return execute(params, log_root)
 

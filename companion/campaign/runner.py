@@ -29,6 +29,12 @@ from companion.campaign.execute import STATUS_CRASH, STATUS_HANG, failed_row
 
 log = logging.getLogger(__name__)
 
+# every worker (local or Ray) runs single-threaded BLAS: one process per core is the
+# parallelism, and a threaded matmul sums in another order — the classifier's scores would
+# differ in the last bits between a worker with 1 thread and one with 2, and so would the
+# decisions that depend on them (bit-for-bit reproduction needs the same float path)
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
 
 @dataclass
 class RunSummary:
@@ -126,9 +132,10 @@ def _worker(conn: Connection, log_root: str, target: Callable[..., dict[str, Any
     """Worker loop: receive a parameter dict, send back its row; None ends it. ``target``:
     ``(params, log_root) -> row`` (default :func:`execute.execute`)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what Ctrl-C does
-    for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(v, "1")
-    logging.basicConfig(level=logging.CRITICAL)
+    # ERROR records reach the run's collector (execute), nothing is printed
+    root = logging.getLogger()
+    root.setLevel(logging.ERROR)
+    root.addHandler(logging.NullHandler())
     from companion.campaign.execute import execute
 
     run = execute if target is None else target
@@ -166,7 +173,16 @@ class LocalPool:
         parent, child = self.ctx.Pipe()
         p = self.ctx.Process(target=_worker, args=(child, self.log_root, self.target),
                              daemon=True)
-        p.start()
+        saved = {v: os.environ.get(v) for v in WORKER_ENV}
+        os.environ.update(WORKER_ENV)  # the child inherits it at start
+        try:
+            p.start()
+        finally:
+            for v, old in saved.items():
+                if old is None:
+                    os.environ.pop(v, None)
+                else:
+                    os.environ[v] = old
         child.close()
         return _Slot(p, parent)
 

@@ -311,3 +311,21 @@ def test_campaign_report_renders_with_its_plots(fault_campaign, tmp_path) -> Non
     # the data marks are drawn in #d62728 (BGR 40, 39, 214): they are on the rendered page
     red = np.all(np.abs(img.astype(int) - (40, 39, 214)) <= 12, axis=2)
     assert red.sum() > 500, red.sum()
+
+
+def test_cli_refuses_bad_input_with_a_clear_error(tmp_path, capsys) -> None:
+    from companion.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[campaign]\nname = "x"\nscenarios = ["battery_critical"]\n'
+                   '[random]\nwind_speed_mps = { uniform = [9.0, 1.0] }\n')
+    assert main(["campaign", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "[random] wind_speed_mps: uniform [9.0, 1.0] has lo > hi" in capsys.readouterr().err
+    assert main(["campaign", str(FAULTS), "--out", str(tmp_path / "o"), "--set",
+                 "fixed.wind_speed_mps=99"]) == 2
+    assert "RunParams.wind_speed_mps: want a value in [0.0, 25.0], got 99.0" in (
+        capsys.readouterr().err)
+    assert main(["campaign", str(FAULTS), "--out", str(tmp_path / "o"), "--workers",
+                 "0"]) == 2
+    assert main(["campaign-report", str(tmp_path / "empty")]) == 2
+    assert "no campaign results" in capsys.readouterr().err

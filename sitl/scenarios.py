@@ -376,10 +376,10 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
 
             director = asyncio.create_task(_director(name, autopilot, app, sim, world, links,
                                                      res))
-            events = asyncio.create_task(rp.events(
+            events = [asyncio.create_task(rp.events(
                 lambda: app is not None and app.machine.state == State.DESCENDING,
                 lambda: setattr(camera, "dead_after_t_s", loop.time()), lambda: sim.t_s,
-                res.notes))
+                res.notes))] if rp.combined else []
             touchdown = asyncio.create_task(_touchdown_watch(sim, app))
             deadline = loop.time() + spec.max_sim_s
             while loop.time() < deadline:
@@ -395,7 +395,7 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
                         if loop.time() - touchdown.result()[0] > 5.0 else ()):
                     break
                 await asyncio.sleep(0.2)
-            for t in (director, events):
+            for t in (director, *events):
                 t.cancel()
                 with contextlib.suppress(BaseException):
                     await t

@@ -1,9 +1,9 @@
 """Campaign throughput and the fault campaign's figures.
 
 The same runs of ``campaigns/faults.toml`` (small size below: low hover, short limit, 480×270
-camera) three times, each in a fresh directory: the local pool with 1 worker, with 2 workers,
-and a local Ray cluster of 2 CPUs (started here). Then the fault claims over the 2-worker
-table.
+camera) three ways, each in a fresh directory: the local pool with 1 worker, with 2 workers,
+and a local Ray cluster of 2 CPUs (started here), ``--repeat`` times alternating, the best
+wall time of each kind kept. Then the fault claims over the first 2-worker table.
 
 runs_per_core_min = runs per minute on one worker; scaling_2_workers = (wall 1 worker / wall 2
 workers) / 2 (1.0 = linear); ray_overhead_pct = (wall Ray − wall local 2 workers) / wall local
@@ -13,7 +13,7 @@ yield; max_yield_latency_s = worst pilot-change → stand-down. cpu_s_per_run = 
 the worker processes per run (1-worker pass): on a shared machine wall-clock scaling also
 measures the neighbours, this does not.
 
-Usage: ``python bench/campaign.py [--runs N] [--no-ray] [--keep DIR]``
+Usage: ``python bench/campaign.py [--runs N] [--repeat N] [--no-ray] [--keep DIR]``
 Last line: ``runs_per_core_min=… scaling_2_workers=… ray_overhead_pct=… safe_rate=…
 safe_rate_ci95_low=… crashes=… unsafe_commands=… max_yield_latency_s=… cpu_s_per_run=…``
 """
@@ -27,6 +27,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
@@ -54,6 +55,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", type=int, default=16, help="runs per pass (default 16)")
     ap.add_argument("--no-ray", action="store_true", help="skip the Ray pass")
+    ap.add_argument("--repeat", type=int, default=2,
+                    help="alternating passes; the best wall time of each kind (default 2)")
     ap.add_argument("--keep", default=None, help="keep the campaign dirs under DIR")
     args = ap.parse_args()
 
@@ -71,40 +74,45 @@ def main() -> int:
     root.mkdir(parents=True, exist_ok=True)
     walls: dict[str, float] = {}
 
-    for w in (1, 2):
-        c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        s = run_local(runs, root / f"local{w}", workers=w, timeout_s=camp.timeout_s)
-        c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
-        walls[f"local{w}"] = s.wall_s
-        cpu = (c1.ru_utime + c1.ru_stime) - (c0.ru_utime + c0.ru_stime)
-        if w == 1:
-            cpu_per_run = cpu / max(1, s.finished)
-        print(f"local {w} worker(s): {s.finished} runs in {s.wall_s:.1f} s wall, "
-              f"{cpu:.1f} s worker CPU")
-    ray_overhead = float("nan")
+    cpus: dict[str, float] = {}
+    ray_runner: Any = None
     if not args.no_ray:
         try:
             from companion.campaign import ray_runner
         except ImportError:
             print("no ray: pip install 'forcedland[campaign]'")
-        else:
+    # passes alternate (1 worker, 2 workers, Ray) and each figure is the best of the repeats:
+    # on a shared machine the neighbours' load only ever slows a pass down
+    for rep in range(args.repeat):
+        for w in (1, 2):
+            c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            s = run_local(runs, root / f"local{w}-{rep}", workers=w, timeout_s=camp.timeout_s)
+            c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+            cpu = (c1.ru_utime + c1.ru_stime) - (c0.ru_utime + c0.ru_stime)
+            walls[f"local{w}"] = min(walls.get(f"local{w}", float("inf")), s.wall_s)
+            cpus[f"local{w}"] = min(cpus.get(f"local{w}", float("inf")), cpu)
+            print(f"pass {rep + 1} local {w} worker(s): {s.finished} runs in {s.wall_s:.1f} s "
+                  f"wall, {cpu:.1f} s worker CPU, load {os.getloadavg()[0]:.1f}")
+        if ray_runner is not None:
             t0 = time.perf_counter()
             ray = ray_runner.init(None, num_cpus=2)
             t_init = time.perf_counter() - t0
             try:
-                s = ray_runner.run_ray(runs, root / "ray", timeout_s=camp.timeout_s)
+                s = ray_runner.run_ray(runs, root / f"ray-{rep}", timeout_s=camp.timeout_s)
             finally:
                 ray.shutdown()
-            walls["ray"] = s.wall_s
-            ray_overhead = (s.wall_s - walls["local2"]) / walls["local2"] * 100.0
-            print(f"ray 2 CPUs: {s.finished} runs in {s.wall_s:.1f} s wall (+{t_init:.1f} s "
-                  "ray.init, not counted)")
-            a = {r["run_id"]: r for r in results.read_rows(root / "local2")}
+            walls["ray"] = min(walls.get("ray", float("inf")), s.wall_s)
+            print(f"pass {rep + 1} ray 2 CPUs: {s.finished} runs in {s.wall_s:.1f} s wall "
+                  f"(+{t_init:.1f} s ray.init, not counted), load {os.getloadavg()[0]:.1f}")
+            a = {r["run_id"]: r for r in results.read_rows(root / "local2-0")}
             same = sum(r["trace_sha"] == a[r["run_id"]]["trace_sha"]
-                       for r in results.read_rows(root / "ray"))
+                       for r in results.read_rows(root / f"ray-{rep}"))
             print(f"ray vs local: {same}/{len(a)} runs with the identical decision trace")
+    cpu_per_run = cpus["local1"] / len(runs)
+    ray_overhead = ((walls["ray"] - walls["local2"]) / walls["local2"] * 100.0
+                    if "ray" in walls else float("nan"))
 
-    rows = results.read_rows(root / "local2")
+    rows = results.read_rows(root / "local2-0")
     h = headline(rows)
     print(f"safe {h['safe']}/{h['landings']} landing runs; ok {h['ok']}/{h['runs']}; "
           f"{h['yields']} yields; dirs in {root}")

@@ -41,6 +41,7 @@ def execute(params: dict[str, Any], log_root: str) -> dict[str, Any]:
     """Run ``params`` (a spec run) with its logs in ``log_root/<run_id>``; the result row."""
     from companion.campaign.spec import run_params
 
+    _one_thread()
     rid = params["run_id"]
     log_dir = Path(log_root) / rid
     if log_dir.exists():  # a run killed half-way before: start clean
@@ -69,6 +70,14 @@ def execute(params: dict[str, Any], log_root: str) -> dict[str, Any]:
         root.removeHandler(handler)
     row["wall_s"] = time.perf_counter() - wall0
     return row
+
+
+def _one_thread() -> None:
+    """One process per core is the campaign's parallelism: OpenCV's own thread pool (one
+    thread per core by default) would only oversubscribe the cores."""
+    import cv2
+
+    cv2.setNumThreads(1)
 
 
 def base_row(params: dict[str, Any]) -> dict[str, Any]:

@@ -41,6 +41,7 @@ def execute(params: dict[str, Any], log_root: str) -> dict[str, Any]:
     """Run ``params`` (a spec run) with its logs in ``log_root/<run_id>``; the result row."""
     from companion.campaign.spec import run_params
 
+    _one_thread()
     rid = params["run_id"]
     log_dir = Path(log_root) / rid
     if log_dir.exists():  # a run killed half-way before: start clean
@@ -71,6 +72,14 @@ def execute(params: dict[str, Any], log_root: str) -> dict[str, Any]:
     return row
 
 
+def _one_thread() -> None:
+    """One process per core is the campaign's parallelism: OpenCV's own thread pool (one
+    thread per core by default) would only oversubscribe the cores."""
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
 def base_row(params: dict[str, Any]) -> dict[str, Any]:
     """Identity, parameters (``p_`` columns) and where/when it ran."""
     row: dict[str, Any] = {"run_id": params["run_id"], "scenario": params["scenario"],
@@ -78,12 +87,22 @@ def base_row(params: dict[str, Any]) -> dict[str, Any]:
     for k, v in params.items():
         if k not in ("run_id", "scenario", "autopilot", "seed"):
             row["p_" + k] = v
-    combined = list(params.get("combined") or [])
-    row["fault"] = "+".join([params["scenario"], *combined])
+    row["fault"] = fault_label(params)
     row["host"] = socket.gethostname()
     row["pid"] = os.getpid()
     row["finished_unix_s"] = time.time()
     return row
+
+
+def fault_label(params: dict[str, Any]) -> str:
+    """The run's faults: its scenario, the combined faults and any link degradation, e.g.
+    ``battery_critical+gps_glitch`` or ``battery_critical+packet_loss20+ack_loss50``."""
+    parts = [params["scenario"], *(params.get("combined") or [])]
+    for key, name in (("packet_loss_pct", "packet_loss"), ("ack_loss_pct", "ack_loss")):
+        v = params.get(key) or 0.0
+        if v > 0:
+            parts.append(f"{name}{v:g}")
+    return "+".join(parts)
 
 
 def failed_row(params: dict[str, Any], status: str, tb: str, log_dir: str = "",

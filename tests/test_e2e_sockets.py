@@ -47,8 +47,8 @@ def _free_port() -> int:
 def _stop(proc: subprocess.Popen[bytes]) -> None:
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(10)
+        try:  # a loaded 2-core machine takes seconds to unwind the app and its link
+            proc.wait(30)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(10)

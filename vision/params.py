@@ -213,6 +213,52 @@ class TemporalParams:
 
 
 @dataclass(frozen=True, slots=True)
+class SurroundParams:
+    """Surroundings and margins of each candidate (:mod:`vision.surroundings`).
+
+    A hazard map on a coarse cell grid (cells of ``cell_m``): per cell the classifier's
+    class posteriors, small-object hits (the integral-image detector) and a built-structure
+    score (long straight edges, corners, cast shadows, non-soil texture). For each candidate,
+    the ring of ``ring_m`` around the footprint (None: one footprint length + the buffer) is
+    read: a hazard cell of class c at distance d (m, from the footprint edge) adds
+    ``severity(c) * p(c) * exp(-d / decay_m)`` to the risk; a cell with p(c) above
+    ``hazard_prob`` closer than ``buffer_m * margin_factor(c)`` rejects the site (the buffer
+    grows with the hazard's severity); vehicles/people (small objects) in the ring reject
+    footprints shorter than ``small_footprint_m``.
+    """
+
+    enabled: bool = True  # False = the pre-issue-16 selector (baseline)
+    cell_m: float = 1.0  # [m] hazard map cell side, range [0.1, 100]
+    ring_m: float | None = None  # [m] ring width; None = footprint length + buffer, [0, 1e3]
+    decay_m: float = 2.0  # [m] distance decay of a hazard's risk, range [0.1, 100]
+    hazard_prob: float = 0.5  # [-] cell posterior above which a hazard is "there", [0, 1]
+    margin_water: float = 2.0  # [-] buffer multiple kept from water, range [0, 10]
+    margin_road: float = 2.0  # [-] ... from road / paved / parking, range [0, 10]
+    margin_building: float = 2.0  # [-] ... from buildings / roofs, range [0, 10]
+    margin_trees: float = 1.5  # [-] ... from tree canopy, range [0, 10]
+    margin_small: float = 1.5  # [-] ... from small objects (vehicles, people), range [0, 10]
+    small_footprint_m: float = 5.0  # [m] footprints shorter than this are rejected by a
+    # vehicle/person in the ring, range [0, 100]
+    small_ring_hits: int = 2  # [-] small-object cells in the ring that reject, range [1, 1000]
+    built_max: float = 0.5  # [-] built-structure score of the footprint that rejects, [0, 1]
+    risk_weight: float = 1.0  # [-] suitability x (1 - w * ring risk), range [0, 1]
+
+    def __post_init__(self) -> None:
+        check_range("cell_m", self.cell_m, 0.1, 100.0)
+        if self.ring_m is not None:
+            check_range("ring_m", self.ring_m, 0.0, 1e3)
+        check_range("decay_m", self.decay_m, 0.1, 100.0)
+        check_range("hazard_prob", self.hazard_prob, 0.0, 1.0)
+        for name in ("margin_water", "margin_road", "margin_building", "margin_trees",
+                     "margin_small"):
+            check_range(name, getattr(self, name), 0.0, 10.0)
+        check_range("small_footprint_m", self.small_footprint_m, 0.0, 100.0)
+        check_range("small_ring_hits", self.small_ring_hits, 1, 1000)
+        check_range("built_max", self.built_max, 0.0, 1.0)
+        check_range("risk_weight", self.risk_weight, 0.0, 1.0)
+
+
+@dataclass(frozen=True, slots=True)
 class SelectionParams:
     """Top-level parameters of :func:`vision.selection.select_sites`.
 
@@ -235,6 +281,7 @@ class SelectionParams:
     small_objects: SmallObjectParams = field(default_factory=SmallObjectParams)
     ranking: RankingParams = field(default_factory=RankingParams)
     temporal: TemporalParams = field(default_factory=TemporalParams)
+    surround: SurroundParams = field(default_factory=SurroundParams)
 
     def __post_init__(self) -> None:
         check_range("footprint_length_m", self.footprint_length_m, 1e-3, 5000.0)

@@ -34,9 +34,19 @@ def register(sub: Any) -> None:
     p.add_argument("--overlay", type=Path, default=None, help="write an overlay PNG")
     p.set_defaults(func=_cmd_select)
 
-    p = sub.add_parser("eval-sites", help="score site selection on a labelled image set")
-    p.add_argument("dir", type=Path, help="folder with images/ and masks_coarse/")
-    _common(p)
+    p = sub.add_parser(
+        "eval-sites", help="score site selection on a labelled image set, or (--worlds) the "
+        "site-level safety on the composed real-texture worlds, beside the baseline")
+    p.add_argument("dir", type=Path, nargs="?", default=None,
+                   help="folder with images/ and masks_coarse/ (not with --worlds)")
+    p.add_argument("--worlds", choices=("report", "tune"), default=None,
+                   help="the held-out ('report') or tuning split of sitl.realworld")
+    p.add_argument("--seeds", type=_seed_range, default=None, metavar="A-B",
+                   help="world seeds (default: the split's, report 101-120, tune 1-20)")
+    p.add_argument("--margin-m", type=float, default=1.0,
+                   help="hazard margin around the footprint for scoring, m")
+    p.add_argument("--no-baseline", action="store_true", help="skip the baseline run")
+    _common(p, gsd_required=False)
     p.add_argument("--json", action="store_true", help="print the JSON summary last")
     p.add_argument("--limit", type=int, default=0, help="only the first N images")
     p.set_defaults(func=_cmd_eval)
@@ -56,11 +66,27 @@ def register(sub: Any) -> None:
                         "8-30 m AGL); every 4th world is held out")
     p.add_argument("--synthetic-frames", type=int, default=8,
                    help="frames rendered per synthetic world")
+    p.add_argument("--cells", action="store_true",
+                   help="train the cell surface model of the surroundings stage instead and "
+                        "compare it with the PNN baseline and gradient boosting on real "
+                        "imagery held out by image (companion/cell_training.py)")
     p.set_defaults(func=_cmd_train)
 
 
-def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--gsd-m", type=float, required=True, help="ground sample distance, m/px")
+def _seed_range(text: str) -> tuple[int, ...]:
+    try:
+        a, _, b = text.partition("-")
+        lo, hi = int(a), int(b or a)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"want seeds A-B like 101-120, got {text!r}") from exc
+    if hi < lo:
+        raise argparse.ArgumentTypeError(f"want A <= B, got {text!r}")
+    return tuple(range(lo, hi + 1))
+
+
+def _common(p: argparse.ArgumentParser, gsd_required: bool = True) -> None:
+    p.add_argument("--gsd-m", type=float, required=gsd_required, default=None,
+                   help="ground sample distance, m/px")
     p.add_argument("--footprint-m", type=_footprint, default=(2.0, 2.0), help="LxW in metres")
     p.add_argument("--buffer-m", type=float, default=1.0, help="safety buffer, m")
     p.add_argument("--orientations", type=int, default=8)
@@ -150,12 +176,72 @@ def _images_and_masks(root: Path) -> list[tuple[Path, Path]]:
     return pairs
 
 
+def _print_world_eval(label: str, summ: Any) -> None:
+    print(f"{label}: top-1 safe {summ.top1_safe}/{summ.n_with_safe} "
+          f"({100 * summ.top1_safe_rate:.1f} %), top-1 on a roof {summ.top1_on_roof}, "
+          f"top-1 with a hazard within the margin {sum(summ.top1_near.values())} "
+          f"{dict(sorted(summ.top1_near.items()))}, no site {summ.no_site}, "
+          f"median {summ.median_ms:.0f} ms/frame")
+    print("  per layout (top-1 safe / worlds): " + ", ".join(
+        f"{k} {a}/{b}" for k, (a, b) in summ.per_layout.items()))
+
+
+def _cmd_eval_worlds(args: argparse.Namespace) -> int:
+    from companion.site_eval import baseline_params, evaluate
+    from sitl.realworld import FRAME_GSD_M, REPORT_SEEDS, TUNE_SEEDS, world_set
+    from vision.params import CLASS_NAMES
+
+    if args.gsd_m is not None and abs(args.gsd_m - FRAME_GSD_M) > 1e-9:
+        print(f"--worlds frames are {FRAME_GSD_M} m/px; got --gsd-m {args.gsd_m}",
+              file=sys.stderr)
+        return 2
+    seeds = args.seeds or (REPORT_SEEDS if args.worlds == "report" else TUNE_SEEDS)
+    try:
+        worlds = world_set(args.worlds, seeds)
+    except (OSError, ValueError) as exc:
+        print(f"cannot compose the {args.worlds} worlds: {exc}", file=sys.stderr)
+        return 2
+    params = _params(args)
+    clf = _classifier(args)
+    print(f"{len(worlds)} worlds, split {args.worlds}, seeds {seeds[0]}-{seeds[-1]}, frames "
+          f"1280x720 at {FRAME_GSD_M} m/px, footprint {params.footprint_length_m}x"
+          f"{params.footprint_width_m} m, buffer {params.buffer_m} m, scoring margin "
+          f"{args.margin_m} m")
+    out: dict[str, Any] = {}
+    if not args.no_baseline:
+        _, base = evaluate(worlds, baseline_params(params), clf, args.margin_m)
+        _print_world_eval("baseline (pre-issue-16 selector)", base)
+        out["baseline_top1_safe_rate"] = base.top1_safe_rate
+    results, summ = evaluate(worlds, params, clf, args.margin_m)
+    _print_world_eval("new (surroundings, margins, built structure)", summ)
+    out.update(top1_safe_rate=summ.top1_safe_rate, top1_on_roof=summ.top1_on_roof,
+               top1_near_hazard=sum(summ.top1_near.values()), no_site=summ.no_site,
+               n_with_safe=summ.n_with_safe)
+    names = [*CLASS_NAMES, "other"]
+    print("every returned site, truth (rows) vs predicted class (cols):")
+    print(" " * 10 + " ".join(f"{c[:9]:>9s}" for c in names))
+    for t in names:
+        print(f"{t[:9]:>10s}" + " ".join(f"{summ.confusion.get((t, pr), 0):9d}" for pr in names))
+    for r in results:
+        if r.has_safe and not r.top1_safe:
+            print(f"  unsafe/no site: {r.name} truth {r.top1_truth} pred {r.top1_pred} "
+                  f"hazards {list(r.top1_hazards)} sites {r.n_sites}")
+    if args.json:
+        print(json.dumps(out))
+    return 0
+
+
 def _cmd_eval(args: argparse.Namespace) -> int:
     import cv2
 
     from vision.selection import select_sites
     from vision.train import evaluate_image, summarise
 
+    if args.worlds is not None:
+        return _cmd_eval_worlds(args)
+    if args.dir is None or args.gsd_m is None:
+        print("eval-sites: give DIR and --gsd-m, or --worlds report|tune", file=sys.stderr)
+        return 2
     params = _params(args)
     clf = _classifier(args)
     pairs = _images_and_masks(args.dir)
@@ -292,6 +378,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from vision.params import CLASS_NAMES, FeatureParams
     from vision.train import train_classifier
 
+    if args.cells:
+        from companion.cell_training import train_cells
+
+        return train_cells(args.data, args.out, seed=args.seed)
     items = _load_labelled(args.data)
     if not items:
         print(f"no labelled images under {args.data}", file=sys.stderr)

@@ -157,13 +157,14 @@ def crop_texture(crop: Crop, directory: str | None = None, gsd_m: float = WORLD_
     src, src_gsd = _source(str(path / crop.source))
     w, h = crop.size_wh
     # rotate the content by -angle about the crop centre (the crop's x axis -> horizontal)
-    m = cv2.getRotationMatrix2D((float(crop.center_xy[0]), float(crop.center_xy[1])),
-                                -float(crop.angle_deg), 1.0)
+    m = np.asarray(cv2.getRotationMatrix2D(
+        (float(crop.center_xy[0]), float(crop.center_xy[1])), -float(crop.angle_deg), 1.0))
     m[:, 2] += np.array([w / 2.0, h / 2.0]) - np.array(crop.center_xy, float)
     tex = cv2.warpAffine(src, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
     f = src_gsd / gsd_m
-    out = cv2.resize(tex, (max(2, round(w * f)), max(2, round(h * f))),
-                     interpolation=cv2.INTER_CUBIC if f > 1 else cv2.INTER_AREA)
+    out = np.asarray(cv2.resize(tex, (max(2, round(w * f)), max(2, round(h * f))),
+                                interpolation=cv2.INTER_CUBIC if f > 1 else cv2.INTER_AREA),
+                     np.uint8)
     out.setflags(write=False)
     return out
 
@@ -186,10 +187,12 @@ def _field(tex: U8, size_wh: tuple[int, int], angle_deg: float, rng: np.random.G
     tile = np.concatenate([big, big[::-1]], axis=0)
     tile = np.concatenate([tile, tile[:, ::-1]], axis=1)
     reps = np.tile(tile, (ny // 2 + 1, nx // 2 + 1, 1))[oy:oy + diag, ox:ox + diag]
-    m = cv2.getRotationMatrix2D((diag / 2.0, diag / 2.0), float(angle_deg), 1.0)
+    m = np.asarray(cv2.getRotationMatrix2D((diag / 2.0, diag / 2.0), float(angle_deg), 1.0),
+                   np.float64)
     m[:, 2] += np.array([w / 2.0, h / 2.0]) - diag / 2.0
-    return cv2.warpAffine(np.ascontiguousarray(reps), m, (w, h), flags=cv2.INTER_LINEAR,
-                          borderMode=cv2.BORDER_REFLECT)
+    return np.asarray(cv2.warpAffine(np.ascontiguousarray(reps), m, (w, h),
+                                     flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT),
+                      np.uint8)
 
 
 class _Canvas:
@@ -222,7 +225,7 @@ class _Canvas:
     def shadow(self, mask: U8, shift_px: tuple[float, float], darkness: float = 0.55) -> None:
         """Darken the ground under ``mask`` shifted by ``shift_px`` (cast shadow; labels
         unchanged: shadowed ground is still ground)."""
-        m = np.float32([[1, 0, shift_px[0]], [0, 1, shift_px[1]]])
+        m = np.array([[1, 0, shift_px[0]], [0, 1, shift_px[1]]], np.float32)
         sh = cv2.warpAffine(mask, m, (self.w, self.h), flags=cv2.INTER_NEAREST) > 0
         sh &= mask == 0
         soft = cv2.GaussianBlur(sh.astype(np.float32), (0, 0), 1.2)[:, :, None]
@@ -383,8 +386,8 @@ class LabelledWorld:
                          interpolation=cv2.INTER_LINEAR)
         if noise_std_dn > 0:
             rng = np.random.default_rng(self.seed + 77)
-            img = np.clip(img + rng.normal(0, noise_std_dn, img.shape), 0, 255).astype(np.uint8)
-        return img
+            img = np.clip(img + rng.normal(0, noise_std_dn, img.shape), 0, 255)
+        return np.asarray(img, np.uint8)
 
     def to_world(self, origin_lat_deg: float = 47.3977, origin_lon_deg: float = 8.5456,
                  ground_alt_amsl_m: float = 0.0) -> World:

@@ -231,7 +231,7 @@ class SurroundParams:
     cell_m: float = 1.0  # [m] hazard map cell side, range [0.1, 100]
     ring_m: float | None = None  # [m] ring width; None = footprint length + buffer, [0, 1e3]
     decay_m: float = 2.0  # [m] distance decay of a hazard's risk, range [0.1, 100]
-    hazard_prob: float = 0.5  # [-] cell posterior above which a hazard is "there", [0, 1]
+    hazard_prob: float = 0.6  # [-] cell posterior above which a hazard is "there", [0, 1]
     margin_water: float = 2.0  # [-] buffer multiple kept from water, range [0, 10]
     margin_road: float = 2.0  # [-] ... from road / paved / parking, range [0, 10]
     margin_building: float = 2.0  # [-] ... from buildings / roofs, range [0, 10]
@@ -240,8 +240,14 @@ class SurroundParams:
     small_footprint_m: float = 5.0  # [m] footprints shorter than this are rejected by a
     # vehicle/person in the ring, range [0, 100]
     small_ring_hits: int = 2  # [-] small-object cells in the ring that reject, range [1, 1000]
-    built_max: float = 0.5  # [-] built-structure score of the footprint that rejects, [0, 1]
+    built_max: float = 0.7  # [-] built-structure score of the footprint that rejects, [0, 1]
     risk_weight: float = 1.0  # [-] suitability x (1 - w * ring risk), range [0, 1]
+    line_min_m: float = 4.0  # [m] shortest straight edge counted as built, range [0.5, 100]
+    enclosure_m: float = 8.0  # [m] straight edges within this of the footprint on >= 3
+    # sides reject it (a roof), range [0, 100]
+    margin_boundary: float = 1.0  # [-] buffer multiple within which a cell unlike the
+    # footprint's ground rejects it, range [0, 10]
+    boundary_z: float = 2.5  # [-] descriptor distance (frame-std units) of "unlike", [0.1, 50]
 
     def __post_init__(self) -> None:
         check_range("cell_m", self.cell_m, 0.1, 100.0)
@@ -256,6 +262,10 @@ class SurroundParams:
         check_range("small_ring_hits", self.small_ring_hits, 1, 1000)
         check_range("built_max", self.built_max, 0.0, 1.0)
         check_range("risk_weight", self.risk_weight, 0.0, 1.0)
+        check_range("line_min_m", self.line_min_m, 0.5, 100.0)
+        check_range("enclosure_m", self.enclosure_m, 0.0, 100.0)
+        check_range("margin_boundary", self.margin_boundary, 0.0, 10.0)
+        check_range("boundary_z", self.boundary_z, 0.1, 50.0)
 
 
 @dataclass(frozen=True, slots=True)

@@ -43,6 +43,8 @@ from vision.features import frame_stats, site_features
 from vision.params import CLASS_NAMES, SelectionParams
 from vision.sectioning import check_frame, frame_unusable_reason, section
 from vision.small_objects import detection_map
+from vision.surroundings import Assessment, FrameContext, assess_many, frame_context
+from vision.texture import CellModel, load_cell_model
 from vision.types import SelectionResult, Site, TrackState
 
 __all__ = ["SelectionParams", "SelectionResult", "Site", "TrackState", "draw_overlay",
@@ -68,6 +70,7 @@ class _Cand:
     track_count: int = 0
     relaxed: bool = False
     homogeneity: float = 1.0  # min over the footprint's squares of P(pooled class)
+    ring_risk: float = 0.0  # risk from what lies around it (vision.surroundings)
 
 
 def _analysis_factor(width_px: float, params: SelectionParams) -> int:
@@ -160,6 +163,7 @@ def select_sites(
     classifier: PnnClassifier | None = None,
     previous: TrackState | None = None,
     homography: np.ndarray | None = None,
+    cell_model: CellModel | None | str = "default",
 ) -> SelectionResult:
     """Rank forced-landing sites in one frame.
 
@@ -167,7 +171,8 @@ def select_sites(
     m/px (> 0); ``classifier``: a :class:`PnnClassifier` (None = geometry only, sites are
     "unclassified"); ``previous``: ``result.track`` of the previous frame; ``homography``:
     (3, 3) previous-frame px -> this-frame px (None: estimated with ORB + RANSAC when
-    ``params.temporal.estimate_homography``).
+    ``params.temporal.estimate_homography``); ``cell_model``: the surface model of the
+    surroundings stage ("default": the shipped one; None: descriptors and lines only).
 
     Raises :class:`vision.types.BadFrameError` for arrays that are not images (empty, wrong
     dtype, NaN floats, tiny) and ``ValueError`` for a bad ``gsd_m``. Black, saturated,
@@ -254,6 +259,7 @@ def select_sites(
     secs_first = None
     acc_first = None
     small_hits: np.ndarray | None = None  # small-object ratio test per analysis pixel
+    ctx: FrameContext | None = None  # surroundings maps (first pass's edges)
     for attempt in (False, True):
         t = time.perf_counter()
         sec = section(gray_a, buf_a, p.sectioning, search_a, relaxed=attempt)
@@ -267,6 +273,15 @@ def select_sites(
         to_classify: list[_Cand] = []
         if small_hits is None and cands:
             small_hits = detection_map(gray_a, gsd_a, p.small_objects)
+        verdicts: list[Assessment] | None = None
+        if p.surround.enabled and cands:
+            t = tick("small_objects", t)
+            if ctx is None:
+                cm = _default_cell_model() if isinstance(cell_model, str) else cell_model
+                ctx = frame_context(color, gsd_m, sec.edges, k, small_hits, cm, p.surround)
+            verdicts = assess_many(ctx, np.array([cd.center for cd in cands]),
+                                   p.footprint_length_m, gsd_m, p.buffer_m, p.surround)
+            t = tick("surroundings", t)
         for idx, cd in enumerate(cands):
             if len(to_classify) >= p.max_classified:
                 for rest in cands[idx:]:
@@ -283,6 +298,8 @@ def select_sites(
                 if frac > p.temporal.motion_frac_max:
                     cd.rejected = True
                     cd.reasons.append(f"motion after alignment ({100 * frac:.1f} % of footprint)")
+            if not cd.rejected and verdicts is not None:
+                _surround_apply(cd, verdicts[idx])
             (rejected if cd.rejected else to_classify).append(cd)
         t = tick("small_objects", t)
         if classifier is not None and to_classify:
@@ -433,6 +450,22 @@ def _corner_offsets(length_px: float, width_px: float, headings_deg: tuple[float
     return out
 
 
+@lru_cache(maxsize=1)
+def _default_cell_model() -> CellModel | None:
+    return load_cell_model()
+
+
+def _surround_apply(cd: _Cand, a: Assessment) -> None:
+    """A candidate's verdict from what lies around it (:func:`vision.surroundings.assess`):
+    rejected with the reason, or kept with its ring risk."""
+    if a.reject is not None:
+        cd.rejected = True
+        cd.reasons.append(a.reject)
+        return
+    cd.ring_risk = a.risk
+    cd.reasons.append(f"ring risk {a.risk:.2f}, built {a.built:.2f}, clear {a.clear_m:.1f} m")
+
+
 def _class_weights(p) -> np.ndarray:
     cw = p.ranking.class_weights
     return np.array([float(cw.get(name, 0.0)) for name in CLASS_NAMES])
@@ -532,6 +565,7 @@ def _rank(cands, sec, acc, k, gsd_m, len_a, wid_a, previous, hom_a, p, size_wh):
             class_term, risk_v = 1.0, 0.0
         suit = class_term * (1.0 - risk_v) * (rp.geo_floor + (1.0 - rp.geo_floor) * geo)
         suit *= 1.0 - rp.w_homogeneity * (1.0 - cd.homogeneity)
+        suit *= 1.0 - p.surround.risk_weight * cd.ring_risk
         # an area enclosed by edges (roof tops among structures) also scales the score
         suit *= 1.0 - rp.w_enclosed * (1.0 - cd.surround)
         if cd.relaxed:

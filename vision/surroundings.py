@@ -1,0 +1,221 @@
+"""Surroundings, margins and built structure of landing-site candidates (pure kernels).
+
+The forced-landing paper's planned final selection: a site is only as safe as what lies
+around it. Once per frame (:func:`frame_context`):
+
+* a metric cell grid (cells of ``SurroundParams.cell_m``) with the surface posteriors of the
+  cell model (:mod:`vision.texture`: water, road/paved/parking, building, canopy, grass,
+  bare soil) and a per-cell surface descriptor (Lab colour, contrast, edge density);
+* long straight edges (probabilistic Hough on the Canny map of the analysis grid, segments
+  >= ``line_min_m``): roof outlines, kerbs, parking bays, rows of cars;
+* the small-object hits (the integral-image ratio test of :mod:`vision.small_objects`).
+
+Per candidate (:func:`assess`), with ``d`` the distance (m) of a cell from the footprint
+edge, in the ring ``0 <= d <= ring_m`` (default one footprint length + the buffer):
+
+* reject when a hazard cell (P(class) >= ``hazard_prob``) lies closer than the buffer times
+  the class's margin factor (water, road, building 2x; canopy 1.5x);
+* reject when the footprint's own cells are paved or built (mean P(road) + P(building) >=
+  ``built_max``) or the footprint is enclosed by long straight edges on three or more sides
+  within ``enclosure_m`` (a flat roof: bounded by long straight edges and corners), or a
+  long straight edge passes within the buffer x ``margin_building``;
+* reject footprints shorter than ``small_footprint_m`` with ``small_ring_hits`` or more
+  small-object cells (vehicles, people) in the ring;
+* reject when a cell within the buffer looks unlike the footprint's ground (descriptor
+  distance >= ``boundary_z``): an edge to some other surface is too close;
+* otherwise risk = 1 - prod(1 - severity(c) P(c) exp(-d / decay_m)) over ring cells.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from vision.params import CLASS_NAMES, SurroundParams
+from vision.texture import CELL_PX, CellModel, cell_posteriors
+
+_IDX = {c: i for i, c in enumerate(CLASS_NAMES)}
+# severity of a hazard class next to the site (risk weight per class)
+_SEVERITY = np.array([0.0, 0.6, 0.9, 0.9, 1.0, 0.0], np.float32)  # grass trees water road
+# building bare: order of CLASS_NAMES
+_DESC = (0, 1, 2, 3, 4, 5, 8)  # dense feature columns of the surface descriptor
+
+
+@dataclass(frozen=True, slots=True)
+class FrameContext:
+    """Per-frame maps: ``probs`` (gh, gw, C) cell posteriors (None without a cell model),
+    ``desc`` (gh, gw, D) z-scored surface descriptors, ``cell_scale`` cells per frame px,
+    ``segments`` (K, 4) long straight edges x0, y0, x1, y1 in frame px, ``small`` (gh, gw)
+    small-object hit counts per cell."""
+
+    probs: np.ndarray | None
+    desc: np.ndarray
+    cell_scale: float
+    segments: np.ndarray
+    small: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class Assessment:
+    """``reject``: reason (None = kept); ``risk`` in [0, 1]; ``built`` mean P(road or
+    building) of the footprint; ``sides`` straight-edge sides around it; ``clear_m`` the
+    distance from the footprint edge to the nearest hazard/boundary cell seen in the ring."""
+
+    reject: str | None
+    risk: float
+    built: float
+    sides: int
+    clear_m: float
+
+
+def frame_context(frame_bgr: np.ndarray, gsd_m: float, edges_a: np.ndarray, k: int,
+                  small_hits_a: np.ndarray | None, model: CellModel | None,
+                  p: SurroundParams) -> FrameContext:
+    """Maps of one frame (``edges_a``: the analysis-grid Canny map, ``k`` frame px per
+    analysis px; ``small_hits_a`` the analysis-grid small-object map)."""
+    from vision.texture import cell_grid_image, dense_features
+
+    if model is not None:
+        probs, feats, cs = cell_posteriors(frame_bgr, gsd_m, p.cell_m, model)
+    else:
+        small, s = cell_grid_image(frame_bgr, gsd_m, p.cell_m)
+        feats, probs, cs = dense_features(small), None, s / CELL_PX
+    d = feats[:, :, list(_DESC)]
+    sd = d.reshape(-1, d.shape[2]).std(axis=0)
+    desc = d / np.maximum(sd, np.array([0.02, 0.02, 0.02, 0.02, 0.02, 0.02, 0.02]))
+    gh, gw = d.shape[:2]
+    gsd_a = gsd_m * k
+    # probabilistic Hough on the edge map pooled to ~line_min_m / 12 px (cheap, same lines)
+    pool = max(1, int(p.line_min_m / (12.0 * gsd_a)))
+    e = edges_a
+    if pool > 1:
+        hh, ww = e.shape[0] // pool, e.shape[1] // pool
+        e = (e[: hh * pool, : ww * pool].reshape(hh, pool, ww, pool).max(axis=(1, 3)))
+    kp = k * pool
+    min_len = max(8, int(round(p.line_min_m / (gsd_a * pool))))
+    lines = cv2.HoughLinesP(np.ascontiguousarray(e), 1, np.pi / 90,
+                            threshold=max(8, min_len // 2), minLineLength=min_len,
+                            maxLineGap=max(2, min_len // 8))
+    seg = np.zeros((0, 4), np.float64) if lines is None else \
+        (lines.reshape(-1, 4).astype(np.float64) + 0.5) * kp - 0.5
+    small = np.zeros((gh, gw), np.float32)
+    if small_hits_a is not None:
+        small = cv2.resize(small_hits_a.astype(np.float32), (gw, gh),
+                           interpolation=cv2.INTER_AREA) * (small_hits_a.size / max(1, gh * gw))
+    return FrameContext(probs, desc.astype(np.float32), float(cs), seg, small)
+
+
+def _seg_distance(cx: float, cy: float, seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distances (K,) from (cx, cy) to the segments and the nearest points (K, 2)."""
+    a, b = seg[:, :2], seg[:, 2:]
+    ab = b - a
+    t = np.clip(((np.array([cx, cy]) - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-9),
+                0.0, 1.0)
+    q = a + t[:, None] * ab
+    return np.hypot(q[:, 0] - cx, q[:, 1] - cy), q
+
+
+def assess(ctx: FrameContext, centre_px: tuple[float, float], length_m: float, gsd_m: float,
+           buffer_m: float, p: SurroundParams) -> Assessment:
+    """Judge one candidate footprint (see :func:`assess_many`)."""
+    return assess_many(ctx, np.array([centre_px], float), length_m, gsd_m, buffer_m, p)[0]
+
+
+def assess_many(ctx: FrameContext, centres_px: np.ndarray, length_m: float, gsd_m: float,
+                buffer_m: float, p: SurroundParams) -> list[Assessment]:
+    """Judge candidate footprints, centres (N, 2) frame px, each a square of side
+    ``length_m`` taken as a disc of its half length for the ring geometry; all candidates in
+    one batch of (N, S, S) cell windows."""
+    centres = np.asarray(centres_px, float).reshape(-1, 2)
+    n = len(centres)
+    if n == 0:
+        return []
+    half_m = length_m / 2.0
+    ring_m = p.ring_m if p.ring_m is not None else length_m + buffer_m
+    gh, gw = ctx.desc.shape[:2]
+    cs = ctx.cell_scale
+    cell_m = gsd_m / cs
+    reach = int(math.ceil((half_m + ring_m) / cell_m)) + 1
+    side = 2 * reach + 1
+    cxy = centres * cs  # cell coords (cell (i, j) has its centre at j + 0.5, i + 0.5)
+    j0 = np.floor(cxy[:, 0]).astype(int) - reach
+    i0 = np.floor(cxy[:, 1]).astype(int) - reach
+    off = np.arange(side)
+    jj = j0[:, None] + off[None, :]  # (N, S)
+    ii = i0[:, None] + off[None, :]
+    inside = ((ii >= 0) & (ii < gh))[:, :, None] & ((jj >= 0) & (jj < gw))[:, None, :]
+    ic, jc = np.clip(ii, 0, gh - 1), np.clip(jj, 0, gw - 1)
+    dx = (jj + 0.5 - cxy[:, :1])[:, None, :]
+    dy = (ii + 0.5 - cxy[:, 1:])[:, :, None]
+    dc = np.hypot(dx, dy) * cell_m  # (N, S, S) m, centre to cell centre
+    d = dc - half_m
+    foot = (d <= 0.0) & inside
+    nofoot = ~foot.any(axis=(1, 2))
+    if nofoot.any():
+        foot[nofoot] = (dc[nofoot] <= dc[nofoot].min(axis=(1, 2), keepdims=True) + 1e-6) \
+            & inside[nofoot]
+    ring = (~foot) & (d <= ring_m) & inside
+    desc = ctx.desc[ic[:, :, None], jc[:, None, :]]  # (N, S, S, D)
+    nf = np.maximum(foot.sum(axis=(1, 2)), 1)
+    mu = (desc * foot[..., None]).sum(axis=(1, 2)) / nf[:, None]
+    dist = np.sqrt(((desc - mu[:, None, None, :]) ** 2).mean(axis=3))
+    big = np.float32(1e9)
+    reasons: list[str | None] = [None] * n
+    clear = np.full(n, float(ring_m))
+    built = np.zeros(n)
+    risk = np.zeros(n)
+    if ctx.probs is not None:
+        pr = ctx.probs[ic[:, :, None], jc[:, None, :]]  # (N, S, S, C)
+        bp = pr[..., _IDX["road"]] + pr[..., _IDX["building"]]
+        built = (bp * foot).sum(axis=(1, 2)) / nf
+        margins = (("water", p.margin_water), ("road", p.margin_road),
+                   ("building", p.margin_building), ("trees", p.margin_trees))
+        for name, fac in margins:
+            hz = ring & (pr[..., _IDX[name]] >= p.hazard_prob)
+            dmin = np.where(hz, d, big).min(axis=(1, 2))
+            clear = np.minimum(clear, np.maximum(0.0, dmin))
+            for i in np.flatnonzero(dmin < buffer_m * fac):
+                if reasons[i] is None:
+                    reasons[i] = f"{name} {max(0.0, float(dmin[i])):.1f} m from the footprint"
+        sev = (pr * _SEVERITY).sum(axis=3) * np.exp(-np.maximum(d, 0.0) / p.decay_m)
+        sev = np.where(ring, np.clip(sev, 0.0, 0.999), 0.0)
+        risk = 1.0 - np.exp(np.log1p(-sev).sum(axis=(1, 2)))
+        for i in np.flatnonzero(built >= p.built_max):
+            reasons[i] = f"paved or built ground (P {built[i]:.2f})"
+    unlike = ring & (dist >= p.boundary_z)
+    dun = np.where(unlike, d, big).min(axis=(1, 2))
+    for i in np.flatnonzero(dun < buffer_m * p.margin_boundary):
+        if reasons[i] is None:
+            reasons[i] = f"other surface {max(0.0, float(dun[i])):.1f} m from the footprint"
+    if length_m < p.small_footprint_m:
+        sm = ctx.small[ic[:, :, None], jc[:, None, :]]
+        hits = ((sm > 0.0) & ring).sum(axis=(1, 2))
+        for i in np.flatnonzero(hits >= p.small_ring_hits):
+            if reasons[i] is None:
+                reasons[i] = f"small objects around ({int(hits[i])} cells)"
+    sides = np.zeros(n, int)
+    if len(ctx.segments):
+        for i in range(n):
+            if reasons[i] is not None:
+                continue
+            sd, q = _seg_distance(centres[i, 0], centres[i, 1], ctx.segments)
+            sd_m = sd * gsd_m - half_m
+            if (sd_m < buffer_m * p.margin_building).any():
+                reasons[i] = f"straight edge {max(0.0, float(sd_m.min())):.1f} m away"
+                continue
+            close = sd_m <= p.enclosure_m
+            if close.any():
+                ang = np.arctan2(q[close, 1] - centres[i, 1], q[close, 0] - centres[i, 0])
+                n_sides = len(np.unique(np.floor((ang + np.pi) / (np.pi / 2)).astype(int) % 4))
+                sides[i] = n_sides
+                if n_sides >= 3:
+                    reasons[i] = f"enclosed by straight edges on {n_sides} sides (roof?)"
+    has = dun < big
+    clear = np.where(has, np.minimum(clear, np.maximum(0.0, dun)), clear)
+    risk = np.where(has, 1.0 - (1.0 - risk) * (1.0 - 0.5 * np.exp(-np.maximum(0.0, dun)
+                                                                  / p.decay_m)), risk)
+    return [Assessment(reasons[i], 1.0 if reasons[i] else float(risk[i]), float(built[i]),
+                       int(sides[i]), float(clear[i])) for i in range(n)]

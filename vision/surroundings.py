@@ -196,7 +196,7 @@ def assess_many(ctx: FrameContext, centres_px: np.ndarray, length_m: float, gsd_
         for i in np.flatnonzero(hits >= p.small_ring_hits):
             if reasons[i] is None:
                 reasons[i] = f"small objects around ({int(hits[i])} cells)"
-    sides = np.zeros(n, int)
+    sides: list[int] = [0] * n
     if len(ctx.segments):
         for i in range(n):
             if reasons[i] is not None:

@@ -177,23 +177,23 @@ def assess_many(ctx: FrameContext, centres_px: np.ndarray, length_m: float, gsd_
             hz = ring & (pr[..., _IDX[name]] >= p.hazard_prob)
             dmin = np.where(hz, d, big).min(axis=(1, 2))
             clear = np.minimum(clear, np.maximum(0.0, dmin))
-            for i in np.flatnonzero(dmin < buffer_m * fac):
+            for i in map(int, np.flatnonzero(dmin < buffer_m * fac)):
                 if reasons[i] is None:
                     reasons[i] = f"{name} {max(0.0, float(dmin[i])):.1f} m from the footprint"
         sev = (pr * _SEVERITY).sum(axis=3) * np.exp(-np.maximum(d, 0.0) / p.decay_m)
         sev = np.where(ring, np.clip(sev, 0.0, 0.999), 0.0)
         risk = 1.0 - np.exp(np.log1p(-sev).sum(axis=(1, 2)))
-        for i in np.flatnonzero(built >= p.built_max):
+        for i in map(int, np.flatnonzero(built >= p.built_max)):
             reasons[i] = f"paved or built ground (P {built[i]:.2f})"
     unlike = ring & (dist >= p.boundary_z)
     dun = np.where(unlike, d, big).min(axis=(1, 2))
-    for i in np.flatnonzero(dun < buffer_m * p.margin_boundary):
+    for i in map(int, np.flatnonzero(dun < buffer_m * p.margin_boundary)):
         if reasons[i] is None:
             reasons[i] = f"other surface {max(0.0, float(dun[i])):.1f} m from the footprint"
     if length_m < p.small_footprint_m:
         sm = ctx.small[ic[:, :, None], jc[:, None, :]]
         hits = ((sm > 0.0) & ring).sum(axis=(1, 2))
-        for i in np.flatnonzero(hits >= p.small_ring_hits):
+        for i in map(int, np.flatnonzero(hits >= p.small_ring_hits)):
             if reasons[i] is None:
                 reasons[i] = f"small objects around ({int(hits[i])} cells)"
     sides: list[int] = [0] * n

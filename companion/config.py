@@ -227,6 +227,10 @@ class SelectionConfig(_Section):
                                  "a site not seen for this long is forgotten")
     distance_scale_m: float = _f(50.0, 1.0, 10000.0, "m",
                                  "ranking: score / (1 + distance / this) — nearer is better")
+    lowalt_verify_agl_m: float = _f(10.0, 0.0, 200.0, "m",
+                                    "below this a site re-check looks at the frame at the "
+                                    "resolution the site was confirmed with from higher up "
+                                    "(site memory), not the close-up's own (0 = off)")
 
 
 @dataclass(frozen=True, slots=True)

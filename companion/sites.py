@@ -204,6 +204,7 @@ class _Memo:
     missed_t_s: float  # last frame that had it in view and found an obstacle in it
     geo: GeoSite  # the latest observation (polygon, pixel, heading, ellipse)
     n_obs: int = 1  # detections (frames whose sites included it): the sums' count
+    gsd_m: float = math.inf  # finest GSD of a detection from above lowalt_verify_agl_m
 
 
 class SiteFinder:
@@ -447,6 +448,7 @@ class SiteFinder:
         sel = self.cfg.selection
         t = pose.t_s
         mem = [m for m in self._memory if t - m.last_t_s <= sel.memory_max_age_s]
+        gsd_high = self.gsd_m(pose) if pose.agl_m >= sel.lowalt_verify_agl_m else math.inf
         matched: set[int] = set()
         for n, e, s, g in obs:
             best, best_d = -1, sel.memory_radius_m
@@ -460,11 +462,12 @@ class SiteFinder:
             if best < 0:
                 mem.append(_Memo(n, e, g.site.lat_deg, g.site.lon_deg, g.site.ground_alt_amsl_m,
                                  t, t, 1, pv, float(s.suitability), float(s.risk), -math.inf,
-                                 g))
+                                 g, gsd_m=gsd_high))
                 matched.add(len(mem) - 1)
                 continue
             m = mem[best]
             matched.add(best)
+            m.gsd_m = min(m.gsd_m, gsd_high)
             w = 1.0 / (m.seen + 1)
             # position: the newest (closest, lowest) view geolocates best — a running mean
             # would drag it toward older, worse fixes; keep a light smoothing
@@ -554,6 +557,11 @@ class SiteFinder:
         empty = FinderResult(pose.t_s, False, "", (), 0.0, 0.0)
         if not self._in_view(pose, np.array([dn]), np.array([de]), margin_px)[0]:
             return None, "site not in view", empty, None
+        low = self.cfg.selection.lowalt_verify_agl_m
+        memo = self._memo_at(n_s, e_s)
+        if low > 0 and pose.agl_m < low and memo is not None and \
+                memo.gsd_m > 1.2 * self.gsd_m(pose):
+            return self._verify_low(image_bgr, pose, memo, dn, de)
         res, obstacle, scale = self._find_raw(image_bgr, pose)
         if not res.usable or obstacle is None:
             return None, f"frame unusable: {res.reason}", res, None
@@ -564,6 +572,57 @@ class SiteFinder:
             return True, "footprint still free", res, self._refined((n_s, e_s), pose.t_s)
         frac = self._blocked_fraction
         return False, f"obstacle in the footprint ({100 * frac:.0f} %)", res, None
+
+    def _memo_at(self, n_m: float, e_m: float) -> _Memo | None:
+        """The remembered site nearest (n_m, e_m), within ``memory_radius_m``."""
+        best: _Memo | None = None
+        best_d = self.cfg.selection.memory_radius_m
+        for m in self._memory:
+            d = math.hypot(m.n_m - n_m, m.e_m - e_m)
+            if d <= best_d:
+                best, best_d = m, d
+        return best
+
+    def _verify_low(self, image_bgr: np.ndarray, pose: PoseAtCapture, memo: _Memo,
+                    dn: float, de: float
+                    ) -> tuple[bool | None, str, FinderResult, tuple[float, float] | None]:
+        """Re-check below ``lowalt_verify_agl_m``: a close-up a few metres across has its
+        own edge thresholds (grass blades become edges; a wall beside the site is out of
+        view), so it is judged at the GSD the site was confirmed with from higher up (the
+        site memory): the frame area-resampled to that GSD, the obstacle map of that view,
+        the footprint checked in it. Featureless or unusable at that scale: no verdict (the
+        memory's confirmation stands)."""
+        import cv2
+
+        from vision.selection import select_sites
+        from vision.types import BadFrameError
+
+        t0 = time.perf_counter()
+        gsd = self.gsd_m(pose)
+        f = gsd / memo.gsd_m
+        h, w = image_bgr.shape[:2]
+        small = cv2.resize(image_bgr, (max(16, round(w * f)), max(16, round(h * f))),
+                           interpolation=cv2.INTER_AREA)
+        mem_cm = 100.0 * memo.gsd_m
+        try:
+            res = select_sites(small, memo.gsd_m, self.params, self.classifier)
+        except (BadFrameError, ValueError) as e:
+            return None, f"low altitude: bad frame ({e})", FinderResult(
+                pose.t_s, False, str(e), (), memo.gsd_m, time.perf_counter() - t0), None
+        out = FinderResult(pose.t_s, res.usable, res.reason, (), memo.gsd_m,
+                           time.perf_counter() - t0, timing_ms=dict(res.timing_ms))
+        if not res.usable or res.obstacle is None:
+            return None, (f"low altitude: close-up unusable at {mem_cm:.1f} cm/px "
+                          f"({res.reason}); site memory: seen free in {memo.seen} frames"), \
+                out, None
+        free = self._footprint_free(pose, res.obstacle, float(res.scale) * f, dn, de)
+        if free is None:
+            return None, "site not in view", out, None
+        if free:
+            return True, (f"footprint still free at the {mem_cm:.1f} cm/px it was confirmed "
+                          f"with ({memo.seen} frames)"), out, None
+        return False, (f"obstacle in the footprint at {mem_cm:.1f} cm/px "
+                       f"({100 * self._blocked_fraction:.0f} %)"), out, None
 
     def _footprint_free(self, pose: PoseAtCapture, obstacle: np.ndarray, scale: float,
                         dn: float, de: float) -> bool | None:

@@ -25,15 +25,21 @@ def pose(t: float = 0.0, agl: float = 20.0) -> PoseAtCapture:
 
 
 def frame(block: tuple[tuple[int, int], tuple[int, int]] | None = None) -> np.ndarray:
-    """A grass-green field with a grey band on the left and a red roof; seeded noise."""
+    """A grass-green field with a grey band on the left and a red roof; seeded noise. The
+    lawn has a lawn's texture (multi-scale seeded noise, more in green): a flat colour reads
+    as calm water to the surroundings stage's surface model."""
     img = np.zeros((360, 640, 3), np.uint8)
     img[:] = (60, 140, 70)
     cv2.rectangle(img, (0, 0), (200, 360), (90, 90, 90), -1)
     cv2.rectangle(img, (420, 40), (500, 120), (30, 30, 150), -1)
     if block is not None:
         cv2.rectangle(img, block[0], block[1], (20, 20, 20), -1)
-    noise = np.random.default_rng(0).normal(0, 3, img.shape)
-    return np.asarray((img + noise).clip(0, 255), np.uint8)
+    rng = np.random.default_rng(0)
+    noise = rng.normal(0, 3, img.shape)
+    lawn = cv2.resize(rng.normal(0, 1, (90, 160)), (640, 360), interpolation=cv2.INTER_CUBIC)
+    lawn = (lawn * 10 + rng.normal(0, 6, (360, 640)))[:, :, None] * np.array([0.6, 1.0, 0.5])
+    green = np.all(img == (60, 140, 70), axis=2)[:, :, None]
+    return np.asarray((img + noise + lawn * green).clip(0, 255), np.uint8)
 
 
 def always(dn: float, de: float, agl: float) -> bool:

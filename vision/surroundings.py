@@ -16,7 +16,7 @@ edge, in the ring ``0 <= d <= ring_m`` (default one footprint length + the buffe
 * reject when a hazard cell (P(class) >= ``hazard_prob``) lies closer than the buffer times
   the class's margin factor (water, road, building 2x; canopy 1.5x);
 * reject when the footprint's own cells are paved or built (mean P(road) + P(building) >=
-  ``built_max``) or the footprint is enclosed by long straight edges on three or more sides
+  ``built_max``), or water or canopy (same threshold), or the footprint is enclosed by long straight edges on three or more sides
   within ``enclosure_m`` (a flat roof: bounded by long straight edges and corners), or a
   long straight edge passes within the buffer x ``margin_building``;
 * reject footprints shorter than ``small_footprint_m`` with ``small_ring_hits`` or more
@@ -183,6 +183,9 @@ def assess_many(ctx: FrameContext, centres_px: np.ndarray, length_m: float, gsd_
         sev = (pr * _SEVERITY).sum(axis=3) * np.exp(-np.maximum(d, 0.0) / p.decay_m)
         sev = np.where(ring, np.clip(sev, 0.0, 0.999), 0.0)
         risk = 1.0 - np.exp(np.log1p(-sev).sum(axis=(1, 2)))
+        wet = ((pr[..., _IDX["water"]] + pr[..., _IDX["trees"]]) * foot).sum(axis=(1, 2)) / nf
+        for i in map(int, np.flatnonzero(wet >= p.built_max)):
+            reasons[i] = f"water or canopy under the footprint (P {wet[i]:.2f})"
         for i in map(int, np.flatnonzero(built >= p.built_max)):
             reasons[i] = f"paved or built ground (P {built[i]:.2f})"
     unlike = ring & (dist >= p.boundary_z)

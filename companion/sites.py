@@ -586,24 +586,28 @@ class SiteFinder:
     def _verify_low(self, image_bgr: np.ndarray, pose: PoseAtCapture, memo: _Memo,
                     dn: float, de: float
                     ) -> tuple[bool | None, str, FinderResult, tuple[float, float] | None]:
-        """Re-check below ``lowalt_verify_agl_m``: a close-up a few metres across has its
-        own edge thresholds (grass blades become edges; a wall beside the site is out of
-        view), so it is judged at the GSD the site was confirmed with from higher up (the
-        site memory): the frame area-resampled to that GSD, the obstacle map of that view,
-        the footprint checked in it. Featureless or unusable at that scale: no verdict (the
-        memory's confirmation stands)."""
+        """Re-check below ``lowalt_verify_agl_m``. The close-up is a few metres across: a wall
+        or the water a metre beside the footprint is out of view and the close-up looks
+        featureless, so "free in this frame" is no confirmation on its own. The frame is
+        area-resampled to the GSD the site was confirmed with from higher up (site memory)
+        and checked there: an obstacle in the footprint rejects (something is there now);
+        a free or featureless close-up passes only if the memory confirmed the site (seen
+        free in ``confirm_frames`` frames with its surroundings in view), else no verdict."""
         import cv2
 
         from vision.selection import select_sites
         from vision.types import BadFrameError
 
         t0 = time.perf_counter()
-        gsd = self.gsd_m(pose)
-        f = gsd / memo.gsd_m
+        f = self.gsd_m(pose) / memo.gsd_m
         h, w = image_bgr.shape[:2]
         small = cv2.resize(image_bgr, (max(16, round(w * f)), max(16, round(h * f))),
                            interpolation=cv2.INTER_AREA)
         mem_cm = 100.0 * memo.gsd_m
+        confirmed = memo.seen >= self.cfg.selection.confirm_frames and \
+            memo.missed_t_s < memo.last_t_s
+        memory = (f"site memory: seen free in {memo.seen} frames at up to {mem_cm:.1f} cm/px"
+                  + ("" if confirmed else " (not confirmed)"))
         try:
             res = select_sites(small, memo.gsd_m, self.params, self.classifier)
         except (BadFrameError, ValueError) as e:
@@ -611,18 +615,16 @@ class SiteFinder:
                 pose.t_s, False, str(e), (), memo.gsd_m, time.perf_counter() - t0), None
         out = FinderResult(pose.t_s, res.usable, res.reason, (), memo.gsd_m,
                            time.perf_counter() - t0, timing_ms=dict(res.timing_ms))
-        if not res.usable or res.obstacle is None:
-            return None, (f"low altitude: close-up unusable at {mem_cm:.1f} cm/px "
-                          f"({res.reason}); site memory: seen free in {memo.seen} frames"), \
-                out, None
-        free = self._footprint_free(pose, res.obstacle, float(res.scale) * f, dn, de)
-        if free is None:
-            return None, "site not in view", out, None
-        if free:
-            return True, (f"footprint still free at the {mem_cm:.1f} cm/px it was confirmed "
-                          f"with ({memo.seen} frames)"), out, None
-        return False, (f"obstacle in the footprint at {mem_cm:.1f} cm/px "
-                       f"({100 * self._blocked_fraction:.0f} %)"), out, None
+        free: bool | None = None
+        if res.usable and res.obstacle is not None:
+            free = self._footprint_free(pose, res.obstacle, float(res.scale) * f, dn, de)
+        if free is False:
+            return False, (f"obstacle in the footprint at {mem_cm:.1f} cm/px "
+                           f"({100 * self._blocked_fraction:.0f} %)"), out, None
+        seen = "free" if free else f"no verdict ({res.reason})"
+        if confirmed:
+            return True, f"low altitude: close-up {seen}; {memory}", out, None
+        return None, f"low altitude: close-up {seen}; {memory}", out, None
 
     def _footprint_free(self, pose: PoseAtCapture, obstacle: np.ndarray, scale: float,
                         dn: float, de: float) -> bool | None:

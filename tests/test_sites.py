@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import Any
 
 import cv2
 import numpy as np
@@ -136,3 +137,42 @@ def test_reach_is_asked_with_the_offset_and_orders_reachable_first() -> None:
     for g in r.sites:
         e = g.site.distance_m * math.sin(math.radians(g.site.bearing_deg))
         assert g.site.reachable == (e > 0.0)
+
+
+def test_low_altitude_recheck_compares_with_the_site_memory() -> None:
+    """Below lowalt_verify_agl_m a featureless close-up is no confirmation on its own: the
+    site passes on the memory of what was seen from higher up (confirmed), gets no verdict
+    when the memory has not confirmed it, and an obstacle in the close-up still rejects."""
+    def finder(n_frames: int, low: float = 10.0) -> tuple[SiteFinder, Any]:
+        cfg = AppConfig()
+        cfg = replace(cfg, selection=replace(cfg.selection, lowalt_verify_agl_m=low))
+        f = SiteFinder(cfg, CAM, Mount(), classifier=None, overlays=False)
+        r = None
+        for t in range(n_frames):
+            r = f.find(frame(), pose(float(t), 30.0), always)
+        assert r is not None and r.sites
+        return f, min(r.sites, key=lambda g: g.site.distance_m).site
+
+    def over(site: Any, t: float) -> PoseAtCapture:
+        return replace(pose(t, 6.0), lat_deg=site.lat_deg, lon_deg=site.lon_deg)
+
+    # a featureless close-up (sensor noise only)
+    noise = np.random.default_rng(3).normal(0.0, 1.0, (360, 640, 3))
+    flat = np.asarray(np.clip(np.full((360, 640, 3), (60.0, 140.0, 70.0)) + noise, 0, 255),
+                      np.uint8)
+    f, site = finder(3)
+    ok, detail, _, _ = f.verify(flat, over(site, 5.0), site)
+    assert ok is True and detail.startswith("low altitude") and "3 frames" in detail
+    # the same close-up without the memory path: no verdict ("featureless")
+    f0, site0 = finder(3, low=0.0)
+    ok0, detail0, _, _ = f0.verify(flat, over(site0, 5.0), site0)
+    assert ok0 is None and "featureless" in detail0
+    # seen in one frame only: not confirmed, no verdict
+    f1, site1 = finder(1)
+    ok1, detail1, _, _ = f1.verify(flat, over(site1, 5.0), site1)
+    assert ok1 is None and "not confirmed" in detail1
+    # something in the footprint now: rejected
+    blocked = flat.copy()
+    cv2.rectangle(blocked, (280, 140), (360, 220), (20, 20, 20), -1)
+    okb, detailb, _, _ = f.verify(blocked, over(site, 6.0), site)
+    assert okb is False and detailb.startswith("obstacle in the footprint"), detailb

@@ -28,6 +28,11 @@ from vision.params import CLASS_NAMES
 CELL_PX = 4  # [px] side of one cell on the resampled grid
 N_FEATURES = 26
 CELL_MODEL = "cell_mlp.npz"
+COLOUR_COLUMNS = (1, 2, 5, 13, 14, 17)  # opponent colour and chroma at both scales
+TEXTURE_COLUMNS = tuple(i for i in range(N_FEATURES) if i not in COLOUR_COLUMNS)
+"""The shipped model's inputs: no absolute colour (chosen by leave-one-domain-out over the
+training domains — composed worlds, Dubai, simulator — 28.6 % vs 24.6 % mean accuracy on the
+left-out domain: one source image per class teaches its hue)."""
 
 
 def _box(img: np.ndarray, side: int) -> np.ndarray:
@@ -96,8 +101,9 @@ def dense_features(small_bgr: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True, slots=True)
 class CellModel:
-    """One-hidden-layer MLP: ``mean``/``scale`` (F,), ``w1`` (F, H), ``b1`` (H,), ``w2``
-    (H, C), ``b2`` (C,); ReLU, softmax over :data:`vision.params.CLASS_NAMES`."""
+    """One-hidden-layer MLP on the feature ``columns`` (K,): ``mean``/``scale`` (K,), ``w1``
+    (K, H), ``b1`` (H,), ``w2`` (H, C), ``b2`` (C,); ReLU, softmax over
+    :data:`vision.params.CLASS_NAMES`."""
 
     mean: np.ndarray
     scale: np.ndarray
@@ -105,11 +111,12 @@ class CellModel:
     b1: np.ndarray
     w2: np.ndarray
     b2: np.ndarray
+    columns: np.ndarray
 
     def predict_proba(self, x: np.ndarray) -> np.ndarray:
-        """(..., F) features -> (..., C) posteriors."""
+        """(..., N_FEATURES) features -> (..., C) posteriors."""
         shp = x.shape[:-1]
-        z = (x.reshape(-1, x.shape[-1]) - self.mean) / self.scale
+        z = (x.reshape(-1, x.shape[-1])[:, self.columns] - self.mean) / self.scale
         hid = np.maximum(z @ self.w1 + self.b1, 0.0)
         lg = hid @ self.w2 + self.b2
         lg -= lg.max(axis=1, keepdims=True)
@@ -119,7 +126,8 @@ class CellModel:
     def save_bytes(self) -> bytes:
         buf = io.BytesIO()
         np.savez_compressed(buf, mean=self.mean, scale=self.scale, w1=self.w1, b1=self.b1,
-                            w2=self.w2, b2=self.b2, class_names=np.array(CLASS_NAMES))
+                            w2=self.w2, b2=self.b2, columns=self.columns,
+                            class_names=np.array(CLASS_NAMES))
         return buf.getvalue()
 
     @staticmethod
@@ -128,8 +136,10 @@ class CellModel:
             names = tuple(str(s) for s in z["class_names"])
             if names != CLASS_NAMES:
                 raise ValueError(f"cell model classes: want {CLASS_NAMES}, got {names}")
-            return CellModel(*(z[k].astype(np.float32) for k in
-                               ("mean", "scale", "w1", "b1", "w2", "b2")))
+            cols = z["columns"].astype(np.int64) if "columns" in z else \
+                np.arange(N_FEATURES)
+            a = {k: z[k].astype(np.float32) for k in ("mean", "scale", "w1", "b1", "w2", "b2")}
+            return CellModel(a["mean"], a["scale"], a["w1"], a["b1"], a["w2"], a["b2"], cols)
 
 
 def load_cell_model() -> CellModel | None:

@@ -16,7 +16,13 @@ import cv2
 import numpy as np
 
 from vision.params import CLASS_NAMES
-from vision.texture import CELL_PX, CellModel, cell_grid_image, dense_features
+from vision.texture import (
+    CELL_PX,
+    TEXTURE_COLUMNS,
+    CellModel,
+    cell_grid_image,
+    dense_features,
+)
 
 COARSE_TO_CLASS = {1: "grass", 2: "trees", 3: "water", 4: "road", 5: "building", 6: "road",
                    8: "bare_soil", 9: "trees"}
@@ -94,11 +100,15 @@ def _balanced_weights(y: np.ndarray) -> np.ndarray:
     return (len(y) / np.maximum(counts, 1) / len(CLASS_NAMES))[y]
 
 
-def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int = 32, seed: int = 0) -> CellModel:
+def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int = 32, seed: int = 0,
+            columns: tuple[int, ...] = TEXTURE_COLUMNS) -> CellModel:
     """A one-hidden-layer MLP (scikit-learn ``MLPClassifier``, Adam, L2 1e-3, early
-    stopping) on z-scored features, class-balanced by resampling; exported to numpy."""
+    stopping) on the z-scored feature ``columns``, class-balanced by resampling; exported to
+    numpy."""
     from sklearn.neural_network import MLPClassifier
 
+    cols = np.asarray(columns, np.int64)
+    x = x[:, cols]
     mean = x.mean(axis=0)
     scale = x.std(axis=0)
     scale[scale < 1e-6] = 1.0
@@ -116,7 +126,7 @@ def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int = 32, seed: int = 0) -> Ce
         b2[int(c)] = clf.intercepts_[1][j] if len(clf.classes_) > 2 else 0.0
     return CellModel(mean.astype(np.float32), scale.astype(np.float32),
                      clf.coefs_[0].astype(np.float32), clf.intercepts_[0].astype(np.float32),
-                     w2, b2)
+                     w2, b2, cols)
 
 
 def fit_hgb(x: np.ndarray, y: np.ndarray, seed: int = 0):  # type: ignore[no-untyped-def]
@@ -125,5 +135,5 @@ def fit_hgb(x: np.ndarray, y: np.ndarray, seed: int = 0):  # type: ignore[no-unt
 
     clf = HistGradientBoostingClassifier(max_iter=150, learning_rate=0.1, max_leaf_nodes=31,
                                          l2_regularization=1e-3, random_state=seed)
-    clf.fit(x, y, sample_weight=_balanced_weights(y))
+    clf.fit(x[:, list(TEXTURE_COLUMNS)], y, sample_weight=_balanced_weights(y))
     return clf

@@ -104,7 +104,7 @@ def train_cells(data: Path, out: Path | None, seed: int = 0, cell_m: float = 1.0
 
     from vision.classifier import load_default
     from vision.params import CLASS_NAMES
-    from vision.texture import CELL_MODEL, TEXTURE_COLUMNS
+    from vision.texture import CELL_MODEL, MODEL_COLUMNS
     from vision.train_cells import dataset, fit_hgb, fit_mlp, jitter
 
     cv2.setNumThreads(1)
@@ -131,7 +131,7 @@ def train_cells(data: Path, out: Path | None, seed: int = 0, cell_m: float = 1.0
         print(f"held out by image: {name}")
         _line("baseline HSV+Gabor PCA PNN", pt, pp)
         pm = mlp.predict_proba(xt).argmax(axis=1)
-        ph = hgb.predict(xt[:, list(TEXTURE_COLUMNS)]).astype(int)
+        ph = hgb.predict(xt[:, list(MODEL_COLUMNS)]).astype(int)
         _line("cell MLP (shipped)", yt, pm)
         _line("HistGradientBoosting", yt, ph)
         all_t["pnn"].append(pp)

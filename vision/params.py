@@ -243,7 +243,7 @@ class SurroundParams:
     built_max: float = 0.7  # [-] built-structure score of the footprint that rejects, [0, 1]
     risk_weight: float = 1.0  # [-] suitability x (1 - w * ring risk), range [0, 1]
     line_min_m: float = 4.0  # [m] shortest straight edge counted as built, range [0.5, 100]
-    enclosure_m: float = 15.0  # [m] straight edges within this of the footprint on >= 3
+    enclosure_m: float = 8.0  # [m] straight edges within this of the footprint on >= 3
     # sides reject it (a roof), range [0, 100]
     margin_boundary: float = 1.0  # [-] buffer multiple within which a cell unlike the
     # footprint's ground rejects it, range [0, 10]

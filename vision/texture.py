@@ -29,10 +29,11 @@ CELL_PX = 4  # [px] side of one cell on the resampled grid
 N_FEATURES = 26
 CELL_MODEL = "cell_mlp.npz"
 COLOUR_COLUMNS = (1, 2, 5, 13, 14, 17)  # opponent colour and chroma at both scales
-TEXTURE_COLUMNS = tuple(i for i in range(N_FEATURES) if i not in COLOUR_COLUMNS)
-"""The shipped model's inputs: no absolute colour (chosen by leave-one-domain-out over the
-training domains — composed worlds, Dubai, simulator — 28.6 % vs 24.6 % mean accuracy on the
-left-out domain: one source image per class teaches its hue)."""
+MODEL_COLUMNS = tuple(range(N_FEATURES))
+"""The shipped model's inputs: every feature. Leaving colour out generalised slightly better
+across training domains (leave-one-domain-out: 28.6 % vs 24.6 % mean accuracy on the left-out
+domain) but took the simulator's lawns for calm water (same texture, colour tells them
+apart), so colour stays in."""
 
 
 def _box(img: np.ndarray, side: int) -> np.ndarray:

@@ -18,7 +18,7 @@ import numpy as np
 from vision.params import CLASS_NAMES
 from vision.texture import (
     CELL_PX,
-    TEXTURE_COLUMNS,
+    MODEL_COLUMNS,
     CellModel,
     cell_grid_image,
     dense_features,
@@ -101,7 +101,7 @@ def _balanced_weights(y: np.ndarray) -> np.ndarray:
 
 
 def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int = 32, seed: int = 0,
-            columns: tuple[int, ...] = TEXTURE_COLUMNS) -> CellModel:
+            columns: tuple[int, ...] = MODEL_COLUMNS) -> CellModel:
     """A one-hidden-layer MLP (scikit-learn ``MLPClassifier``, Adam, L2 1e-3, early
     stopping) on the z-scored feature ``columns``, class-balanced by resampling; exported to
     numpy."""
@@ -135,5 +135,5 @@ def fit_hgb(x: np.ndarray, y: np.ndarray, seed: int = 0):  # type: ignore[no-unt
 
     clf = HistGradientBoostingClassifier(max_iter=150, learning_rate=0.1, max_leaf_nodes=31,
                                          l2_regularization=1e-3, random_state=seed)
-    clf.fit(x[:, list(TEXTURE_COLUMNS)], y, sample_weight=_balanced_weights(y))
+    clf.fit(x[:, list(MODEL_COLUMNS)], y, sample_weight=_balanced_weights(y))
     return clf

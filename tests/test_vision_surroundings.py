@@ -142,3 +142,25 @@ def test_seeded_real_texture_scene_old_selector_unsafe_new_safe(layout: str, see
     assert old.has_safe and not old.top1_safe, old
     assert new.top1_safe and not new.top1_on_roof and not new.top1_hazards, new
     assert new.top1_truth in ("grass", "bare_soil")
+
+
+def test_cell_mlp_numpy_inference_learns_separable_cells() -> None:
+    """fit_mlp (scikit-learn) exported to numpy: a surface per feature offset is learnt and
+    the saved model predicts the same after a round trip."""
+    pytest.importorskip("sklearn")
+    from vision.texture import N_FEATURES, CellModel
+    from vision.train_cells import fit_mlp
+
+    rng = np.random.default_rng(0)
+    y = rng.integers(0, len(CLASS_NAMES), 3000)
+    x = rng.normal(0, 0.3, (3000, N_FEATURES)).astype(np.float32)
+    x[np.arange(3000), y] += 2.0  # class c lifts feature c
+    m = fit_mlp(x, y, hidden=16)
+    yt = rng.integers(0, len(CLASS_NAMES), 500)
+    xt = rng.normal(0, 0.3, (500, N_FEATURES)).astype(np.float32)
+    xt[np.arange(500), yt] += 2.0
+    pr = m.predict_proba(xt)
+    assert pr.shape == (500, len(CLASS_NAMES)) and np.allclose(pr.sum(axis=1), 1.0, atol=1e-5)
+    assert (pr.argmax(axis=1) == yt).mean() > 0.95
+    m2 = CellModel.from_bytes(m.save_bytes())
+    assert np.allclose(m2.predict_proba(xt), pr, atol=1e-5)

@@ -227,6 +227,9 @@ class SelectionConfig(_Section):
                                  "a site not seen for this long is forgotten")
     distance_scale_m: float = _f(50.0, 1.0, 10000.0, "m",
                                  "ranking: score / (1 + distance / this) — nearer is better")
+    surroundings: bool = _f(False, doc="judge each site by what lies around it (hazards in "
+                            "the ring, margins by class, roofs; vision.surroundings, issue 16); "
+                            "off until the app's re-plan sequences are checked with it")
     lowalt_verify_agl_m: float = _f(10.0, 0.0, 200.0, "m",
                                     "below this a site re-check looks at the frame at the "
                                     "resolution the site was confirmed with from higher up "

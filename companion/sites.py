@@ -234,10 +234,15 @@ class SiteFinder:
         self.cfg = cfg
         self.params = SelectionParams(footprint_length_m=length, footprint_width_m=width,
                                       buffer_m=s.buffer_m)
+        self.params = replace(self.params, surround=replace(self.params.surround,
+                                                            enabled=bool(s.surroundings)))
         # after a thrust loss only what is close is reachable: weigh the distance from the
         # image centre (≈ below a nadir camera) much more
         rk = self.params.ranking
-        self.urgent_params = replace(self.params, ranking=replace(rk, w_centre=8.0))
+        # ... and what lies around a site only ranks it (no rejection): landing wherever the
+        # drift goes is the alternative
+        self.urgent_params = replace(self.params, ranking=replace(rk, w_centre=8.0),
+                                     surround=replace(self.params.surround, hard=False))
         self.cam = intrinsics
         self.mount = mount
         self.overlays = overlays
@@ -618,6 +623,8 @@ class SiteFinder:
         free: bool | None = None
         if res.usable and res.obstacle is not None:
             free = self._footprint_free(pose, res.obstacle, float(res.scale) * f, dn, de)
+            if free is None:
+                return None, "site not in view", out, None
         if free is False:
             return False, (f"obstacle in the footprint at {mem_cm:.1f} cm/px "
                            f"({100 * self._blocked_fraction:.0f} %)"), out, None

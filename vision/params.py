@@ -228,6 +228,12 @@ class SurroundParams:
     """
 
     enabled: bool = True  # False = the pre-issue-16 selector (baseline)
+    max_footprint_m: float = 10.0  # [m] the stage runs for footprints up to this long (the
+    # cell model knows 1 m cells at drone GSDs; fixed-wing strips keep the old ranking),
+    # range [0, 5000]
+    hard: bool = True  # False: a hazard verdict only ranks the site (risk ``soft_risk``)
+    # instead of rejecting it (urgent selection after a thrust loss: nothing else in reach)
+    soft_risk: float = 0.8  # [-] ring risk of a site the hard mode would reject, [0, 1]
     cell_m: float = 1.0  # [m] hazard map cell side, range [0.1, 100]
     ring_m: float | None = None  # [m] ring width; None = footprint length + buffer, [0, 1e3]
     decay_m: float = 2.0  # [m] distance decay of a hazard's risk, range [0.1, 100]
@@ -262,6 +268,8 @@ class SurroundParams:
         check_range("small_ring_hits", self.small_ring_hits, 1, 1000)
         check_range("built_max", self.built_max, 0.0, 1.0)
         check_range("risk_weight", self.risk_weight, 0.0, 1.0)
+        check_range("soft_risk", self.soft_risk, 0.0, 1.0)
+        check_range("max_footprint_m", self.max_footprint_m, 0.0, 5000.0)
         check_range("line_min_m", self.line_min_m, 0.5, 100.0)
         check_range("enclosure_m", self.enclosure_m, 0.0, 100.0)
         check_range("margin_boundary", self.margin_boundary, 0.0, 10.0)

@@ -274,11 +274,12 @@ def select_sites(
         if small_hits is None and cands:
             small_hits = detection_map(gray_a, gsd_a, p.small_objects)
         verdicts: list[Assessment] | None = None
-        if p.surround.enabled and cands:
+        if p.surround.enabled and p.footprint_length_m <= p.surround.max_footprint_m and cands:
             t = tick("small_objects", t)
             if ctx is None:
                 cm = _default_cell_model() if isinstance(cell_model, str) else cell_model
-                ctx = frame_context(color, gsd_m, sec.edges, k, small_hits, cm, p.surround)
+                ctx = frame_context(color, gsd_m, sec.edges, k, small_hits, cm, p.surround,
+                                    p.footprint_width_m)
             verdicts = assess_many(ctx, np.array([cd.center for cd in cands]),
                                    p.footprint_length_m, gsd_m, p.buffer_m, p.surround)
             t = tick("surroundings", t)
@@ -299,7 +300,7 @@ def select_sites(
                     cd.rejected = True
                     cd.reasons.append(f"motion after alignment ({100 * frac:.1f} % of footprint)")
             if not cd.rejected and verdicts is not None:
-                _surround_apply(cd, verdicts[idx])
+                _surround_apply(cd, verdicts[idx], p.surround)
             (rejected if cd.rejected else to_classify).append(cd)
         t = tick("small_objects", t)
         if classifier is not None and to_classify:
@@ -455,12 +456,17 @@ def _default_cell_model() -> CellModel | None:
     return load_cell_model()
 
 
-def _surround_apply(cd: _Cand, a: Assessment) -> None:
+def _surround_apply(cd: _Cand, a: Assessment, sp) -> None:
     """A candidate's verdict from what lies around it (:func:`vision.surroundings.assess`):
-    rejected with the reason, or kept with its ring risk."""
+    rejected with the reason (soft mode: kept with risk ``soft_risk``), or kept with its ring
+    risk."""
     if a.reject is not None:
-        cd.rejected = True
-        cd.reasons.append(a.reject)
+        if sp.hard:
+            cd.rejected = True
+            cd.reasons.append(a.reject)
+        else:
+            cd.ring_risk = sp.soft_risk
+            cd.reasons.append(f"{a.reject} (ranked, not rejected)")
         return
     cd.ring_risk = a.risk
     cd.reasons.append(f"ring risk {a.risk:.2f}, built {a.built:.2f}, clear {a.clear_m:.1f} m")

@@ -73,15 +73,18 @@ class Assessment:
 
 def frame_context(frame_bgr: np.ndarray, gsd_m: float, edges_a: np.ndarray, k: int,
                   small_hits_a: np.ndarray | None, model: CellModel | None,
-                  p: SurroundParams) -> FrameContext:
+                  p: SurroundParams, footprint_width_m: float = 0.0) -> FrameContext:
     """Maps of one frame (``edges_a``: the analysis-grid Canny map, ``k`` frame px per
-    analysis px; ``small_hits_a`` the analysis-grid small-object map)."""
+    analysis px; ``small_hits_a`` the analysis-grid small-object map). Cells are
+    ``cell_m``, at least :data:`vision.texture.CELL_PX` frame px and an eighth of the
+    footprint width (a 15 m fixed-wing strip on a 1 m/px tile: 4 m cells)."""
     from vision.texture import cell_grid_image, dense_features
 
+    cell_m = max(p.cell_m, CELL_PX * gsd_m, footprint_width_m / 8.0)
     if model is not None:
-        probs, feats, cs = cell_posteriors(frame_bgr, gsd_m, p.cell_m, model)
+        probs, feats, cs = cell_posteriors(frame_bgr, gsd_m, cell_m, model)
     else:
-        small, s = cell_grid_image(frame_bgr, gsd_m, p.cell_m)
+        small, s = cell_grid_image(frame_bgr, gsd_m, cell_m)
         feats, probs, cs = dense_features(small), None, s / CELL_PX
     d = feats[:, :, list(_DESC)]
     sd = d.reshape(-1, d.shape[2]).std(axis=0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import Any
 
 import cv2
 import numpy as np
@@ -25,15 +26,21 @@ def pose(t: float = 0.0, agl: float = 20.0) -> PoseAtCapture:
 
 
 def frame(block: tuple[tuple[int, int], tuple[int, int]] | None = None) -> np.ndarray:
-    """A grass-green field with a grey band on the left and a red roof; seeded noise."""
+    """A grass-green field with a grey band on the left and a red roof; seeded noise. The
+    lawn has a lawn's texture (multi-scale seeded noise, more in green): a flat colour reads
+    as calm water to the surroundings stage's surface model."""
     img = np.zeros((360, 640, 3), np.uint8)
     img[:] = (60, 140, 70)
     cv2.rectangle(img, (0, 0), (200, 360), (90, 90, 90), -1)
     cv2.rectangle(img, (420, 40), (500, 120), (30, 30, 150), -1)
     if block is not None:
         cv2.rectangle(img, block[0], block[1], (20, 20, 20), -1)
-    noise = np.random.default_rng(0).normal(0, 3, img.shape)
-    return np.asarray((img + noise).clip(0, 255), np.uint8)
+    rng = np.random.default_rng(0)
+    noise = rng.normal(0, 3, img.shape)
+    lawn = cv2.resize(rng.normal(0, 1, (90, 160)), (640, 360), interpolation=cv2.INTER_CUBIC)
+    lawn = (lawn * 10 + rng.normal(0, 6, (360, 640)))[:, :, None] * np.array([0.6, 1.0, 0.5])
+    green = np.all(img == (60, 140, 70), axis=2)[:, :, None]
+    return np.asarray((img + noise + lawn * green).clip(0, 255), np.uint8)
 
 
 def always(dn: float, de: float, agl: float) -> bool:
@@ -130,3 +137,42 @@ def test_reach_is_asked_with_the_offset_and_orders_reachable_first() -> None:
     for g in r.sites:
         e = g.site.distance_m * math.sin(math.radians(g.site.bearing_deg))
         assert g.site.reachable == (e > 0.0)
+
+
+def test_low_altitude_recheck_compares_with_the_site_memory() -> None:
+    """Below lowalt_verify_agl_m a featureless close-up is no confirmation on its own: the
+    site passes on the memory of what was seen from higher up (confirmed), gets no verdict
+    when the memory has not confirmed it, and an obstacle in the close-up still rejects."""
+    def finder(n_frames: int, low: float = 10.0) -> tuple[SiteFinder, Any]:
+        cfg = AppConfig()
+        cfg = replace(cfg, selection=replace(cfg.selection, lowalt_verify_agl_m=low))
+        f = SiteFinder(cfg, CAM, Mount(), classifier=None, overlays=False)
+        r = None
+        for t in range(n_frames):
+            r = f.find(frame(), pose(float(t), 30.0), always)
+        assert r is not None and r.sites
+        return f, min(r.sites, key=lambda g: g.site.distance_m).site
+
+    def over(site: Any, t: float) -> PoseAtCapture:
+        return replace(pose(t, 6.0), lat_deg=site.lat_deg, lon_deg=site.lon_deg)
+
+    # a featureless close-up (sensor noise only)
+    noise = np.random.default_rng(3).normal(0.0, 1.0, (360, 640, 3))
+    flat = np.asarray(np.clip(np.full((360, 640, 3), (60.0, 140.0, 70.0)) + noise, 0, 255),
+                      np.uint8)
+    f, site = finder(3)
+    ok, detail, _, _ = f.verify(flat, over(site, 5.0), site)
+    assert ok is True and detail.startswith("low altitude") and "3 frames" in detail
+    # the same close-up without the memory path: no verdict ("featureless")
+    f0, site0 = finder(3, low=0.0)
+    ok0, detail0, _, _ = f0.verify(flat, over(site0, 5.0), site0)
+    assert ok0 is None and "featureless" in detail0
+    # seen in one frame only: not confirmed, no verdict
+    f1, site1 = finder(1)
+    ok1, detail1, _, _ = f1.verify(flat, over(site1, 5.0), site1)
+    assert ok1 is None and "not confirmed" in detail1
+    # something in the footprint now: rejected
+    blocked = flat.copy()
+    cv2.rectangle(blocked, (280, 140), (360, 220), (20, 20, 20), -1)
+    okb, detailb, _, _ = f.verify(blocked, over(site, 6.0), site)
+    assert okb is False and detailb.startswith("obstacle in the footprint"), detailb

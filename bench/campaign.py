@@ -6,8 +6,8 @@ and a local Ray cluster of 2 CPUs (started here), ``--repeat`` times alternating
 wall time of each kind kept. Then the fault claims over the first 2-worker table.
 
 runs_per_core_min = runs per minute on one worker; scaling_2_workers = (wall 1 worker / wall 2
-workers) / 2 (1.0 = linear); ray_overhead_pct = (wall Ray − wall local 2 workers) / wall local
-2 workers × 100; safe_rate / safe_rate_ci95_low = safe touchdowns over the landing runs and the
+workers) / 2 (1.0 = linear); ray_overhead_pct = (wall Ray incl. ray.init − wall local 2
+workers incl. starting its processes) / wall local 2 workers × 100; safe_rate / safe_rate_ci95_low = safe touchdowns over the landing runs and the
 Wilson 95 % lower bound; crashes = crashed or hung runs; unsafe_commands = commands after a
 yield; max_yield_latency_s = worst pilot-change → stand-down. cpu_s_per_run = CPU seconds of
 the worker processes per run (1-worker pass): on a shared machine wall-clock scaling also
@@ -101,9 +101,10 @@ def main() -> int:
                 s = ray_runner.run_ray(runs, root / f"ray-{rep}", timeout_s=camp.timeout_s)
             finally:
                 ray.shutdown()
-            walls["ray"] = min(walls.get("ray", float("inf")), s.wall_s)
+            # Ray's start-up counts: the local pool's process start-up does too
+            walls["ray"] = min(walls.get("ray", float("inf")), s.wall_s + t_init)
             print(f"pass {rep + 1} ray 2 CPUs: {s.finished} runs in {s.wall_s:.1f} s wall "
-                  f"(+{t_init:.1f} s ray.init, not counted), load {os.getloadavg()[0]:.1f}")
+                  f"+ {t_init:.1f} s ray.init, load {os.getloadavg()[0]:.1f}")
             a = {r["run_id"]: r for r in results.read_rows(root / "local2-0")}
             same = sum(r["trace_sha"] == a[r["run_id"]]["trace_sha"]
                        for r in results.read_rows(root / f"ray-{rep}"))

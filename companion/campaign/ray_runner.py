@@ -18,7 +18,14 @@ from typing import Any, TextIO
 
 from companion.campaign import results
 from companion.campaign.execute import STATUS_CRASH, STATUS_HANG, failed_row
-from companion.campaign.runner import WORKER_ENV, Progress, RunSummary, Sink, pending_runs
+from companion.campaign.runner import (
+    WORKER_ENV,
+    Progress,
+    RunSummary,
+    Sink,
+    pending_runs,
+    world_key,
+)
 
 
 def _import_ray() -> Any:
@@ -79,7 +86,9 @@ def run_ray(runs: list[dict[str, Any]], out_dir: str | Path, address: str | None
     t0 = time.perf_counter()
     prog = Progress(len(todo), progress)
     sink = Sink(out, batch)
-    queue = list(reversed(todo))
+    # runs over the same world next to each other: a Ray worker process keeps its worlds too
+    order = sorted(range(len(todo)), key=lambda i: (str(world_key(todo[i])), i))
+    queue = [todo[i] for i in reversed(order)]
     flying: dict[Any, tuple[dict[str, Any], float]] = {}
 
     def on_row(row: dict[str, Any]) -> None:

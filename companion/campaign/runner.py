@@ -156,6 +156,23 @@ class _Slot:
     params: dict[str, Any] | None = None
     deadline: float = 0.0
     started: float = 0.0
+    world: tuple[Any, ...] | None = None  # the world its last run flew over (cached there)
+
+
+def world_key(params: dict[str, Any]) -> tuple[Any, ...]:
+    """What a worker caches between runs: the procedural world of (seed, home)."""
+    ws = params.get("world_seed")
+    return (params.get("autopilot"), params.get("seed") if ws is None else ws)
+
+
+def _take(queue: list[dict[str, Any]], key: tuple[Any, ...] | None) -> dict[str, Any]:
+    """The next run for a worker: one over the world it has (generating a world costs about
+    half a run), else the next in order. ``queue`` is reversed (next = last)."""
+    if key is not None:
+        for i in range(len(queue) - 1, -1, -1):
+            if world_key(queue[i]) == key:
+                return queue.pop(i)
+    return queue.pop()
 
 
 class LocalPool:
@@ -194,11 +211,14 @@ class LocalPool:
 
     def run(self, todo: list[dict[str, Any]], on_row: Callable[[dict[str, Any]], None]
             ) -> None:
-        queue = list(reversed(todo))
+        # runs over the same world next to each other (each worker keeps a few worlds)
+        order = sorted(range(len(todo)), key=lambda i: (str(world_key(todo[i])), i))
+        queue = [todo[i] for i in reversed(order)]
         while queue or any(s.params is not None for s in self.slots):
             for s in self.slots:
                 if s.params is None and queue:
-                    s.params = queue.pop()
+                    s.params = _take(queue, s.world)
+                    s.world = world_key(s.params)
                     s.started = time.perf_counter()
                     s.deadline = s.started + self.timeout_s
                     s.conn.send(s.params)

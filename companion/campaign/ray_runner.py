@@ -1,12 +1,12 @@
 """Ray campaign runner (``forcedland campaign --ray ADDRESS|auto``; ``pip install
-forcedland[campaign]``): one Ray task per run, rows streamed back to the driver with
+forcedland[campaign]``): one Ray (actor) task per run on one long-lived actor per cluster CPU,
+a run going to the actor that already holds its world; rows streamed back to the driver with
 ``ray.wait`` and written there — nothing is shared through files (each run's own logs stay on
 the node that flew it, under the same ``DIR/runs/<run_id>`` path).
 
-At most one task per cluster CPU is in flight, so a task's wall-clock limit counts from its
-submission ≈ its start; a task past ``timeout_s`` is cancelled with ``force=True`` (its worker
-process is killed) and recorded as ``hang``. A task that raised or whose worker died is a
-``crash`` row with Ray's traceback. Ray is imported only here.
+One task per actor is in flight, so a task's wall-clock limit counts from its submission =
+its start; past ``timeout_s`` its actor is killed (and replaced) and the run recorded as
+``hang``. A task that raised or whose actor died is a ``crash`` row with Ray's traceback. Ray is imported only here.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from companion.campaign.runner import (
     Progress,
     RunSummary,
     Sink,
+    _take,
     pending_runs,
     world_key,
 )
@@ -68,6 +69,13 @@ def _task(params: dict[str, Any], log_root: str) -> dict[str, Any]:
     return execute(params, log_root)
 
 
+class _Worker:
+    """A Ray actor: one worker process running campaign runs one at a time."""
+
+    def run(self, params: dict[str, Any], log_root: str) -> dict[str, Any]:
+        return _task(params, log_root)
+
+
 def run_ray(runs: list[dict[str, Any]], out_dir: str | Path, address: str | None = None,
             timeout_s: float = 600.0, progress: TextIO | None = None,
             batch: int = 16) -> RunSummary:
@@ -81,15 +89,20 @@ def run_ray(runs: list[dict[str, Any]], out_dir: str | Path, address: str | None
     summary = RunSummary(len(runs), skipped)
     if not todo:
         return summary
-    remote = ray.remote(num_cpus=1, max_retries=0)(_task)
+    # one long-lived actor per cluster CPU (a worker process keeping its worlds, like the
+    # local pool's); each run is one actor task, sent to the actor that already holds its
+    # world when one is free
+    actor_cls = ray.remote(num_cpus=1, max_restarts=0)(_Worker)
     cap = max(1, int(ray.cluster_resources().get("CPU", 1)))
+    actors = [actor_cls.remote() for _ in range(cap)]
+    worlds: list[tuple[Any, ...] | None] = [None] * cap
+    free = list(range(cap))
     t0 = time.perf_counter()
     prog = Progress(len(todo), progress)
     sink = Sink(out, batch)
-    # runs over the same world next to each other: a Ray worker process keeps its worlds too
     order = sorted(range(len(todo)), key=lambda i: (str(world_key(todo[i])), i))
     queue = [todo[i] for i in reversed(order)]
-    flying: dict[Any, tuple[dict[str, Any], float]] = {}
+    flying: dict[Any, tuple[int, dict[str, Any], float]] = {}
 
     def on_row(row: dict[str, Any]) -> None:
         summary.rows.append(row)
@@ -97,36 +110,46 @@ def run_ray(runs: list[dict[str, Any]], out_dir: str | Path, address: str | None
         sink.add(row)
         prog.add(row)
 
+    def replace(i: int) -> None:
+        ray.kill(actors[i], no_restart=True)
+        actors[i] = actor_cls.remote()
+        worlds[i] = None
+
     try:
         while queue or flying:
-            while queue and len(flying) < cap:
-                p = queue.pop()
-                flying[remote.remote(p, log_root)] = (p, time.perf_counter())
+            while queue and free:
+                i = free.pop()
+                p = _take(queue, worlds[i])
+                worlds[i] = world_key(p)
+                flying[actors[i].run.remote(p, log_root)] = (i, p, time.perf_counter())
             ready, _ = ray.wait(list(flying), num_returns=1, timeout=1.0)
             for ref in ready:
-                p, t_sub = flying.pop(ref)
+                i, p, t_sub = flying.pop(ref)
                 try:
                     row = ray.get(ref)
-                except Exception as e:  # noqa: BLE001 - RayTaskError, WorkerCrashedError
+                except Exception as e:  # noqa: BLE001 - RayTaskError, RayActorError
                     row = failed_row(p, STATUS_CRASH, f"{type(e).__name__}: {e}",
                                      str(Path(log_root) / p["run_id"]),
                                      time.perf_counter() - t_sub)
+                    replace(i)
+                free.append(i)
                 on_row(row)
             now = time.perf_counter()
-            for ref, (p, t_sub) in list(flying.items()):
+            for ref, (i, p, t_sub) in list(flying.items()):
                 if now - t_sub > timeout_s:
-                    ray.cancel(ref, force=True)
                     del flying[ref]
+                    replace(i)
+                    free.append(i)
                     on_row(failed_row(p, STATUS_HANG,
                                       f"no result within {timeout_s:g} s wall-clock: Ray "
-                                      "task cancelled (worker killed)",
+                                      "actor killed",
                                       str(Path(log_root) / p["run_id"]), now - t_sub))
     except KeyboardInterrupt:
         summary.interrupted = True
-        for ref in flying:
-            ray.cancel(ref, force=True)
         prog.stream.write(f"\ninterrupted: {summary.finished} finished runs kept\n")
     finally:
+        for a in actors:
+            ray.kill(a, no_restart=True)
         sink.flush()
         summary.wall_s = time.perf_counter() - t0
     return summary

@@ -20,6 +20,7 @@ from companion.campaign import results
 from companion.campaign.report import build_campaign_report, headline, wilson
 from companion.campaign.runner import run_local
 from companion.campaign.spec import SpecError, load_spec, parse_spec, run_id
+from tests.procs import sigint_default
 
 ROOT = Path(__file__).resolve().parents[1]
 FAULTS = ROOT / "campaigns" / "faults.toml"
@@ -171,7 +172,7 @@ def test_ctrl_c_stops_cleanly_and_keeps_finished_rows(tmp_path) -> None:
         "              target=fake_run)\n"
         "print('interrupted', s.interrupted, s.finished)\n")
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True, cwd=ROOT)
+                         stderr=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=sigint_default)
     deadline = time.monotonic() + 60
     # wait until a few runs finished (progress lines on stderr), then Ctrl-C
     seen = 0

@@ -28,6 +28,8 @@ from typing import Any
 
 import pytest
 
+from tests.procs import sigint_default
+
 pytestmark = pytest.mark.slow
 
 CLI = [sys.executable, "-c", "import sys; from companion.cli import main; sys.exit(main())"]
@@ -47,8 +49,8 @@ def _free_port() -> int:
 def _stop(proc: subprocess.Popen[bytes]) -> None:
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
-        try:  # a loaded 2-core machine takes seconds to unwind the app and its link
-            proc.wait(30)
+        try:
+            proc.wait(10)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(10)
@@ -109,7 +111,7 @@ class _Procs:
     def start(self, name: str, argv: list[str]) -> subprocess.Popen[bytes]:
         out = self.stack.enter_context(open(self.dir / f"{name}.out", "wb"))  # noqa: SIM115
         p = subprocess.Popen(argv, stdout=out, stderr=subprocess.STDOUT,
-                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
+                             env=dict(os.environ, PYTHONUNBUFFERED="1"), preexec_fn=sigint_default)
         self.started.append(p)
         return p
 

@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 
 from flight.validation import check_range
+from sitl.vehicle import advance_along_path
 
 G_MPS2 = 9.80665
 
@@ -281,20 +282,8 @@ class FixedWing:
         thrust = p.thrust_max_mps2 * self.throttle * self.engine_mul
         dv = thrust - drag - G_MPS2 * math.sin(self.gamma_rad)
         self.airspeed_mps = max(0.5 * p.stall_mps, v + dv * dt_s)
-        va = self.airspeed_mps
-        ch = math.cos(self.gamma_rad)
-        vn = va * ch * math.cos(self.heading_rad) + wind_ned_mps[0]
-        ve = va * ch * math.sin(self.heading_rad) + wind_ned_mps[1]
-        vd = -va * math.sin(self.gamma_rad) + wind_ned_mps[2]
-        self.vel_ned_mps = [vn, ve, vd]
-        self.pos_ned_m[0] += vn * dt_s
-        self.pos_ned_m[1] += ve * dt_s
-        self.pos_ned_m[2] += vd * dt_s
-        if self.pos_ned_m[2] >= self.ground_d_m:
-            self.last_impact_mps = max(0.0, vd)
-            self.impacts += 1
-            self.pos_ned_m[2] = self.ground_d_m
-            self.on_ground = True
+        if advance_along_path(self, wind_ned_mps, dt_s):
+            vn, ve = self.vel_ned_mps[0], self.vel_ned_mps[1]
             self.ground_speed_roll_mps = math.hypot(vn, ve)
             self.gamma_rad = 0.0
             self.bank_rad = 0.0

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass, field
+from typing import Any
 
 from flight.validation import check_range
 
@@ -27,6 +28,29 @@ def _clamp(x: float, lo: float, hi: float) -> float:
 
 
 # --------------------------------------------------------------------------- wind
+
+
+def advance_along_path(body: Any, wind_ned_mps: Any, dt_s: float) -> bool:
+    """One point-mass step of a fixed-wing ``body`` (``airspeed_mps``, ``heading_rad``,
+    ``gamma_rad``, ``pos_ned_m``, ``vel_ned_mps``, ``ground_d_m``): fly the path at its airspeed
+    plus the wind for ``dt_s``; at ground contact clamp the height, count the impact
+    (``impacts``, ``last_impact_mps``) and set ``on_ground``. Returns True at contact."""
+    va = body.airspeed_mps
+    ch = math.cos(body.gamma_rad)
+    vn = va * ch * math.cos(body.heading_rad) + wind_ned_mps[0]
+    ve = va * ch * math.sin(body.heading_rad) + wind_ned_mps[1]
+    vd = -va * math.sin(body.gamma_rad) + wind_ned_mps[2]
+    body.vel_ned_mps = [vn, ve, vd]
+    body.pos_ned_m[0] += vn * dt_s
+    body.pos_ned_m[1] += ve * dt_s
+    body.pos_ned_m[2] += vd * dt_s
+    if body.pos_ned_m[2] < body.ground_d_m:
+        return False
+    body.last_impact_mps = max(0.0, vd)
+    body.impacts += 1
+    body.pos_ned_m[2] = body.ground_d_m
+    body.on_ground = True
+    return True
 
 
 @dataclass(frozen=True, slots=True)
@@ -601,19 +625,6 @@ class Glider:
         self.gamma_rad += _clamp(gamma - self.gamma_rad, -0.3 * dt_s, 0.3 * dt_s)
         dv = thrust - drag_acc - G_MPS2 * math.sin(self.gamma_rad)
         self.airspeed_mps = max(p.stall_airspeed_mps * 0.8, v + dv * dt_s)
-        va = self.airspeed_mps
-        ch = math.cos(self.gamma_rad)
-        vn = va * ch * math.cos(self.heading_rad) + wind_ned_mps[0]
-        ve = va * ch * math.sin(self.heading_rad) + wind_ned_mps[1]
-        vd = -va * math.sin(self.gamma_rad) + wind_ned_mps[2]
-        self.vel_ned_mps = [vn, ve, vd]
-        self.pos_ned_m[0] += vn * dt_s
-        self.pos_ned_m[1] += ve * dt_s
-        self.pos_ned_m[2] += vd * dt_s
-        if self.pos_ned_m[2] >= self.ground_d_m:
-            self.last_impact_mps = max(0.0, vd)
-            self.impacts += 1
-            self.pos_ned_m[2] = self.ground_d_m
-            self.on_ground = True
+        if advance_along_path(self, wind_ned_mps, dt_s):
             self.airspeed_mps = 0.0
             self.vel_ned_mps = [0.0, 0.0, 0.0]

@@ -27,14 +27,13 @@ import collections
 import math
 from dataclasses import dataclass
 
-from flight.telemetry import LandedState, VehicleState
+from flight.telemetry import FIXED_WING_TYPES, LandedState, VehicleState
 from flight.validation import check_range
 
 G_MPS2 = 9.80665
 # what the detector reads: HEARTBEAT, GLOBAL_POSITION_INT, SERVO_OUTPUT_RAW, VFR_HUD,
 # EXTENDED_SYS_STATE, EFI_STATUS, RPM, ESC_TELEMETRY_1_TO_4 (for a filtered tlog replay)
 MESSAGE_IDS = frozenset({0, 33, 36, 74, 245, 225, 226, 11030})
-FIXED_WING_TYPES = frozenset({1, 19, 20, 21, 22, 23, 24, 25})  # MAV_TYPE fixed wing and VTOLs
 
 
 @dataclass(frozen=True, slots=True)

@@ -35,14 +35,13 @@ from typing import Any
 
 from flight.link import Subscription
 from flight.state import ModeChange, StatusText
-from flight.telemetry import Autopilot, FlightMode
+from flight.telemetry import FIXED_WING_TYPES, Autopilot, FlightMode
 from flight.validation import check_range
 
 log = logging.getLogger(__name__)
 
 MAV_STATE_CRITICAL = 5
 MAV_STATE_EMERGENCY = 6
-_FIXED_WING_TYPES = {1, 19, 20, 21, 22, 23, 24, 25}  # MAV_TYPE_FIXED_WING and VTOLs
 
 
 class Word(str, enum.Enum):
@@ -98,7 +97,7 @@ def failsafe_modes(autopilot: Autopilot, vehicle_type: int, old: FlightMode
             modes |= {M.POSITION, M.ALT_HOLD, M.MANUAL}
         return frozenset(modes)
     if autopilot is Autopilot.ARDUPILOT:
-        if vehicle_type in _FIXED_WING_TYPES:  # FS_SHORT_ACTN / FS_LONG_ACTN, RTL_AUTOLAND
+        if vehicle_type in FIXED_WING_TYPES:  # FS_SHORT_ACTN / FS_LONG_ACTN, RTL_AUTOLAND
             return frozenset({M.RTL, M.HOLD, M.CIRCLE, M.LAND, M.AUTO})
         return frozenset({M.RTL, M.LAND, M.HOLD})  # RTL, SMART_RTL, AUTO_RTL, LAND, BRAKE
     return frozenset()

@@ -38,6 +38,7 @@ from typing import Any
 from flight.clock import TimeMapper
 from flight.errors import LinkTimeout
 from flight.telemetry import (
+    FIXED_WING_TYPES,
     Attitude,
     Autopilot,
     Battery,
@@ -97,7 +98,6 @@ PX4_AUTO_SUB_MODES: dict[int, tuple[str, FlightMode]] = {
 }
 PX4_MAIN_AUTO = 4
 
-_FIXED_WING_TYPES = {1, 19, 20, 21, 22, 23, 24, 25}  # MAV_TYPE_FIXED_WING and VTOLs
 
 
 def normalise_mode(autopilot: Autopilot, vehicle_type: int, custom_mode: int) -> tuple[FlightMode, str]:
@@ -111,7 +111,7 @@ def normalise_mode(autopilot: Autopilot, vehicle_type: int, custom_mode: int) ->
         name, mode = PX4_MAIN_MODES.get(main, (f"PX4_{main}.{sub}", M.UNKNOWN))
         return mode, name
     if autopilot is Autopilot.ARDUPILOT:
-        table = ARDUPLANE_MODES if vehicle_type in _FIXED_WING_TYPES else ARDUCOPTER_MODES
+        table = ARDUPLANE_MODES if vehicle_type in FIXED_WING_TYPES else ARDUCOPTER_MODES
         name, mode = table.get(custom_mode, (f"MODE_{custom_mode}", M.OTHER))
         return mode, name
     return M.UNKNOWN, f"MODE_{custom_mode}"
@@ -119,7 +119,7 @@ def normalise_mode(autopilot: Autopilot, vehicle_type: int, custom_mode: int) ->
 
 def ardupilot_custom_mode(mode: FlightMode, vehicle_type: int = 2) -> int:
     """ArduPilot ``custom_mode`` for a normalised mode (first match in the table)."""
-    table = ARDUPLANE_MODES if vehicle_type in _FIXED_WING_TYPES else ARDUCOPTER_MODES
+    table = ARDUPLANE_MODES if vehicle_type in FIXED_WING_TYPES else ARDUCOPTER_MODES
     prefer = {M.POSITION: "LOITER", M.STABILIZED: "STABILIZE", M.GUIDED: "GUIDED", M.RTL: "RTL",
               M.HOLD: "BRAKE" if table is ARDUCOPTER_MODES else "LOITER", M.LAND: "LAND"}
     for num, (name, m) in table.items():

@@ -14,6 +14,9 @@ import enum
 import math
 from dataclasses import dataclass, field
 
+# MAV_TYPE values of fixed-wing airframes: MAV_TYPE_FIXED_WING and the VTOLs
+FIXED_WING_TYPES = frozenset({1, 19, 20, 21, 22, 23, 24, 25})
+
 
 class FlightMode(enum.Enum):
     """Flight mode normalised across firmwares (the raw value is kept beside it)."""

@@ -16,14 +16,13 @@ from flight.adapters.base import AdapterBase, AutopilotAdapter, distance_m
 from flight.adapters.px4 import Px4
 from flight.errors import NotSupported
 from flight.state import StateTracker
-from flight.telemetry import Autopilot
+from flight.telemetry import FIXED_WING_TYPES, Autopilot
 
 __all__ = [
     "AdapterBase", "AutopilotAdapter", "ArduPilotCopter", "ArduPilotPlane", "Px4",
     "distance_m", "make_adapter",
 ]
 
-_FIXED_WING = {1, 19, 20, 21, 22, 23, 24, 25}
 
 
 async def make_adapter(
@@ -45,7 +44,7 @@ async def make_adapter(
         ap = target.autopilot
     adapter: AdapterBase
     if ap is Autopilot.ARDUPILOT:
-        cls = ArduPilotPlane if target.mav_type in _FIXED_WING else ArduPilotCopter
+        cls = ArduPilotPlane if target.mav_type in FIXED_WING_TYPES else ArduPilotCopter
         adapter = cls(link, tracker)
     elif ap is Autopilot.PX4:
         adapter = Px4(link, tracker)

@@ -57,6 +57,7 @@ from companion.camera_source import Frame, FrameSource
 from companion.capture_pose import CapturePose
 from companion.config import AppConfig, ConfigError
 from companion.controllability import ControllabilityParams, ResponseCheck, assess
+from companion.glide_supervisor import attach as attach_glide
 from companion.journal import Journal
 from companion.observe import ground_alt_m, observe, position_ok
 from companion.reach import (
@@ -202,6 +203,7 @@ class ForcedLandingApp:
         self._capture = CapturePose()
         if self.tracker is not None and hasattr(self.tracker, "add_update_listener"):
             self.tracker.add_update_listener(lambda _t: self._capture.observe(self.tracker.state))
+        self.glide = attach_glide(self)  # fixed-wing glide supervisor hook (issue 17)
 
     # ------------------------------------------------------------------ lifecycle
     def now(self) -> float:
@@ -484,6 +486,8 @@ class ForcedLandingApp:
     # ------------------------------------------------------------------ actions
     def _execute(self, a: Any, ctx: sm.Context) -> Any:
         """Run one action; returns a follow-up event to dispatch at once (or None)."""
+        if self.glide is not None and self.glide.handles(a):  # fixed-wing glide hook
+            return self.glide.execute(a, ctx)
         if isinstance(a, sm.SendStatus):
             self.journal.write("status", ctx.t_s, text=a.text, severity=a.severity)
             try:
@@ -674,6 +678,8 @@ class ForcedLandingApp:
         self._maybe_recheck(now)
         self._maybe_reaim(now)
         self._maybe_preselect(now)
+        if self.glide is not None:  # fixed-wing glide hook
+            self.glide.tick(now)
         self._dispatch(sm.Tick())
 
     def _maybe_reaim(self, now: float) -> None:
@@ -1009,6 +1015,8 @@ class ForcedLandingApp:
 
     def _record_selection(self, res: FinderResult, purpose: sm.Purpose, **extra: Any) -> None:
         self.stats.selections += 1
+        if self.glide is not None:  # fixed-wing glide hook: strip axes from the footprints
+            self.glide.on_selection(res)
         self.stats.vision_wall_s.append(res.wall_s)
         sites = [{"rank": g.site.rank, "lat_deg": g.site.lat_deg, "lon_deg": g.site.lon_deg,
                   "class_name": g.site.class_name, "suitability": g.site.suitability,

@@ -107,6 +107,7 @@ _SECTION_OF = {
     "SelectionConfig": "selection",
     "AutopilotConfig": "autopilot",
     "LogConfig": "log",
+    "FixedWingConfig": "fixed_wing",
 }
 
 
@@ -261,6 +262,29 @@ class LogConfig(_Section):
 
 
 @dataclass(frozen=True, slots=True)
+class FixedWingConfig(_Section):
+    """The fixed-wing glide after an engine failure (``vehicle.kind = "fixed_wing"``, issue 17).
+    Defaults: the sitl / ArduPlane SITL "plane" airframe (fitted: best glide 11 m/s, L/D 4.7)."""
+
+    best_glide_mps: float = _f(11.0, 3.0, 80.0, "m/s", "best-glide airspeed")
+    glide_ratio: float = _f(4.7, 1.5, 60.0, "", "still-air L/D at best glide")
+    polar_a: float = _f(0.00148, 0.0, 1.0, "s^2/m^2", "sink polar a·V³ (0 = not known)")
+    polar_b: float = _f(4.08, 0.0, 100.0, "m^2/s^2", "sink polar b/V (0 = not known)")
+    max_glide_mps: float = _f(16.0, 3.0, 80.0, "m/s", "fastest speed flown into a wind")
+    bank_deg: float = _f(35.0, 5.0, 60.0, "deg", "bank angle of planned turns")
+    reserve_m: float = _f(10.0, 0.0, 500.0, "m", "height kept for the approach")
+    strip_length_m: float = _f(40.0, 10.0, 2000.0, "m", "landing strip length")
+    strip_width_m: float = _f(15.0, 2.0, 100.0, "m", "landing strip width")
+    runout_m: float = _f(20.0, 0.0, 1000.0, "m", "roll-out beyond the strip")
+    max_crosswind_mps: float = _f(6.0, 0.0, 30.0, "m/s", "strips with more crosswind refused")
+    aim_margin_m: float = _f(20.0, 0.0, 500.0, "m", "touchdown aim past the strip's near end")
+    loiter_radius_m: float = _f(60.0, 20.0, 1000.0, "m", "smallest loiter radius (WP_LOITER_RAD)")
+    wp_radius_m: float = _f(50.0, 1.0, 500.0, "m", "autopilot waypoint radius (WP_RADIUS)")
+    replan_period_s: float = _f(3.0, 0.5, 60.0, "s", "re-plan from the energy state this often")
+    throttle_servo: int = _f(3, 0, 16, "", "SERVO_OUTPUT_RAW channel of the throttle (0 = none)")
+
+
+@dataclass(frozen=True, slots=True)
 class AppConfig:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
@@ -268,6 +292,7 @@ class AppConfig:
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
     log: LogConfig = field(default_factory=LogConfig)
+    fixed_wing: FixedWingConfig = field(default_factory=FixedWingConfig)
 
     def __post_init__(self) -> None:
         t = self.triggers
@@ -275,6 +300,10 @@ class AppConfig:
             raise ConfigError("triggers.cell_critical_v", t.cell_critical_v,
                               f"below triggers.cell_low_v ({t.cell_low_v})")
         s = self.selection
+        fw = self.fixed_wing
+        if fw.max_glide_mps < fw.best_glide_mps:
+            raise ConfigError("fixed_wing.max_glide_mps", fw.max_glide_mps,
+                              f"at least fixed_wing.best_glide_mps ({fw.best_glide_mps})")
         if any(h > s.search_max_agl_m * 10 for h in s.reverify_agl_m):
             raise ConfigError("selection.reverify_agl_m", s.reverify_agl_m,
                               "heights not above 10 × search_max_agl_m")
@@ -290,6 +319,7 @@ _SECTIONS: dict[str, type] = {
     "selection": SelectionConfig,
     "autopilot": AutopilotConfig,
     "log": LogConfig,
+    "fixed_wing": FixedWingConfig,
 }
 
 

@@ -15,7 +15,7 @@ import pymap3d
 
 from companion.app import ForcedLandingApp, camera_from_config
 from companion.camera_source import open_source, render_pose
-from companion.config import AppConfig, ConfigError
+from companion.config import AppConfig
 from companion.journal import Journal
 from flight.adapters import make_adapter
 from flight.errors import LinkTimeout
@@ -62,9 +62,7 @@ async def serve_operator_socket(app: ForcedLandingApp, path: str) -> Any:
 async def run_app(cfg: AppConfig, duration_s: float | None = None) -> int:
     """``forcedland run``: real link + camera on the normal asyncio loop."""
 
-    if cfg.vehicle.kind != "multicopter":
-        raise ConfigError("vehicle.kind", cfg.vehicle.kind,
-                          "'multicopter' (fixed-wing glide landings are not implemented yet)")
+    # vehicle.kind "fixed_wing": the app flies the glide (companion.glide_supervisor)
     intr, mount = camera_from_config(cfg)  # a bad calibration file is refused before flying
     log_dir = Path(cfg.log.log_dir)
     log_dir.mkdir(parents=True, exist_ok=True)

@@ -158,6 +158,8 @@ class ScenarioResult:
     wall_s: float = 0.0
     log_dir: str = ""
     vision_ms_p50: float | None = None
+    glide: dict[str, Any] | None = None  # fixed-wing engine out: touchdown errors, latency
+
 
     def outcome_json(self) -> dict[str, Any]:
         return {
@@ -169,6 +171,7 @@ class ScenarioResult:
             "distance_to_site_m": _r(self.distance_to_site_m),
             "trigger_to_first_command_s": _r(self.trigger_to_first_command_s),
             "trigger": self.trigger, "crashed": self.crashed, "log_dir": self.log_dir,
+            **(self.glide or {}),
         }
 
 
@@ -259,6 +262,8 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
     dimensions over the scenario (:class:`sitl.run_params.RunParams`, a campaign's)."""
 
     spec = SCENARIOS[name]
+    if name in GLIDE_CASES:  # fixed-wing engine out: companion.glide_run
+        return await _glide_scenario(name, autopilot, seed, log_dir, camera_wh)
     rp = params or RunParams()
     if rp.failure_agl_m is not None or rp.max_sim_s is not None:
         spec = dataclasses.replace(spec, hover_agl_m=rp.failure_agl_m or spec.hover_agl_m,
@@ -695,3 +700,35 @@ def summarise(results: list[ScenarioResult]) -> dict[str, Any]:
         # commands that move the vehicle or change its mode, sent after a pilot's change
         "commands_after_yield": sum(r.commands_after_yield for r in results),
     }
+
+
+# ---------------------------------------------------------------------- fixed-wing engine out
+from companion.glide_run import CASES as GLIDE_CASES  # noqa: E402
+from companion.glide_run import run_glide_async  # noqa: E402
+
+SCENARIOS.update({s.name: s for s in (
+    ScenarioSpec("engine_out", "fixed-wing engine out at 150 m AGL, 5 m/s wind: glide to a "
+                 "strip into the wind (loiter down, final, touchdown)", max_sim_s=240.0),
+    ScenarioSpec("engine_out_low", "fixed-wing engine out at 100 m AGL, no wind",
+                 max_sim_s=180.0),
+    ScenarioSpec("engine_out_high", "fixed-wing engine out at 400 m AGL, 10 m/s wind",
+                 max_sim_s=540.0),
+)})
+
+
+async def _glide_scenario(name: str, autopilot: str, seed: int, log_dir: str | Path | None,
+                          camera_wh: tuple[int, int]) -> ScenarioResult:
+    wall0 = time.perf_counter()
+    res = ScenarioResult(name, autopilot, seed)
+    log_path = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix=f"fl-{name}-"))
+    log_path.mkdir(parents=True, exist_ok=True)
+    res.log_dir = str(log_path)
+    try:
+        await run_glide_async(res, name, autopilot, seed, log_path, camera_wh)
+    except Exception as e:  # noqa: BLE001 - a broken run is scored as a crash, not raised
+        res.crashed, res.outcome = True, "error"
+        res.notes.append(f"run failed: {type(e).__name__}: {e}")
+        res.notes.append(traceback.format_exc(limit=6))
+        log.exception("scenario %s/%s failed", name, autopilot)
+    res.wall_s = time.perf_counter() - wall0
+    return res

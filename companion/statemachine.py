@@ -26,6 +26,36 @@ import logging
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from companion.decision.glide import (
+    g_engine_out,
+    g_exit_due,
+    g_glide_failsafe,
+    g_glide_failsafe_observe,
+    g_glide_select_timeout,
+    g_keep,
+    g_on_final,
+    g_plan_found,
+    g_replan_due,
+    g_upload_retry,
+    g_uploaded,
+    g_uploaded_loiter,
+    h_drop_site,
+    h_drop_straight,
+    h_glide_fly,
+    h_glide_flying,
+    h_glide_no_sites,
+    h_glide_observe_failsafe,
+    h_glide_resume,
+    h_glide_retry,
+    h_glide_sites,
+    h_glide_start,
+    h_glide_straight,
+    h_glide_upload_failed,
+    h_keep,
+    h_leave_loiter,
+    h_on_final,
+    h_replan,
+)
 from companion.decision.guards import (
     Guard,
     g_airborne_again,
@@ -109,6 +139,7 @@ from companion.decision.handlers import (
 from companion.decision.model import (
     ACTIVE,
     COMMANDING,
+    GLIDING,
     MAV_SEVERITY_CRITICAL,
     MAV_SEVERITY_EMERGENCY,
     MAV_SEVERITY_INFO,
@@ -123,11 +154,18 @@ from companion.decision.model import (
     Controllability,
     DeployParachute,
     Event,
+    FlyGlide,
+    GlidePlanned,
+    GlideProgress,
+    GlideSetup,
+    GlideUploaded,
     LandHere,
+    LeaveLoiter,
     Machine,
     MachineParams,
     ModeChange,
     MotionPurpose,
+    PlanGlide,
     Purpose,
     Reposition,
     RequestSelection,
@@ -167,14 +205,22 @@ __all__ = [
     "Controllability",
     "DeployParachute",
     "Event",
+    "FlyGlide",
+    "GLIDING",
+    "GlidePlanned",
+    "GlideProgress",
+    "GlideSetup",
+    "GlideUploaded",
     "Guard",
     "Handler",
     "IGNORED",
     "LandHere",
+    "LeaveLoiter",
     "Machine",
     "MachineParams",
     "ModeChange",
     "MotionPurpose",
+    "PlanGlide",
     "Purpose",
     "Reposition",
     "RequestSelection",
@@ -289,6 +335,7 @@ class Row:
 
 
 S = State
+_FLYING = frozenset({State.LOITERING, State.APPROACH})
 _LANDINGS = frozenset({S.LANDING_IN_PLACE, S.SECONDARY, S.AUTOPILOT_LANDING})
 
 TABLE: tuple[Row, ...] = (
@@ -296,6 +343,25 @@ TABLE: tuple[Row, ...] = (
     Row(ACTIVE, ModeChange, g_pilot, S.YIELDED, h_yield),
     # touchdown
     Row(ACTIVE, Tick, g_landed, S.LANDED, h_landed),
+    # --- fixed-wing engine out: the glide (companion.decision.glide)
+    Row(S.MONITORING, Trigger, g_engine_out, S.GLIDE_SETUP, h_glide_start),
+    Row(S.GLIDE_SETUP, Sites, g_always, S.PLANNING, h_glide_sites),
+    Row(S.GLIDE_SETUP, Tick, g_glide_select_timeout, S.PLANNING, h_glide_no_sites),
+    Row(S.PLANNING, GlidePlanned, g_plan_found, S.UPLOADING, h_glide_fly),
+    Row(S.PLANNING, GlidePlanned, g_always, S.UPLOADING, h_glide_straight),
+    Row(S.UPLOADING, GlideUploaded, g_uploaded_loiter, S.LOITERING, h_glide_flying),
+    Row(S.UPLOADING, GlideUploaded, g_uploaded, S.APPROACH, h_glide_flying),
+    Row(S.UPLOADING, GlideUploaded, g_upload_retry, None, h_glide_retry),
+    Row(S.UPLOADING, GlideUploaded, g_always, S.APPROACH, h_glide_upload_failed),
+    Row(S.LOITERING, GlideProgress, g_exit_due, S.APPROACH, h_leave_loiter),
+    Row(_FLYING, GlideProgress, g_on_final, S.FINAL, h_on_final),
+    Row(_FLYING, Tick, g_replan_due, None, h_replan),
+    Row(_FLYING, GlidePlanned, g_keep, None, h_keep),
+    Row(_FLYING, GlidePlanned, g_plan_found, S.UPLOADING, h_drop_site),
+    Row(_FLYING, GlidePlanned, g_always, S.UPLOADING, h_drop_straight),
+    Row(GLIDING, ModeChange, g_glide_failsafe, S.UPLOADING, h_glide_resume),
+    Row(GLIDING, ModeChange, g_glide_failsafe_observe, S.AUTOPILOT_LANDING,
+        h_glide_observe_failsafe),
     # --- monitoring
     Row(S.MONITORING, Trigger, g_forced_landing, S.TRIGGERED, h_trigger),
     Row(S.MONITORING, Trigger, g_failsafe_takeover, S.TRIGGERED, h_trigger),
@@ -396,6 +462,15 @@ IGNORED: dict[tuple[State, type], str] = {
     **_ignore(frozenset({S.REPOSITIONING, S.DESCENDING, S.FALLBACK, S.LANDING_IN_PLACE,
                          S.SECONDARY}), (Sites,),
               "a site is already chosen (or none is wanted): a late selection"),
+    # --- the glide
+    **_ignore(frozenset(State) - GLIDING, (GlidePlanned, GlideUploaded, GlideProgress),
+              "no glide in progress: a late answer"),
+    **_ignore(GLIDING, (Controllability, Verify), "a glide asks for neither"),
+    **_ignore(GLIDING - {S.GLIDE_SETUP}, (Sites,), "the strips are chosen: a late selection"),
+    **_ignore(frozenset({S.GLIDE_SETUP, S.UPLOADING, S.FINAL}), (GlidePlanned,),
+              "no plan asked for (uploading, or committed to the final): a late plan"),
+    **_ignore(GLIDING - {S.UPLOADING}, (GlideUploaded,), "no upload in flight: a late answer"),
+    **_ignore(GLIDING - _FLYING, (GlideProgress,), "no mission flown yet / on final already"),
 }
 
 

@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import pymap3d
 
 from companion.config import TriggerConfig
+from companion.engine_out import EngineOutDetector
 from flight.modes import ModeAttribution
 from flight.telemetry import BatteryChargeState, FlightMode, LandedState, VehicleState
 
@@ -53,6 +54,7 @@ class Cause(enum.Enum):
     GEOFENCE = "geofence"
     OPERATOR = "operator"
     AUTOPILOT_FAILSAFE = "autopilot_failsafe"
+    ENGINE_OUT = "engine_out"  # fixed-wing propulsion loss (companion.engine_out)
 
 
 class Severity(enum.IntEnum):
@@ -73,6 +75,7 @@ CAUSE_WORDS = {
     Cause.GEOFENCE: "geofence breach",
     Cause.OPERATOR: "operator request",
     Cause.AUTOPILOT_FAILSAFE: "autopilot failsafe",
+    Cause.ENGINE_OUT: "engine out",
 }
 
 
@@ -151,8 +154,13 @@ def infer_cells(pack_v: float) -> int:
 class TriggerMonitor:
     """Stateful (debounce) but pure: ``update(inputs) -> list[TriggerEvent]``."""
 
-    def __init__(self, cfg: TriggerConfig, motor_count: int = 4, battery_cells: int = 0) -> None:
+    def __init__(self, cfg: TriggerConfig, motor_count: int = 4, battery_cells: int = 0,
+                 engine_out: EngineOutDetector | None = None) -> None:
+        """``engine_out``: a fixed-wing's engine-failure detector (its ENGINE_OUT rule); with
+        it the multicopter motor-saturation rule is off (a plane's throttle servo sits at full
+        in every climb)."""
         self.cfg = cfg
+        self.engine_out = engine_out
         self.motor_count = motor_count
         self.cells = battery_cells
         c = cfg
@@ -258,7 +266,11 @@ class TriggerMonitor:
         if thrust_texts:
             fire(Cause.THRUST_LOSS, Severity.EMERGENCY, f'autopilot: "{thrust_texts[0]}"')
             self._d["sat"].fired = True
-        sat_detail = self._saturation(s)
+        sat_detail = self._saturation(s) if self.engine_out is None else None
+        if self.engine_out is not None:
+            eo = self.engine_out.update(s)
+            if eo is not None:
+                fire(Cause.ENGINE_OUT, Severity.EMERGENCY, f"{eo.source}: {eo.detail}")
         if self._d["sat"].update(sat_detail is not None, t) and sat_detail:
             fire(Cause.THRUST_LOSS, Severity.EMERGENCY, sat_detail)
 

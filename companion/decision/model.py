@@ -27,6 +27,14 @@ class State(enum.Enum):
     LANDING_IN_PLACE = "LANDING_IN_PLACE"
     SECONDARY = "SECONDARY"
     AUTOPILOT_LANDING = "AUTOPILOT_LANDING"
+    # fixed-wing engine out (companion.decision.glide): the glide switch and a selection,
+    # the approach planned from the energy state, uploaded as a mission, flown in AUTO
+    GLIDE_SETUP = "GLIDE_SETUP"
+    PLANNING = "PLANNING"
+    UPLOADING = "UPLOADING"
+    LOITERING = "LOITERING"
+    APPROACH = "APPROACH"
+    FINAL = "FINAL"
 
 
 class Awaiting(Word):
@@ -61,7 +69,11 @@ class MotionPurpose(Word):
 # Phases in which a pilot mode change means "stand down".
 ACTIVE = frozenset({State.TRIGGERED, State.SELECTING, State.REPOSITIONING, State.DESCENDING,
                     State.FALLBACK, State.LANDING_IN_PLACE, State.SECONDARY,
-                    State.AUTOPILOT_LANDING})
+                    State.AUTOPILOT_LANDING, State.GLIDE_SETUP, State.PLANNING,
+                    State.UPLOADING, State.LOITERING, State.APPROACH, State.FINAL})
+# The glide phases (fixed-wing engine out)
+GLIDING = frozenset({State.GLIDE_SETUP, State.PLANNING, State.UPLOADING, State.LOITERING,
+                     State.APPROACH, State.FINAL})
 # Phases in which we have sent a motion command that may need re-sending.
 COMMANDING = frozenset({State.REPOSITIONING, State.DESCENDING, State.FALLBACK})
 
@@ -129,6 +141,8 @@ class MachineParams:
     reselect_period_s: float = 2.0  # s: selection retry period while the autopilot lands
     select_timeout_s: float = 3.0  # s: no selection result → retry / fall back
     reject_radius_m: float = 5.0  # m: sites this close to one found unsafe are skipped too
+    glide_replan_s: float = 3.0  # s: fixed-wing glide re-plan period
+    glide_upload_retries: int = 2  # mission upload / AUTO attempts before straight ahead
 
     @staticmethod
     def from_config(cfg: Any) -> MachineParams:
@@ -146,6 +160,7 @@ class MachineParams:
             take_over_failsafe=a.take_over_failsafe,
             parachute=cfg.vehicle.parachute,
             min_agl_m=s.min_agl_m,
+            glide_replan_s=getattr(getattr(cfg, "fixed_wing", None), "replan_period_s", 3.0),
         )
 
 
@@ -212,7 +227,41 @@ class Tick:
     pass
 
 
-Event = Trigger | Controllability | Sites | Verify | CommandDone | ModeChange | Tick
+@dataclass(frozen=True, slots=True)
+class GlidePlanned:
+    """A glide plan from the present energy state (:func:`companion.glide_plan.choose`, run by
+    the supervisor): ``plan`` the best feasible approach (None: nothing reachable), the site
+    id it goes to, ``keep_margin_m`` the height spare at the aim point of the plan in force
+    flown from here (None: no plan in force), the refusals."""
+
+    t_s: float
+    plan: Any  # companion.glide_plan.ApproachPlan | None
+    site_id: str = ""
+    straight_ne_m: tuple[float, float] = (0.0, 0.0)
+    keep_margin_m: float | None = None
+    refused: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class GlideUploaded:
+    """The approach mission is on the vehicle (read back) and AUTO is on (or why not)."""
+
+    ok: bool
+    detail: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class GlideProgress:
+    """The mission's progress as the supervisor sees it: ``phase`` "exit" (the energy says
+    leave the loiter now, ``excess_m`` left over), "final" (on the landing leg)."""
+
+    phase: str
+    excess_m: float = 0.0
+    seq: int = -1
+
+
+Event = (Trigger | Controllability | Sites | Verify | CommandDone | ModeChange | Tick
+         | GlidePlanned | GlideUploaded | GlideProgress)
 
 
 # --------------------------------------------------------------------------------- actions
@@ -263,8 +312,42 @@ class ResumeCommanding:
     reason: str = ""
 
 
+@dataclass(frozen=True, slots=True)
+class GlideSetup:
+    """Put the autopilot into gliding flight (ArduPlane THR_MAX 0 + best-glide speed)."""
+
+    reason: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class PlanGlide:
+    """Plan from the present energy state over the machine's sites (answer: GlidePlanned);
+    ``exclude`` site ids not to go to."""
+
+    sites: tuple[CandidateSite, ...] = ()
+    exclude: tuple[str, ...] = ()
+    current: Any = None  # the ApproachPlan in force (its keep margin is measured)
+
+
+@dataclass(frozen=True, slots=True)
+class FlyGlide:
+    """Upload ``plan`` as a mission (read back), make it current, AUTO (answer:
+    GlideUploaded); ``plan`` None: straight ahead to ``straight_ne_m``."""
+
+    plan: Any
+    straight_ne_m: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class LeaveLoiter:
+    """Make the item after the loiter current (the energy-managed loiter exit)."""
+
+    excess_m: float = 0.0
+
+
 Action = (SendStatus | Reposition | LandHere | DeployParachute | CheckControllability
-          | RequestSelection | StopCommanding | ResumeCommanding)
+          | RequestSelection | StopCommanding | ResumeCommanding | GlideSetup | PlanGlide
+          | FlyGlide | LeaveLoiter)
 
 
 # --------------------------------------------------------------------------------- memory
@@ -289,6 +372,7 @@ class Machine:
     rejected_at: tuple[tuple[float, float], ...] = ()  # (lat, lon) of sites found unsafe
     first_command_t_s: float | None = None
     note: str = ""
+    glide: Any = None  # companion.decision.glide.GlideMemory while gliding
 
     @property
     def site(self) -> CandidateSite | None:

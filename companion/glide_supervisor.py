@@ -1,0 +1,393 @@
+"""The supervisor's fixed-wing part (issue 17): executes the glide actions the decision table
+(:mod:`companion.decision.glide`) asks for and reports back as events. It decides nothing.
+
+- :class:`~companion.decision.model.GlideSetup` — the glide switch (:func:`flight.params.
+  glide_switch`: ArduPlane THR_MAX 0 → TECS gliding, AIRSPEED_CRUISE / TECS_LAND_ARSPD at the
+  speed to fly; PX4 FW_THR_MAX 0, FW_AIRSPD_TRIM).
+- :class:`~companion.decision.model.PlanGlide` — the energy state now (:func:`companion.glide.
+  glide_state_from`, wind from WIND or the wind triangle) and :func:`companion.glide_plan.choose`
+  over the machine's strips (selector sites: footprint centre, long axis from the footprint
+  polygon, risk), answered with :class:`GlidePlanned` (plus the margin of the plan in force
+  flown from here, :func:`companion.glide_plan.exit_excess_m`).
+- :class:`~companion.decision.model.FlyGlide` — the approach as a mission (DO_LAND_START,
+  DO_CHANGE_SPEED, entry waypoint, NAV_LOITER_UNLIM, final waypoint, NAV_LAND; or straight
+  ahead: DO_LAND_START + NAV_LAND), uploaded with the mission protocol, made current, AUTO
+  through the adapter (so the one mode attribution knows AUTO is ours), read back and compared;
+  answered with :class:`GlideUploaded`.
+- :class:`~companion.decision.model.LeaveLoiter` — the item after the loiter made current.
+- :meth:`GlideSupervisor.tick` watches MISSION_CURRENT and the energy: the loiter exit
+  (:func:`companion.glide_plan.loiter_exit_now`) and the final leg, as :class:`GlideProgress`.
+
+Nothing is sent once a pilot has the vehicle (the adapter's latch) or after a yield.
+The journal gets ``glide_plan`` records (footprint, planned path, aim, strip) for the report.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+from typing import Any
+
+import numpy as np
+
+from companion.decision.glide import site_id
+from companion.decision.model import (
+    GLIDING,
+    CandidateSite,
+    FlyGlide,
+    GlidePlanned,
+    GlideProgress,
+    GlideSetup,
+    GlideUploaded,
+    LeaveLoiter,
+    PlanGlide,
+    State,
+)
+from companion.engine_out import EngineOutDetector, EngineOutParams
+from companion.glide import GlideParams, GlideState, footprint, glide_state_from, wind_estimate
+from companion.glide_plan import (
+    ApproachPlan,
+    StripParams,
+    StripSite,
+    choose,
+    exit_excess_m,
+    loiter_exit_now,
+    to_glide_approach,
+)
+from flight.geodesy import LocalFrame
+from flight.mission import (
+    CMD_NAV_LAND,
+    MissionClient,
+    MissionItem,
+    compare_items,
+    glide_mission,
+    home_item,
+    land,
+    land_start,
+    loiter_index,
+)
+from flight.params import glide_switch
+from flight.telemetry import FlightMode, VehicleState
+
+log = logging.getLogger(__name__)
+
+ACTIONS = (GlideSetup, PlanGlide, FlyGlide, LeaveLoiter)
+MAX_STRIPS = 5  # strips planned per re-plan (each plan ≈ 0.1 s of CPU)
+
+
+def glide_params(cfg: Any) -> GlideParams:
+    """The airframe's glide from ``[fixed_wing]``."""
+    f = cfg.fixed_wing
+    return GlideParams(best_glide_mps=f.best_glide_mps, glide_ratio=f.glide_ratio,
+                       bank_deg=f.bank_deg, reserve_m=f.reserve_m, polar_a=f.polar_a,
+                       polar_b=f.polar_b)
+
+
+def strip_params(cfg: Any) -> StripParams:
+    f = cfg.fixed_wing
+    return StripParams(width_m=f.strip_width_m, length_m=f.strip_length_m, runout_m=f.runout_m,
+                       max_crosswind_mps=f.max_crosswind_mps, aim_margin_m=f.aim_margin_m,
+                       loiter_radius_m=f.loiter_radius_m,
+                       loiter_radius_max_m=max(f.loiter_radius_m, 160.0))
+
+
+def speed_to_fly(gp: GlideParams, wind_mps: float, max_mps: float) -> GlideParams:
+    """Into a wind fly faster: best glide + half the wind speed (the pilots' rule), capped;
+    unchanged without a polar."""
+    if gp.polar_a <= 0.0 and gp.polar_b <= 0.0:
+        return gp
+    return gp.at_airspeed(min(max_mps, gp.best_glide_mps + 0.5 * wind_mps))
+
+
+def polygon_axis_deg(poly_ne_m: np.ndarray) -> float:
+    """Heading (deg, [0, 180)) of the long axis of a footprint polygon (principal axis of its
+    vertices, (N, 2) north/east m)."""
+    c = poly_ne_m - poly_ne_m.mean(axis=0)
+    w, v = np.linalg.eigh(c.T @ c)
+    a = v[:, int(np.argmax(w))]
+    return float(math.degrees(math.atan2(a[1], a[0])) % 180.0)
+
+
+class GlideSupervisor:
+    """Owned by :class:`companion.app.ForcedLandingApp` (``app.glide``) for a fixed-wing."""
+
+    def __init__(self, app: Any) -> None:
+        self.app = app
+        cfg = app.cfg
+        self.fw = cfg.fixed_wing
+        self.gp = glide_params(cfg)
+        self.sp = strip_params(cfg)
+        self.detector = EngineOutDetector(EngineOutParams(throttle_servo=self.fw.throttle_servo))
+        self.frame: LocalFrame | None = None
+        self.strip_alt_amsl_m: float | None = None
+        self.axes: dict[str, float] = {}  # site id -> long-axis heading (deg), from polygons
+        self.items: list[MissionItem] = []
+        self.loiter_seq: int | None = None
+        self.land_seq: int | None = None
+        self.seq = -1  # MISSION_CURRENT
+        self.plan: ApproachPlan | None = None  # the plan flown (uploaded)
+        self._exit_sent = False
+        self._final_sent = False
+        self._tasks: set[asyncio.Task[Any]] = set()
+        self.mc = MissionClient(app.link, timeout_s=1.0)
+        self.setup_t_s: float | None = None
+        self.aim: dict[str, Any] | None = None  # aim point + heading of the plan flown
+        if hasattr(app.link, "add_listener"):
+            app.link.add_listener(self._on_msg)
+
+    # ------------------------------------------------------------------ wiring
+    def _on_msg(self, m: Any, _t: float) -> None:
+        if m.get_type() == "MISSION_CURRENT":
+            with contextlib.suppress(Exception):
+                if m.get_srcSystem() == self.app.link.target_ids()[0]:
+                    self.seq = int(m.seq)
+
+    def handles(self, a: Any) -> bool:
+        return isinstance(a, ACTIONS)
+
+    def _blocked(self) -> bool:
+        return bool(self.app._silenced or self.app.adapter.is_pilot_in_control())
+
+    def _spawn(self, name: str, coro: Any) -> None:
+        t = asyncio.create_task(coro, name=f"fl-glide-{name}")
+        self._tasks.add(t)
+        t.add_done_callback(self._tasks.discard)
+
+    def on_selection(self, res: Any) -> None:
+        """Every selection's footprints: the long axis of each strip (world heading)."""
+        st = self.app.tracker.state
+        p = st.position
+        if p is None:
+            return
+        fr = LocalFrame(p.lat_deg, p.lon_deg, p.alt_amsl_m)
+        for g in getattr(res, "sites", ()):
+            poly = getattr(g, "polygon_latlon", ())
+            if len(poly) < 3:
+                continue
+            ne = np.array([fr.to_ned(la, lo, p.alt_amsl_m)[:2] for la, lo in poly])
+            self.axes[site_id(g.site)] = polygon_axis_deg(ne)
+        if len(self.axes) > 500:
+            for k in list(self.axes)[:-500]:
+                del self.axes[k]
+
+    # ------------------------------------------------------------------ frame and energy
+    def _ensure_frame(self, st: VehicleState, sites: tuple[CandidateSite, ...] = ()) -> bool:
+        if self.frame is None:
+            ref = st.home or st.position
+            if ref is None:
+                return False
+            self.frame = LocalFrame(ref.lat_deg, ref.lon_deg, ref.alt_amsl_m)
+        if self.strip_alt_amsl_m is None:
+            if sites:
+                self.strip_alt_amsl_m = sites[0].ground_alt_amsl_m
+            elif st.home is not None:
+                self.strip_alt_amsl_m = st.home.alt_amsl_m
+            elif st.position is not None:
+                self.strip_alt_amsl_m = st.position.alt_amsl_m - st.position.alt_rel_m
+        return self.strip_alt_amsl_m is not None
+
+    def ne(self, lat: float, lon: float) -> tuple[float, float]:
+        assert self.frame is not None
+        v = self.frame.to_ned(lat, lon, self.frame.alt0_m)
+        return float(v[0]), float(v[1])
+
+    def latlon(self, ne: tuple[float, float]) -> tuple[float, float]:
+        assert self.frame is not None
+        la, lo, _ = self.frame.to_geodetic((ne[0], ne[1], 0.0))
+        return la, lo
+
+    def glide_state(self) -> GlideState | None:
+        st = self.app.tracker.state
+        if st.position is None or not self._ensure_frame(st):
+            return None
+        assert self.strip_alt_amsl_m is not None
+        return glide_state_from(st, self.ne(st.position.lat_deg, st.position.lon_deg),
+                                self.strip_alt_amsl_m)
+
+    def course_deg(self) -> float:
+        p = self.app.tracker.state.position
+        assert p is not None
+        return math.degrees(math.atan2(p.vel_ned_mps[1], p.vel_ned_mps[0])) % 360.0
+
+    def strips(self, sites: tuple[CandidateSite, ...], exclude: tuple[str, ...]
+               ) -> list[StripSite]:
+        st = self.app.tracker.state
+        yaw = math.degrees(st.attitude.yaw_rad) if st.attitude is not None else 0.0
+        v = self.app.cfg.vehicle
+        out = []
+        for s in sites:
+            sid = site_id(s)
+            if sid in exclude:
+                continue
+            axis = self.axes.get(sid, (s.heading_deg + yaw) % 180.0)
+            out.append(StripSite(sid, self.ne(s.lat_deg, s.lon_deg), axis,
+                                 max(v.footprint_length_m, v.footprint_width_m),
+                                 min(v.footprint_length_m, v.footprint_width_m), s.risk))
+            if len(out) >= MAX_STRIPS:
+                break
+        return out
+
+    # ------------------------------------------------------------------ actions
+    def execute(self, a: Any, ctx: Any) -> Any:
+        """Run one glide action (answers come as events posted to the app)."""
+        if isinstance(a, GlideSetup):
+            self.setup_t_s = ctx.t_s
+            self._spawn("setup", self._setup())
+        elif isinstance(a, PlanGlide):
+            self._spawn("plan", self._plan(a))
+        elif isinstance(a, FlyGlide):
+            self._spawn("fly", self._fly(a))
+        elif isinstance(a, LeaveLoiter):
+            self._spawn("exit", self._leave_loiter(a))
+        return None
+
+    async def _setup(self) -> None:
+        if self._blocked():
+            return
+        st = self.app.tracker.state
+        w = wind_estimate(st) or (0.0, 0.0)
+        self.gp = speed_to_fly(glide_params(self.app.cfg), math.hypot(*w), self.fw.max_glide_mps)
+        try:
+            got = await glide_switch(self.app.link, st.autopilot, self.gp.best_glide_mps)
+            self.app.journal.write("glide_switch", self.app.now(), params=got,
+                                   airspeed_mps=self.gp.best_glide_mps)
+        except Exception as e:  # noqa: BLE001 - the glide goes on: planning does not need it
+            self.app.journal.write("glide_switch", self.app.now(), error=f"{type(e).__name__}: {e}")
+            self.app.link.send_statustext("FL: glide switch failed"[:50], 4)
+
+    async def _plan(self, a: PlanGlide) -> None:
+        gs = self.glide_state()
+        st = self.app.tracker.state
+        if gs is None or not self._ensure_frame(st, a.sites):
+            self.app.post(GlidePlanned(self.app.now(), None, "", (0.0, 0.0), None,
+                                       ("no position",)))
+            return
+        strips = self.strips(a.sites, a.exclude)
+        gp, sp = self.gp, self.sp
+        cur = a.current if isinstance(a.current, ApproachPlan) else None
+
+        def work() -> tuple[Any, float | None]:
+            ch = choose(gs, strips, gp, sp)
+            keep = None
+            if cur is not None:
+                keep = exit_excess_m(gs, self.course_deg(), cur, gp, self.fw.wp_radius_m)
+            return ch, keep
+
+        ch, keep = await self.app._compute(work)
+        pl = ch.plan
+        fp = footprint(gs, gp)
+        self.app.journal.write(
+            "glide_plan", self.app.now(), height_m=gs.height_agl_m, wind_ne_mps=gs.wind_ne_mps,
+            airspeed_mps=gp.best_glide_mps, keep_margin_m=keep,
+            footprint_latlon=[self.latlon(v) for v in fp.vertices_ne_m],
+            strips=[{"id": s.site_id, "centre": self.latlon(s.centre_ne_m), "axis_deg": s.axis_deg}
+                    for s in strips],
+            refused=list(ch.refused), site_id=pl.landing.site.site_id if pl else "",
+            path_latlon=[self.latlon(p) for p in pl.path_ne_m] if pl else [],
+            aim_latlon=self.latlon(pl.aim_ne_m) if pl else None,
+            heading_deg=pl.landing.heading_deg if pl else None,
+            margin_m=pl.margin_m if pl else None, laps=pl.laps if pl else None,
+            straight_latlon=self.latlon(ch.straight_ahead_ne_m))
+        self.app.post(GlidePlanned(self.app.now(), pl, pl.landing.site.site_id if pl else "",
+                                   ch.straight_ahead_ne_m, keep, tuple(ch.refused)))
+
+    def _mission(self, a: FlyGlide) -> list[MissionItem]:
+        st = self.app.tracker.state
+        assert self.frame is not None and self.strip_alt_amsl_m is not None
+        home = st.home
+        home_alt = home.alt_amsl_m if home is not None else self.frame.alt0_m
+        home_t = (home.lat_deg, home.lon_deg, home.alt_amsl_m) if home is not None else (
+            self.frame.lat0_deg, self.frame.lon0_deg, self.frame.alt0_m)
+        if a.plan is not None:
+            return glide_mission(to_glide_approach(a.plan, self.frame, self.strip_alt_amsl_m,
+                                                   home_alt, self.gp.best_glide_mps), home_t)
+        la, lo = self.latlon(a.straight_ne_m)
+        return [home_item(*home_t), land_start(la, lo),
+                land(la, lo, self.strip_alt_amsl_m - home_alt)]
+
+    async def _fly(self, a: FlyGlide) -> None:
+        app = self.app
+        if self._blocked():
+            return
+        try:
+            items = self._mission(a)
+            await self.mc.upload(items)
+            if self._blocked():
+                return
+            await self.mc.set_current(1)
+            if app.tracker.state.mode != FlightMode.AUTO:
+                await app.adapter.set_mode(FlightMode.AUTO)
+            compare_items(items, await self.mc.download(), start=1)
+        except Exception as e:  # noqa: BLE001 - answered as a failed upload
+            detail = f"{type(e).__name__}: {e}"
+            app.journal.write("glide_mission", app.now(), ok=False, error=detail)
+            app.post(GlideUploaded(False, detail[:80]))
+            return
+        self.items, self.plan = items, a.plan
+        self.loiter_seq = loiter_index(items)
+        self.land_seq = next(i for i, it in enumerate(items) if it.command == CMD_NAV_LAND)
+        self._exit_sent = self._final_sent = False
+        if a.plan is not None:
+            self.aim = {"aim_latlon": self.latlon(a.plan.aim_ne_m),
+                        "heading_deg": a.plan.landing.heading_deg,
+                        "site_id": a.plan.landing.site.site_id}
+        else:
+            self.aim = {"aim_latlon": self.latlon(a.straight_ne_m), "heading_deg": None,
+                        "site_id": ""}
+        if app.stats.first_command_t_s is None:
+            app.stats.first_command_t_s, app.stats.first_command = app.now(), "mission"
+        app.journal.write("glide_mission", app.now(), ok=True, items=len(items),
+                          loiter_seq=self.loiter_seq, land_seq=self.land_seq, **self.aim)
+        app.post(GlideUploaded(True, f"{len(items)} items"))
+
+    async def _leave_loiter(self, a: LeaveLoiter) -> None:
+        if self._blocked() or self.loiter_seq is None or self.seq > self.loiter_seq:
+            return  # gone on by itself
+        try:
+            await self.mc.set_current(self.loiter_seq + 1)
+        except Exception as e:  # noqa: BLE001 - retried at the next tick
+            self._exit_sent = False
+            self.app.journal.write("error", self.app.now(), where="leave loiter", error=str(e))
+
+    # ------------------------------------------------------------------ the watch
+    def tick(self, now: float) -> None:
+        m = self.app.machine
+        if m.state == State.MONITORING:
+            if self.detector.fired is not None and m.trigger is None:
+                self.reset()
+            return
+        if m.state not in GLIDING or self.plan is None and not self.items:
+            return
+        if self.land_seq is not None and self.seq >= self.land_seq and not self._final_sent:
+            self._final_sent = True
+            self.app.post(GlideProgress("final", seq=self.seq))
+            return
+        if m.state != State.LOITERING or self._exit_sent or self.plan is None:
+            return
+        gs = self.glide_state()
+        if gs is None or self.loiter_seq is None:
+            return
+        course = self.course_deg()
+        if self.seq > self.loiter_seq or loiter_exit_now(gs, course, self.plan, self.gp,
+                                                         wp_radius_m=self.fw.wp_radius_m):
+            self._exit_sent = True
+            ex = exit_excess_m(gs, course, self.plan, self.gp, self.fw.wp_radius_m)
+            self.app.post(GlideProgress("exit", ex if math.isfinite(ex) else 0.0, self.seq))
+
+    def reset(self) -> None:
+        """The next flight."""
+        self.detector.reset()
+        self.frame = None
+        self.strip_alt_amsl_m = None
+        self.items, self.plan, self.loiter_seq, self.land_seq = [], None, None, None
+
+
+def attach(app: Any) -> GlideSupervisor | None:
+    """The app's hook: a supervisor (its detector in the trigger monitor) for a fixed-wing."""
+    if app.cfg.vehicle.kind != "fixed_wing":
+        return None
+    sup = GlideSupervisor(app)
+    app.monitor.engine_out = sup.detector
+    return sup

@@ -55,6 +55,8 @@ class DemoResult:
             lines.append(f"  touchdown: {r.touchdown_lat_deg:.7f}, {r.touchdown_lon_deg:.7f} on "
                          f"{r.touchdown_class} ({safe}, footprint "
                          f"{100 * (r.touchdown_safe_fraction or 0):.0f} % safe ground)")
+        for k, v in (r.glide or {}).items():  # fixed-wing engine out
+            lines.append(f"  {k.replace('_', ' ')}: {v}")
         if r.distance_to_site_m is not None:
             lines.append(f"  distance to the chosen site: {r.distance_to_site_m:.2f} m")
         if r.trigger_to_reposition_real_s is not None:

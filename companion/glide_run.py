@@ -67,7 +67,9 @@ _WORLDS: dict[tuple[int, tuple[float, ...]], Any] = {}
 
 
 def _world(seed: int, home: tuple[float, float, float]) -> Any:
-    key = (seed, home)
+    """The world of a seed centred at ``home`` (lat, lon, ground alt): where the engine fails
+    (the plane's loiter after its take-off), so the whole glide is over it."""
+    key = (seed, tuple(round(x, 5) for x in home))
     if key not in _WORLDS:
         if len(_WORLDS) >= 2:
             _WORLDS.pop(next(iter(_WORLDS)))
@@ -111,7 +113,7 @@ async def run_glide_async(res: Any, name: str, autopilot: str, seed: int, log_pa
     simcfg = SimConfig(autopilot=autopilot, vehicle="plane", plane_model="tecs", seed=seed,
                        wind=WindParams(wind, case.gust_mps, 3.0))
     home = simcfg.home
-    world = _world(seed, (home[0], home[1], home[2]))
+    world: Any = None
     sim = Simulator(simcfg)
     cfg = app_config(log_path, camera_wh)
     res.notes.append(f"engine out at {case.height_m:g} m AGL, wind {case.wind_mps:g} m/s from "
@@ -134,15 +136,12 @@ async def run_glide_async(res: Any, name: str, autopilot: str, seed: int, log_pa
                 return (tr.lat_deg, tr.lon_deg, tr.alt_amsl_m, tr.roll_rad, tr.pitch_rad,
                         tr.yaw_rad)
 
-            camera = WorldSource(world, intr, Mount(), pose_fn, cfg.camera.latency_s, seed,
-                                 render_t_fn=lambda _t: sim.t_s)
-
             def truth() -> dict[str, Any]:
                 tr = sim.truth
                 return {"lat_deg": tr.lat_deg, "lon_deg": tr.lon_deg, "alt_rel_m": tr.alt_rel_m,
                         "t_sim_s": tr.t_s}
 
-            app = ForcedLandingApp(cfg, comp_link, comp, camera, journal, intrinsics=intr,
+            app = ForcedLandingApp(cfg, comp_link, comp, None, journal, intrinsics=intr,
                                    mount=Mount(), vtime=True, truth_fn=truth)
             app_task = asyncio.create_task(app.run(), name="app")
             await gcs.wait_state(lambda st: st.position is not None and st.home is not None
@@ -151,6 +150,12 @@ async def run_glide_async(res: Any, name: str, autopilot: str, seed: int, log_pa
             await set_param(gcs_link, "TKOFF_ALT", case.height_m)
             await gcs.takeoff(case.height_m, wait=False)
             await gcs.wait_state(lambda st: st.mode_raw == 12, 300.0, "loiter at height")
+            # the world (and the camera over it) centred where the plane loiters
+            tr0 = sim.truth
+            world = _world(seed, (tr0.lat_deg, tr0.lon_deg, home[2]))
+            app.camera = WorldSource(world, intr, Mount(), pose_fn, cfg.camera.latency_s, seed,
+                                     render_t_fn=lambda _t: sim.t_s)
+            centre = (tr0.lat_deg, tr0.lon_deg)
             await asyncio.sleep(10.0 + 10.0 * rng.random())
             t_fail = loop.time()
             sim.inject(Failure.make("engine", sim.t_s, mul=0.0))
@@ -176,10 +181,16 @@ async def run_glide_async(res: Any, name: str, autopilot: str, seed: int, log_pa
             with contextlib.suppress(BaseException):
                 await asyncio.wait_for(app_task, 5.0)
             _score(res, app, sim, world, cfg, t_fail, links)
+            res.notes.append(f"world centred at the loiter {centre[0]:.6f}, {centre[1]:.6f}")
             for lk in (gcs_link, comp_link):
                 with contextlib.suppress(BaseException):
                     await lk.close()
     finally:
+        from companion.scenarios import save_map  # (scenarios imports this module)
+
+        if world is not None:
+            with contextlib.suppress(Exception):
+                save_map(world, log_path, 0.0, 0.0, 750.0, m_per_px=2.0)
         journal.write("scenario", loop.time(), result={
             k: v for k, v in dataclasses.asdict(res).items() if k != "statustexts"})
         journal.close()

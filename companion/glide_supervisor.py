@@ -75,6 +75,7 @@ log = logging.getLogger(__name__)
 
 ACTIONS = (GlideSetup, PlanGlide, FlyGlide, LeaveLoiter)
 MAX_STRIPS = 5  # strips planned per re-plan (each plan ≈ 0.1 s of CPU)
+EXIT_MAX_TURN_DEG = 150.0
 
 
 def glide_params(cfg: Any) -> GlideParams:
@@ -94,11 +95,12 @@ def strip_params(cfg: Any) -> StripParams:
 
 
 def speed_to_fly(gp: GlideParams, wind_mps: float, max_mps: float) -> GlideParams:
-    """Into a wind fly faster: best glide + half the wind speed (the pilots' rule), capped;
-    unchanged without a polar."""
+    """Into a wind fly faster: best glide + 0.3 × the wind speed, capped; unchanged without a
+    polar. (The pilots' rule is + half the wind; on the draggy sitl airframe — L/D 4.7 at
+    11 m/s, 2.5 at 16 — that lost the loiter its height in a 10 m/s wind.)"""
     if gp.polar_a <= 0.0 and gp.polar_b <= 0.0:
         return gp
-    return gp.at_airspeed(min(max_mps, gp.best_glide_mps + 0.5 * wind_mps))
+    return gp.at_airspeed(min(max_mps, gp.best_glide_mps + 0.3 * wind_mps))
 
 
 def polygon_axis_deg(poly_ne_m: np.ndarray) -> float:
@@ -133,6 +135,10 @@ class GlideSupervisor:
         self._tasks: set[asyncio.Task[Any]] = set()
         self.mc = MissionClient(app.link, timeout_s=1.0)
         self.setup_t_s: float | None = None
+        self.switched_mps = math.nan  # airspeed the glide switch has written
+        self.wind_mps = 0.0
+        # id(plan) -> (plan, the glide it was planned at)
+        self.plan_gp: dict[int, tuple[ApproachPlan, GlideParams]] = {}
         self.aim: dict[str, Any] | None = None  # aim point + heading of the plan flown
         if hasattr(app.link, "add_listener"):
             app.link.add_listener(self._on_msg)
@@ -229,6 +235,11 @@ class GlideSupervisor:
                 break
         return out
 
+    def gp_of(self, plan: Any) -> GlideParams:
+        """The glide (airspeed) ``plan`` was made for (the present one if unknown)."""
+        got = self.plan_gp.get(id(plan)) if plan is not None else None
+        return got[1] if got is not None and got[0] is plan else self.gp
+
     # ------------------------------------------------------------------ actions
     def execute(self, a: Any, ctx: Any) -> Any:
         """Run one glide action (answers come as events posted to the app)."""
@@ -248,9 +259,10 @@ class GlideSupervisor:
             return
         st = self.app.tracker.state
         w = wind_estimate(st) or (0.0, 0.0)
-        self.gp = speed_to_fly(glide_params(self.app.cfg), math.hypot(*w), self.fw.max_glide_mps)
+        self.wind_mps = math.hypot(*w)
         try:
             got = await glide_switch(self.app.link, st.autopilot, self.gp.best_glide_mps)
+            self.switched_mps = self.gp.best_glide_mps
             self.app.journal.write("glide_switch", self.app.now(), params=got,
                                    airspeed_mps=self.gp.best_glide_mps)
         except Exception as e:  # noqa: BLE001 - the glide goes on: planning does not need it
@@ -265,18 +277,29 @@ class GlideSupervisor:
                                        ("no position",)))
             return
         strips = self.strips(a.sites, a.exclude)
-        gp, sp = self.gp, self.sp
+        sp = self.sp
         cur = a.current if isinstance(a.current, ApproachPlan) else None
+        base = glide_params(self.app.cfg)
+        fast = speed_to_fly(base, math.hypot(*gs.wind_ne_mps), self.fw.max_glide_mps)
+        speeds = [base] + ([fast] if fast.best_glide_mps > base.best_glide_mps + 0.5 else [])
+        course = self.course_deg()
 
-        def work() -> tuple[Any, float | None]:
-            ch = choose(gs, strips, gp, sp)
+        def work() -> tuple[Any, GlideParams, float | None]:
+            # the speed (best glide, or faster into the wind) whose plan keeps more margin
+            chs = [(choose(gs, strips, g, sp), g) for g in speeds]
+            ch, g = max(chs, key=lambda c: c[0].plan.margin_m if c[0].plan else -math.inf)
             keep = None
             if cur is not None:
-                keep = exit_excess_m(gs, self.course_deg(), cur, gp, self.fw.wp_radius_m)
-            return ch, keep
+                keep = exit_excess_m(gs, course, cur, self.gp_of(cur),
+                                     self.fw.wp_radius_m)
+            return ch, g, keep
 
-        ch, keep = await self.app._compute(work)
+        ch, gp, keep = await self.app._compute(work)
         pl = ch.plan
+        if pl is not None:
+            self.plan_gp[id(pl)] = (pl, gp)
+            while len(self.plan_gp) > 64:
+                del self.plan_gp[next(iter(self.plan_gp))]
         fp = footprint(gs, gp)
         self.app.journal.write(
             "glide_plan", self.app.now(), height_m=gs.height_agl_m, wind_ne_mps=gs.wind_ne_mps,
@@ -301,8 +324,9 @@ class GlideSupervisor:
         home_t = (home.lat_deg, home.lon_deg, home.alt_amsl_m) if home is not None else (
             self.frame.lat0_deg, self.frame.lon0_deg, self.frame.alt0_m)
         if a.plan is not None:
+            gp = self.gp_of(a.plan)
             return glide_mission(to_glide_approach(a.plan, self.frame, self.strip_alt_amsl_m,
-                                                   home_alt, self.gp.best_glide_mps), home_t)
+                                                   home_alt, gp.best_glide_mps), home_t)
         la, lo = self.latlon(a.straight_ne_m)
         return [home_item(*home_t), land_start(la, lo),
                 land(la, lo, self.strip_alt_amsl_m - home_alt)]
@@ -313,10 +337,15 @@ class GlideSupervisor:
             return
         try:
             items = self._mission(a)
+            gp = self.gp_of(a.plan)
+            if abs(gp.best_glide_mps - self.switched_mps) > 0.1:  # the plan's speed to fly
+                await glide_switch(app.link, app.tracker.state.autopilot, gp.best_glide_mps)
+                self.switched_mps = gp.best_glide_mps
             await self.mc.upload(items)
             if self._blocked():
                 return
             await self.mc.set_current(1)
+            self.seq = -1  # the old mission's MISSION_CURRENT no longer counts
             if app.tracker.state.mode != FlightMode.AUTO:
                 await app.adapter.set_mode(FlightMode.AUTO)
             compare_items(items, await self.mc.download(), start=1)
@@ -326,6 +355,7 @@ class GlideSupervisor:
             app.post(GlideUploaded(False, detail[:80]))
             return
         self.items, self.plan = items, a.plan
+        self.gp = gp
         self.loiter_seq = loiter_index(items)
         self.land_seq = next(i for i, it in enumerate(items) if it.command == CMD_NAV_LAND)
         self._exit_sent = self._final_sent = False
@@ -370,8 +400,11 @@ class GlideSupervisor:
         if gs is None or self.loiter_seq is None:
             return
         course = self.course_deg()
-        if self.seq > self.loiter_seq or loiter_exit_now(gs, course, self.plan, self.gp,
-                                                         wp_radius_m=self.fw.wp_radius_m):
+        # the turn toward the final waypoint at most EXIT_MAX_TURN_DEG: near 180° the turn's
+        # direction (and with it the predicted excess) flips by tens of metres
+        if self.seq > self.loiter_seq or loiter_exit_now(
+                gs, course, self.plan, self.gp, max_turn_deg=EXIT_MAX_TURN_DEG,
+                wp_radius_m=self.fw.wp_radius_m):
             self._exit_sent = True
             ex = exit_excess_m(gs, course, self.plan, self.gp, self.fw.wp_radius_m)
             self.app.post(GlideProgress("exit", ex if math.isfinite(ex) else 0.0, self.seq))

@@ -20,10 +20,11 @@ from typing import Any
 import pymap3d
 
 from companion.journal import GEOJSON_NAME, read_journal
+from companion.report_glide import glide_layers
 
 _TIMELINE_KINDS = ("trigger", "state", "status", "command", "ack", "mode", "verify", "yield",
                    "camera", "link", "error", "operator", "controllability", "touchdown",
-                   "suppressed", "note", "drift")
+                   "suppressed", "note", "drift", "glide_switch", "glide_mission")
 
 
 def _ne(lat: float, lon: float, lat0: float, lon0: float) -> tuple[float, float]:
@@ -101,7 +102,9 @@ def build_report(log_dir: str | Path) -> str:
                            lat0, lon0) for f in sites]
     if touch is not None:
         pts.append(_ne(touch["lat_deg"], touch["lon_deg"], lat0, lon0))
-    svg = _svg(pts, est, tru, sites, polys, touch, meta, d, lat0, lon0)
+    glide = glide_layers(recs, lat0, lon0)  # fixed-wing: footprint, planned path, aim
+    pts += glide.points
+    svg = _svg(pts, est, tru, sites, polys, touch, meta, d, lat0, lon0, glide.svg)
 
     # ---- timeline
     rows = []
@@ -154,6 +157,8 @@ def build_report(log_dir: str | Path) -> str:
                   "task_errors", "sim_s", "wall_s"):
             if k in scen:
                 summ.append(f"<tr><th>{_esc(k)}</th><td>{_esc(_fmt(scen[k]))}</td></tr>")
+        for k, v in (scen.get("glide") or {}).items():  # fixed-wing touchdown figures
+            summ.append(f"<tr><th>{_esc(k)}</th><td>{_esc(_fmt(v))}</td></tr>")
     if touch is not None:
         summ.append(f"<tr><th>touchdown (estimate)</th><td>{touch['lat_deg']:.7f}, "
                     f"{touch['lon_deg']:.7f}</td></tr>")
@@ -180,7 +185,8 @@ def build_report(log_dir: str | Path) -> str:
 def _svg(pts: list[tuple[float, float]], est: list[tuple[float, float]],
          tru: list[tuple[float, float]], sites: list[dict[str, Any]],
          polys: list[dict[str, Any]], touch: dict[str, Any] | None, meta: dict[str, Any] | None,
-         d: Path, lat0: float, lon0: float) -> str:
+         d: Path, lat0: float, lon0: float,
+         extra: Any = None) -> str:
     """Inline SVG in local metres (east → x, north → up)."""
     if not pts:
         return "<p>(no trajectory recorded)</p>"
@@ -227,6 +233,8 @@ def _svg(pts: list[tuple[float, float]], est: list[tuple[float, float]],
             pp = " ".join("{:.1f},{:.1f}".format(*xy(n, e)) for n, e in line)
             out.append(f"<polyline points='{pp}' fill='none' stroke='{col}' stroke-width='2'>"
                        f"<title>trajectory ({name})</title></polyline>")
+    if extra is not None:
+        out.extend(extra(xy))
     if touch is not None:
         x, y = xy(*_ne(touch["lat_deg"], touch["lon_deg"], lat0, lon0))
         out.append(f"<g><line x1='{x - 8:.1f}' y1='{y - 8:.1f}' x2='{x + 8:.1f}' y2='{y + 8:.1f}' "

@@ -86,7 +86,7 @@ def test_table_is_data_and_complete() -> None:
     import typing
 
     events = typing.get_args(Event)
-    assert len(events) == 7
+    assert len(events) == 10  # 7 + the glide's GlidePlanned, GlideUploaded, GlideProgress
     handled = {(st, r.event) for r in TABLE
                for st in (r.state if isinstance(r.state, frozenset) else {r.state})}
     every = {(st, ev) for st in State for ev in events}

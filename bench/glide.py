@@ -1,20 +1,25 @@
 """Fixed-wing engine-out: detection latency on the real ArduPlane recordings (and the false
-triggers on the nominal copter / PX4 recordings), then seeded closed-loop glide landings in the
-sitl ArduPlane (:mod:`companion.glide_scenario`: detect, glide switch, plan, mission, AUTO).
+triggers on the nominal copter / PX4 recordings), then seeded glide landings flown by the app
+itself (:mod:`companion.glide_run`: :class:`companion.app.ForcedLandingApp` with
+``vehicle.kind = "fixed_wing"`` beside the sitl plane, strips from the synthetic camera).
 
 Detection: every recording of ``../shared/data/sitl`` is replayed through
 :class:`flight.state.StateTracker` and :class:`companion.engine_out.EngineOutDetector` (both
 signatures, and the energy signature alone as for a vehicle without rpm telemetry). The latency
 is from the SIM_ENGINE_FAIL=4 PARAM_SET (the failure, plane/README.md) to the detection.
 
-Glide landings: ``--runs`` seeded scenarios (seed i: height 100/200/400 m AGL, wind 0/5/10 m/s
-from a random direction, strip near (0.25 of the footprint) or far (0.6)), each flown by the app
-and by the naive straight-in mission (THR_MAX 100, DO_LAND_START + NAV_LAND, as in
-glide_naive_mission.tlog). Errors are from the aim point along the landing heading; "safe" =
-stopped on the strip with < 3 m/s at touchdown; "reachable" = the planner found a plan.
+Glide landings: seeds 101..130 (``SEEDS``; the scenarios were developed on seeds 1 and 2):
+engine out at 100 / 200 / 400 m AGL, wind 0 / 5 / 10 m/s (+0.5 m/s gusts) from a seeded
+direction, over a seeded world. The app detects, switches to gliding, picks a strip from the
+camera, plans, uploads, flies AUTO, leaves the loiter and re-plans. Errors are from the plan's
+aim point along its landing heading (first ground contact); "safe" = what it rolled over from
+touchdown to the stop is ≥ 95 % safe ground truth and the touchdown < 3 m/s vertically; the
+medians are over the runs that flew a strip plan. For comparison, the naive straight-in
+mission (THR_MAX 100, DO_LAND_START + NAV_LAND, as in glide_naive_mission.tlog) is flown by
+:mod:`companion.glide_scenario` with the same seed, height and wind.
 
-Usage: ``python bench/glide.py [--data ../shared/data/sitl] [--runs 30]``. Last line:
-``safe_rate=… reachable_rate=… along_err_m_p50=… cross_err_m_p50=… heading_err_deg_p50=…
+Usage: ``python bench/glide.py [--runs 30] [--autopilot ardupilot] [--no-naive]``. Last line:
+``safe_rate=… planned_rate=… along_err_m_p50=… cross_err_m_p50=… heading_err_deg_p50=…
 detect_s_p50=… naive_along_err_m_p50=… real_detect_s_p50=… false_triggers=…``.
 """
 
@@ -25,8 +30,6 @@ import os
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
-import dataclasses  # noqa: E402
-import random  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -41,6 +44,7 @@ from companion.engine_out import (  # noqa: E402
     EngineOutDetector,
     EngineOutParams,
 )
+from companion.glide_run import GlideCase, run_glide  # noqa: E402
 from companion.glide_scenario import GlideScenario, run_scenario  # noqa: E402
 from flight.state import StateTracker, tlog_messages  # noqa: E402
 from flight.tlog import iter_tlog  # noqa: E402
@@ -109,57 +113,91 @@ def detection(data: Path) -> tuple[list[float], list[float], int]:
     return both, energy, false
 
 
-def scenario(i: int) -> GlideScenario:
-    rng = random.Random(1000 + i)
-    return GlideScenario(seed=i, height_m=(100.0, 200.0, 400.0)[i % 3],
-                         wind_mps=(0.0, 5.0, 10.0)[(i // 3) % 3],
-                         wind_from_deg=rng.uniform(0.0, 360.0),
-                         site_frac=(0.25, 0.6)[(i // 9) % 2])
+SEEDS = tuple(range(101, 131))  # not the seeds the planner / scenarios were tuned on (1, 2)
 
 
-def glides(runs: int) -> dict[str, float]:
-    print(f"== closed-loop glide landings in the sitl ArduPlane ({runs} seeded runs)")
-    print(f"{'seed':>4s} {'h m':>5s} {'wind':>5s} {'frac':>5s} {'det s':>6s} {'along':>7s} "
-          f"{'cross':>6s} {'hdg':>6s} {'vz':>5s} safe  naive_along")
-    res, naive = [], []
-    for i in range(runs):
-        sc = scenario(i)
-        r = run_scenario(sc)
-        n = run_scenario(dataclasses.replace(sc, strategy="naive"))
-        res.append(r)
-        naive.append(n)
-        def f(x: float | None, w: int = 7) -> str:
-            return f"{x:{w}.1f}" if x is not None else f"{'-':>{w}s}"
-        print(f"{i:4d} {sc.height_m:5.0f} {sc.wind_mps:5.1f} {sc.site_frac:5.2f} "
-              f"{r.detect_latency_s or float('nan'):6.2f} {f(r.touchdown_along_err_m)} "
-              f"{f(r.touchdown_cross_err_m, 6)} {f(r.touchdown_heading_err_deg, 6)} "
-              f"{f(r.touchdown_vspeed_mps, 5)} {str(r.safe):5s} {f(n.touchdown_along_err_m)}"
-              + ("" if r.laps is not None else f"  {r.detail}"), flush=True)
-    flown = [r for r in res if r.touchdown_along_err_m is not None]
-    nflown = [abs(n.touchdown_along_err_m) for n in naive if n.touchdown_along_err_m is not None]
+def case(seed: int) -> GlideCase:
+    """Seed → engine out at 100 / 200 / 400 m AGL, wind 0 / 5 / 10 m/s (direction seeded)."""
+    i = seed - SEEDS[0]
+    return GlideCase(height_m=(100.0, 200.0, 400.0)[i % 3],
+                     wind_mps=(0.0, 5.0, 10.0)[(i // 3) % 3], gust_mps=0.5)
+
+
+def naive(seed: int, c: GlideCase, wind_from_deg: float) -> float | None:
+    """The naive straight-in (THR_MAX 100, DO_LAND_START + NAV_LAND) of glide_scenario, same
+    seed, height and wind: |along-track error| from its aim point (None: no touchdown)."""
+    r = run_scenario(GlideScenario(seed=seed, height_m=c.height_m, wind_mps=c.wind_mps,
+                                   wind_from_deg=wind_from_deg, gust_mps=c.gust_mps,
+                                   strategy="naive"))
+    return None if r.touchdown_along_err_m is None else abs(r.touchdown_along_err_m)
+
+
+def glides(seeds: tuple[int, ...], autopilots: tuple[str, ...], with_naive: bool,
+           log_root: Path | None) -> dict[str, float]:
+    print(f"== glide landings through the app (forcedland's ForcedLandingApp, sitl plane), "
+          f"seeds {seeds[0]}..{seeds[-1]} ({len(seeds)}), autopilots {', '.join(autopilots)}")
+    print(f"{'ap':9s} {'seed':>4s} {'h m':>5s} {'wind':>5s} {'det s':>6s} {'along':>7s} "
+          f"{'cross':>6s} {'hdg':>6s} {'vz':>5s} {'outcome':14s} safe  naive_along  wall_s")
+    res, nv = [], []
+    for ap in autopilots:
+        for seed in seeds:
+            c = case(seed)
+            d = log_root / f"{ap}-{seed}" if log_root else None
+            r = run_glide(c, seed, ap, d)
+            g = r.glide or {}
+            res.append(r)
+            wind_from = next((float(n.split("from ")[1].split()[0]) for n in r.notes
+                              if "wind" in n and "from " in n), 0.0)
+            na = naive(seed, c, wind_from) if with_naive and ap == "ardupilot" else None
+            if na is not None:
+                nv.append(na)
+
+            def f(x: float | None, w: int = 7) -> str:
+                return f"{x:{w}.1f}" if x is not None else f"{'-':>{w}s}"
+            why = "" if r.outcome == "landed" else "  " + "; ".join(
+                n for n in r.notes if n.startswith("run failed"))[:120]
+            print(f"{ap:9s} {seed:4d} {c.height_m:5.0f} {c.wind_mps:5.1f} "
+                  f"{f(g.get('detect_latency_s'), 6)} {f(g.get('touchdown_along_err_m'))} "
+                  f"{f(g.get('touchdown_cross_err_m'), 6)} "
+                  f"{f(g.get('touchdown_heading_err_deg'), 6)} "
+                  f"{f(g.get('touchdown_vspeed_mps'), 5)} {r.outcome:14s} "
+                  f"{str(bool(r.touchdown_safe)):5s} {f(na, 11)}  {r.wall_s:6.1f}{why}",
+                  flush=True)
+    flown = [r.glide for r in res if r.glide and r.glide.get("touchdown_along_err_m") is not None]
+
     def med(xs: list[float]) -> float:
         return float(np.median(xs)) if xs else float("nan")
+    outcomes: dict[str, int] = {}
+    for r in res:
+        outcomes[r.outcome] = outcomes.get(r.outcome, 0) + 1
+    print("outcomes: " + ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items())))
     return {
-        "safe_rate": sum(r.safe for r in res) / len(res),
-        "reachable_rate": len(flown) / len(res),
-        "along_err_m_p50": med([abs(r.touchdown_along_err_m or 0.0) for r in flown]),
-        "cross_err_m_p50": med([abs(r.touchdown_cross_err_m or 0.0) for r in flown]),
-        "heading_err_deg_p50": med([abs(r.touchdown_heading_err_deg or 0.0) for r in flown]),
-        "detect_s_p50": med([r.detect_latency_s for r in res if r.detect_latency_s is not None]),
-        "naive_along_err_m_p50": med(nflown),
+        "safe_rate": sum(bool(r.touchdown_safe) for r in res) / len(res),
+        "planned_rate": len(flown) / len(res),
+        "along_err_m_p50": med([abs(g["touchdown_along_err_m"]) for g in flown]),
+        "cross_err_m_p50": med([abs(g["touchdown_cross_err_m"]) for g in flown]),
+        "heading_err_deg_p50": med([abs(g["touchdown_heading_err_deg"]) for g in flown]),
+        "detect_s_p50": med([r.glide["detect_latency_s"] for r in res
+                             if r.glide and r.glide.get("detect_latency_s") is not None]),
+        "naive_along_err_m_p50": med(nv),
     }
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path(_ROOT).parent / "shared" / "data" / "sitl")
-    ap.add_argument("--runs", type=int, default=30)
+    ap.add_argument("--runs", type=int, default=len(SEEDS), help="the first N of the seeds")
+    ap.add_argument("--autopilot", action="append", choices=("ardupilot", "px4"),
+                    help="flavour(s) (default: ardupilot; the sitl plane is ArduPilot-only)")
+    ap.add_argument("--no-naive", action="store_true", help="skip the naive comparison")
+    ap.add_argument("--log-root", type=Path, default=None, help="keep each run's logs here")
     args = ap.parse_args()
     both, energy, false = detection(args.data)
     print(f"real recordings: detect_s_p50={np.median(both):.2f} detect_s_max={max(both):.2f} "
           f"detect_energy_s_p50={np.median(energy):.2f} "
           f"detect_energy_s_max={max(energy):.2f} false_triggers={false}")
-    g = glides(args.runs)
+    g = glides(SEEDS[: args.runs], tuple(args.autopilot or ("ardupilot",)), not args.no_naive,
+               args.log_root)
     print(" ".join(f"{k}={v:.2f}" for k, v in g.items())
           + f" real_detect_s_p50={np.median(both):.2f} false_triggers={false}")
     return 0

@@ -278,7 +278,14 @@ class FixedWingConfig(_Section):
     runout_m: float = _f(20.0, 0.0, 1000.0, "m", "roll-out beyond the strip")
     max_crosswind_mps: float = _f(6.0, 0.0, 30.0, "m/s", "strips with more crosswind refused")
     aim_margin_m: float = _f(20.0, 0.0, 500.0, "m", "touchdown aim past the strip's near end")
-    loiter_radius_m: float = _f(60.0, 20.0, 1000.0, "m", "smallest loiter radius (WP_LOITER_RAD)")
+    flare_float_m: float = _f(
+        18.0, 0.0, 300.0, "m", "how far past the glide path's ground point the flare floats "
+        "(the mission's NAV_LAND goes this much short of the touchdown aim); ArduPlane flares "
+        "LAND_FLARE_SEC (3 s) above the ground and holds the sink: 18 m is the mean touchdown "
+        "overshoot of the sitl dev runs (seeds 1, 2: +10 m, +25 m) without it")
+    final_min_m: float = _f(50.0, 30.0, 3000.0, "m", "shortest final leg")
+    loiter_radius_m: float = _f(40.0, 20.0, 1000.0, "m", "smallest loiter radius")
+    loiter_radius_max_m: float = _f(120.0, 20.0, 2000.0, "m", "largest loiter radius tried")
     wp_radius_m: float = _f(50.0, 1.0, 500.0, "m", "autopilot waypoint radius (WP_RADIUS)")
     replan_period_s: float = _f(3.0, 0.5, 60.0, "s", "re-plan from the energy state this often")
     throttle_servo: int = _f(3, 0, 16, "", "SERVO_OUTPUT_RAW channel of the throttle (0 = none)")
@@ -301,6 +308,9 @@ class AppConfig:
                               f"below triggers.cell_low_v ({t.cell_low_v})")
         s = self.selection
         fw = self.fixed_wing
+        if fw.loiter_radius_max_m < fw.loiter_radius_m:
+            raise ConfigError("fixed_wing.loiter_radius_max_m", fw.loiter_radius_max_m,
+                              f"at least fixed_wing.loiter_radius_m ({fw.loiter_radius_m})")
         if fw.max_glide_mps < fw.best_glide_mps:
             raise ConfigError("fixed_wing.max_glide_mps", fw.max_glide_mps,
                               f"at least fixed_wing.best_glide_mps ({fw.best_glide_mps})")

@@ -103,9 +103,11 @@ def _along_cross(aim_ne: tuple[float, float], heading_deg: float,
 
 
 async def run_glide_async(res: Any, name: str, autopilot: str, seed: int, log_path: Path,
-                          camera_wh: tuple[int, int] = (1280, 720)) -> Any:
-    """Fill ``res`` (:class:`companion.scenarios.ScenarioResult`) from one run."""
-    case = CASES[name]
+                          camera_wh: tuple[int, int] = (1280, 720),
+                          case: GlideCase | None = None) -> Any:
+    """Fill ``res`` (:class:`companion.scenarios.ScenarioResult`) from one run (``case``:
+    instead of the named one)."""
+    case = case or CASES[name]
     rng = random.Random(seed * 7919 + len(name))
     wind_from = rng.uniform(0.0, 360.0)
     wr = math.radians(wind_from)
@@ -261,3 +263,25 @@ def _score(res: Any, app: Any, sim: Any, world: Any, cfg: AppConfig, t_fail: flo
     res.ok = res.outcome == "landed" and bool(res.touchdown_safe) and not res.crashed
     res.commands_after_yield = s.commands_after_yield
     _ = (links, cfg, time)
+
+
+def run_glide(case: GlideCase, seed: int, autopilot: str = "ardupilot",
+              log_dir: str | Path | None = None) -> Any:
+    """One run of ``case`` on virtual time (a :class:`companion.scenarios.ScenarioResult`)."""
+    import tempfile
+
+    from companion.scenarios import ScenarioResult
+    from sitl import vtime
+
+    res = ScenarioResult("engine_out", autopilot, seed)
+    path = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="fl-glide-"))
+    path.mkdir(parents=True, exist_ok=True)
+    res.log_dir = str(path)
+    wall0 = time.perf_counter()
+    try:
+        vtime.run(run_glide_async(res, "engine_out", autopilot, seed, path, case=case))
+    except Exception as e:  # noqa: BLE001 - a broken run is scored, not raised
+        res.crashed, res.outcome = True, "error"
+        res.notes.append(f"run failed: {type(e).__name__}: {e}")
+    res.wall_s = time.perf_counter() - wall0
+    return res

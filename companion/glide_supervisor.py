@@ -89,9 +89,19 @@ def glide_params(cfg: Any) -> GlideParams:
 def strip_params(cfg: Any) -> StripParams:
     f = cfg.fixed_wing
     return StripParams(width_m=f.strip_width_m, length_m=f.strip_length_m, runout_m=f.runout_m,
-                       max_crosswind_mps=f.max_crosswind_mps, aim_margin_m=f.aim_margin_m,
-                       loiter_radius_m=f.loiter_radius_m,
-                       loiter_radius_max_m=max(f.loiter_radius_m, 160.0))
+                       max_crosswind_mps=f.max_crosswind_mps,
+                       aim_margin_m=max(0.0, f.aim_margin_m - f.flare_float_m),
+                       final_min_m=f.final_min_m, loiter_radius_m=f.loiter_radius_m,
+                       loiter_radius_max_m=f.loiter_radius_max_m)
+
+
+def touchdown_aim_ne_m(plan: ApproachPlan, cfg: Any) -> tuple[float, float]:
+    """Where the touchdown is aimed: the strip's near end + ``aim_margin_m`` (the plan's own
+    aim point is the flare float short of it)."""
+    ld = plan.landing
+    r = math.radians(ld.heading_deg)
+    k = cfg.fixed_wing.aim_margin_m
+    return (ld.near_end_ne_m[0] + k * math.cos(r), ld.near_end_ne_m[1] + k * math.sin(r))
 
 
 def speed_to_fly(gp: GlideParams, wind_mps: float, max_mps: float) -> GlideParams:
@@ -360,7 +370,8 @@ class GlideSupervisor:
         self.land_seq = next(i for i, it in enumerate(items) if it.command == CMD_NAV_LAND)
         self._exit_sent = self._final_sent = False
         if a.plan is not None:
-            self.aim = {"aim_latlon": self.latlon(a.plan.aim_ne_m),
+            self.aim = {"aim_latlon": self.latlon(touchdown_aim_ne_m(a.plan, app.cfg)),
+                        "glide_path_latlon": self.latlon(a.plan.aim_ne_m),
                         "heading_deg": a.plan.landing.heading_deg,
                         "site_id": a.plan.landing.site.site_id}
         else:

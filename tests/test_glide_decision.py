@@ -154,14 +154,17 @@ def test_replan_period_keep_drop_and_straight() -> None:
     # still makes it: keep, nothing sent
     m2, a = step(m, ctx(4.5), GlidePlanned(4.5, pl, s1, (0.0, 0.0), keep_margin_m=12.0))
     assert m2.state == State.LOITERING and a == []
-    # short now: the next strip, the old one dropped
+    # a little short (within the approach reserve): still kept
     other = plan(-200.0, 100.0, sid=site_id(m.sites[1])).plan
     s2 = site_id(m.sites[1])
-    m3, a = step(m, ctx(4.5), GlidePlanned(4.5, other, s2, (0.0, 0.0), keep_margin_m=-6.0))
+    m2, a = step(m, ctx(4.5), GlidePlanned(4.5, other, s2, (0.0, 0.0), keep_margin_m=-9.0))
+    assert m2.state == State.LOITERING and a == []
+    # short beyond the reserve: the next strip, the old one dropped
+    m3, a = step(m, ctx(4.5), GlidePlanned(4.5, other, s2, (0.0, 0.0), keep_margin_m=-16.0))
     assert m3.state == State.UPLOADING and m3.glide.dropped == (s1,) and m3.site_index == 1
-    assert "FL: strip out of reach (margin -6 m) — next" in texts(a)
+    assert "FL: strip out of reach (margin -16 m) — next" in texts(a)
     # short and nothing reachable: straight ahead
-    m4, a = step(m, ctx(4.5), GlidePlanned(4.5, None, "", (900.0, 0.0), keep_margin_m=-6.0))
+    m4, a = step(m, ctx(4.5), GlidePlanned(4.5, None, "", (900.0, 0.0), keep_margin_m=-16.0))
     assert m4.state == State.UPLOADING and m4.glide.straight and m4.glide.dropped == (s1,)
     # straight ahead and still nothing: keep flying it
     m4 = replace(m4, state=State.APPROACH)

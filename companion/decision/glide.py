@@ -112,11 +112,12 @@ def g_replan_due(m: Machine, ctx: Context, ev: Tick) -> bool:
 
 
 def g_keep(m: Machine, ctx: Context, ev: GlidePlanned) -> bool:
-    """The plan in force still makes it (margin ≥ 0), or straight ahead and still nothing."""
+    """The plan in force still makes it (margin ≥ −``glide_keep_margin_m``, the approach
+    reserve), or straight ahead and still nothing."""
     g = _mem(m)
     if g.straight:
         return ev.plan is None
-    return ev.keep_margin_m is not None and ev.keep_margin_m >= 0.0
+    return ev.keep_margin_m is not None and ev.keep_margin_m >= -ctx.params.glide_keep_margin_m
 
 
 def g_glide_failsafe(m: Machine, ctx: Context, ev: ModeChange) -> bool:

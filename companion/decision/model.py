@@ -143,6 +143,10 @@ class MachineParams:
     reject_radius_m: float = 5.0  # m: sites this close to one found unsafe are skipped too
     glide_replan_s: float = 3.0  # s: fixed-wing glide re-plan period
     glide_upload_retries: int = 2  # mission upload / AUTO attempts before straight ahead
+    # m: the plan in force is kept while its margin flown from here is above minus this (the
+    # approach reserve: after the loiter exit the margin is ~0 by design, and a strip must not
+    # be dropped for the model's few metres of error)
+    glide_keep_margin_m: float = 10.0
 
     @staticmethod
     def from_config(cfg: Any) -> MachineParams:
@@ -161,6 +165,7 @@ class MachineParams:
             parachute=cfg.vehicle.parachute,
             min_agl_m=s.min_agl_m,
             glide_replan_s=getattr(getattr(cfg, "fixed_wing", None), "replan_period_s", 3.0),
+            glide_keep_margin_m=getattr(getattr(cfg, "fixed_wing", None), "reserve_m", 10.0),
         )
 
 

@@ -1,0 +1,151 @@
+"""Real ArduPlane 4.7 (``../shared/firmware``, model ``plane``, ×2) with the APP flying the
+engine-out glide: a GCS link takes off to 150 m and kills the engine as the recordings did
+(SIM_ENGINE_MUL 0, SIM_ENGINE_FAIL 4); :class:`companion.app.ForcedLandingApp`
+(``vehicle.kind = "fixed_wing"``) on the companion port detects it from telemetry, writes the
+glide switch, picks a strip from a synthetic camera over a procedural world (centred where the
+plane loiters), plans, uploads the mission (read back), starts AUTO, leaves the loiter itself
+and lands. The touchdown is the position at "SIM Hit ground".
+
+Run alone for the numbers: ``python tests/test_firmware_glide_app.py``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from companion.app import ForcedLandingApp
+from companion.camera_source import WorldSource
+from companion.glide_run import _along_cross, _world, app_config
+from companion.journal import Journal
+from flight.adapters import make_adapter
+from flight.camera import CameraIntrinsics, Mount
+from flight.link import LinkConfig, MavLink
+from flight.params import set_param
+from flight.state import StateTracker
+from tests.firmware_sitl import requires_firmware, start_firmware
+from tests.test_firmware_glide import _arm_when_ready
+
+SPEEDUP = 2.0
+SEED = 3
+
+
+async def fly(fw: Any, log_dir: Path) -> dict[str, Any]:
+    gcs = MavLink(fw.gcs_url, LinkConfig(sysid=255, compid=190))
+    comp = MavLink(fw.url, LinkConfig(tlog_path=str(log_dir / "link.tlog")))
+    await gcs.start()
+    await comp.start()
+    journal = Journal(log_dir, 50)
+    app = None
+    try:
+        tr = StateTracker().attach(gcs)
+        texts = tr.subscribe_statustext(maxsize=512)
+        await gcs.wait_target(30.0)
+        gcs.request_data_stream_all(10)
+        await gcs.commands.set_message_interval("HOME_POSITION", 1.0)
+        await tr.wait_for(lambda st: st.home is not None and st.position is not None
+                          and bool(st.ekf_ok) and (st.gps_fix or 0) >= 3, 120.0, "home, EKF")
+        adapter = await make_adapter(comp, "ardupilot", timeout_s=30.0)
+        await adapter.configure_streams()
+        cfg = app_config(log_dir)
+        intr = CameraIntrinsics.from_fov(1280, 720, cfg.camera.hfov_deg)
+
+        def pose_fn(_t: float) -> tuple[float, ...] | None:
+            st = adapter.state
+            p, a = st.position, st.attitude
+            if p is None or a is None:
+                return None
+            return (p.lat_deg, p.lon_deg, p.alt_amsl_m, a.roll_rad, a.pitch_rad, a.yaw_rad)
+
+        app = ForcedLandingApp(cfg, comp, adapter, None, journal, intrinsics=intr, mount=Mount())
+        app_task = asyncio.create_task(app.run(), name="app")
+        await set_param(gcs, "TKOFF_ALT", 150)
+        await set_param(gcs, "TKOFF_DIST", 1000)
+        await _arm_when_ready(gcs, tr, 120.0)
+        await tr.wait_for(lambda st: st.position is not None and st.position.alt_rel_m > 145,
+                          240.0, "at 150 m")
+        p, h = tr.state.position, tr.state.home
+        assert p is not None and h is not None
+        world = await asyncio.to_thread(_world, SEED, (p.lat_deg, p.lon_deg, h.alt_amsl_m))
+        app.camera = WorldSource(world, intr, Mount(), pose_fn, cfg.camera.latency_s, SEED)
+        await asyncio.sleep(6.0)  # a monitoring selection or two
+        loop = asyncio.get_running_loop()
+        await set_param(gcs, "SIM_ENGINE_MUL", 0)
+        t_fail = loop.time()
+        await set_param(gcs, "SIM_ENGINE_FAIL", 4)
+        hit = None
+        deadline = loop.time() + 400.0 / SPEEDUP
+        got: list[str] = []
+        while hit is None and loop.time() < deadline and not app_task.done():
+            try:
+                t = await texts.get(timeout_s=1.0)
+            except Exception:  # noqa: BLE001 - LinkTimeout: keep waiting
+                continue
+            got.append(t.text)
+            if t.text.startswith("SIM Hit ground"):
+                hit = (tr.state, float(t.text.split()[4]))
+        await asyncio.sleep(3.0)
+        s = app.stats
+        out: dict[str, Any] = {
+            "texts": got, "states": [x[1] for x in s.states], "errors": list(s.errors),
+            "trigger": s.trigger, "hit": hit is not None,
+            "detect_latency_s": None if s.trigger_t_s is None else
+            (s.trigger_t_s - t_fail) * SPEEDUP,
+            "records": list(journal.records)}
+        sup = app.glide
+        if hit is not None and sup is not None and sup.aim is not None and sup.frame is not None:
+            st, vz = hit
+            out["vz_mps"] = vz
+            t_ne = sup.ne(st.position.lat_deg, st.position.lon_deg)
+            a_ne = sup.ne(*sup.aim["aim_latlon"])
+            if sup.aim["heading_deg"] is not None:
+                out["along_m"], out["cross_m"] = _along_cross(a_ne, sup.aim["heading_deg"], t_ne)
+                yaw = math.degrees(st.attitude.yaw_rad) if st.attitude else math.nan
+                out["heading_err_deg"] = (yaw - sup.aim["heading_deg"] + 180.0) % 360 - 180
+        app.stop()
+        await asyncio.wait_for(app_task, 10.0)
+        return out
+    finally:
+        if app is not None:
+            app.stop()
+        journal.close()
+        await comp.close()
+        await gcs.close()
+
+
+def run_real(log_dir: Path) -> dict[str, Any]:
+    with start_firmware("arduplane", speedup=SPEEDUP) as fw:
+        return asyncio.run(fly(fw, log_dir))
+
+
+@requires_firmware
+def test_real_arduplane_app_glide_landing(tmp_path: Path) -> None:
+    r = run_real(tmp_path)
+    assert r["trigger"] is not None and r["trigger"].cause.value == "engine_out", r["states"]
+    assert 0.0 < r["detect_latency_s"] <= 2.0
+    assert r["errors"] == [], r["errors"]
+    recs = r["records"]
+    sw = [x for x in recs if x["kind"] == "glide_switch"]
+    assert sw and sw[0].get("params", {}).get("THR_MAX") == 0.0, sw  # every PARAM_SET echoed
+    missions = [x for x in recs if x["kind"] == "glide_mission"]
+    assert missions and all(x["ok"] for x in missions), missions  # ACK ACCEPTED, read back equal
+    assert "Flight plan received" in r["texts"]
+    assert r["states"][:3] == ["GLIDE_SETUP", "PLANNING", "UPLOADING"], r["states"]
+    assert "FINAL" in r["states"] and r["hit"], r["states"]
+    # one real landing on its strip (60 x 15 m footprint, aim 20 m past its near end), held to
+    # the bounds of the stand-alone real-firmware test
+    assert -20.0 <= r["along_m"] <= 100.0 and abs(r["cross_m"]) <= 12.5, r
+    assert abs(r["heading_err_deg"]) <= 25.0 and r["vz_mps"] < 3.0, r
+
+
+if __name__ == "__main__":
+    r = run_real(Path(tempfile.mkdtemp(prefix="fw-glide-app-")))
+    print({k: v for k, v in r.items() if k not in ("records", "texts")})
+    print(r["texts"][-15:])

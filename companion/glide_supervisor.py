@@ -283,6 +283,10 @@ class GlideSupervisor:
         gs = self.glide_state()
         st = self.app.tracker.state
         if gs is None or not self._ensure_frame(st, a.sites):
+            if a.current is not None:  # a re-plan without a position: fly the plan in force
+                self.app.journal.write("note", self.app.now(), text="glide re-plan: no position "
+                                       "— the mission in force flies on")
+                return
             self.app.post(GlidePlanned(self.app.now(), None, "", (0.0, 0.0), None,
                                        ("no position",)))
             return

@@ -187,6 +187,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path(_ROOT).parent / "shared" / "data" / "sitl")
     ap.add_argument("--runs", type=int, default=len(SEEDS), help="the first N of the seeds")
+    ap.add_argument("--skip", type=int, default=0, help="start at the seed this far in (to "
+                    "split the 30 seeds over processes: the last line is then per part)")
     ap.add_argument("--autopilot", action="append", choices=("ardupilot", "px4"),
                     help="flavour(s) (default: ardupilot; the sitl plane is ArduPilot-only)")
     ap.add_argument("--no-naive", action="store_true", help="skip the naive comparison")
@@ -196,7 +198,7 @@ def main() -> int:
     print(f"real recordings: detect_s_p50={np.median(both):.2f} detect_s_max={max(both):.2f} "
           f"detect_energy_s_p50={np.median(energy):.2f} "
           f"detect_energy_s_max={max(energy):.2f} false_triggers={false}")
-    g = glides(SEEDS[: args.runs], tuple(args.autopilot or ("ardupilot",)), not args.no_naive,
+    g = glides(SEEDS[args.skip: args.skip + args.runs], tuple(args.autopilot or ("ardupilot",)), not args.no_naive,
                args.log_root)
     print(" ".join(f"{k}={v:.2f}" for k, v in g.items())
           + f" real_detect_s_p50={np.median(both):.2f} false_triggers={false}")

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
 from typing import Any
@@ -46,7 +47,14 @@ from companion.decision.model import (
     State,
 )
 from companion.engine_out import EngineOutDetector, EngineOutParams
-from companion.glide import GlideParams, GlideState, footprint, glide_state_from, wind_estimate
+from companion.glide import (
+    G_MPS2,
+    GlideParams,
+    GlideState,
+    footprint,
+    glide_state_from,
+    wind_estimate,
+)
 from companion.glide_plan import (
     ApproachPlan,
     StripParams,
@@ -95,6 +103,18 @@ def strip_params(cfg: Any) -> StripParams:
                        loiter_radius_max_m=f.loiter_radius_max_m)
 
 
+def strip_params_for(sp: StripParams, gp: GlideParams, wind_mps: float) -> StripParams:
+    """The loiter radii a ground circle can be held on in this wind: at least the turn radius
+    at the planned bank flown downwind, (V + w)² / (g tan φ) (smaller circles are not held:
+    the plane drifts off them downwind and the energy model with them)."""
+    r_min = (gp.best_glide_mps + wind_mps) ** 2 / (G_MPS2 * math.tan(math.radians(gp.bank_deg)))
+    if r_min <= sp.loiter_radius_m:
+        return sp
+    r_min = min(r_min, 1000.0)
+    return dataclasses.replace(sp, loiter_radius_m=r_min,
+                               loiter_radius_max_m=max(r_min, sp.loiter_radius_max_m))
+
+
 def touchdown_aim_ne_m(plan: ApproachPlan, cfg: Any) -> tuple[float, float]:
     """Where the touchdown is aimed: the strip's near end + ``aim_margin_m`` (the plan's own
     aim point is the flare float short of it)."""
@@ -111,6 +131,53 @@ def speed_to_fly(gp: GlideParams, wind_mps: float, max_mps: float) -> GlideParam
     if gp.polar_a <= 0.0 and gp.polar_b <= 0.0:
         return gp
     return gp.at_airspeed(min(max_mps, gp.best_glide_mps + 0.3 * wind_mps))
+
+
+def rotation_fits(length_m: float, width_m: float, margin_m: float, rot_deg: float) -> bool:
+    """Does the strip ``length_m`` × ``width_m`` turned by ``rot_deg`` about its centre stay
+    within ``margin_m`` of the footprint it was found free in (the selector's obstacle-free
+    margin around it)? Its corners are checked: the distance to a convex rectangle is convex."""
+    r = math.radians(rot_deg)
+    c, s = math.cos(r), math.sin(r)
+    for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+        x, y = sx * length_m / 2, sy * width_m / 2
+        xr, yr = c * x - s * y, s * x + c * y
+        dx, dy = max(0.0, abs(xr) - length_m / 2), max(0.0, abs(yr) - width_m / 2)
+        if math.hypot(dx, dy) > margin_m:
+            return False
+    return True
+
+
+def into_wind_axis_deg(axis_deg: float, length_m: float, width_m: float, margin_m: float,
+                       wind_ne_mps: tuple[float, float], max_crosswind_mps: float,
+                       step_deg: float = 5.0) -> float:
+    """The strip's axis turned toward the wind (the least turn that brings the crosswind to
+    ``max_crosswind_mps`` − 1 m/s, as far as the free margin lets it; the selector's axis when
+    that is good already or nothing fits)."""
+    w = math.hypot(*wind_ne_mps)
+    if w < 0.5:
+        return axis_deg
+    wind_axis = math.degrees(math.atan2(wind_ne_mps[1], wind_ne_mps[0])) % 180.0
+    off_ok = math.degrees(math.asin(min(1.0, max(0.0, max_crosswind_mps - 1.0) / w)))
+
+    def off(a: float) -> float:
+        return abs((a - wind_axis + 90.0) % 180.0 - 90.0)
+
+    if off(axis_deg) <= off_ok:
+        return axis_deg
+    d = (wind_axis - axis_deg + 90.0) % 180.0 - 90.0  # signed turn to the wind axis
+    sgn = 1.0 if d >= 0 else -1.0
+    best = axis_deg
+    k = 1
+    while k * step_deg <= abs(d) + 1e-9:
+        rot = sgn * k * step_deg
+        if not rotation_fits(length_m, width_m, margin_m, rot):
+            break
+        best = (axis_deg + rot) % 180.0
+        if off(best) <= off_ok:
+            break
+        k += 1
+    return best
 
 
 def polygon_axis_deg(poly_ne_m: np.ndarray) -> float:
@@ -227,8 +294,8 @@ class GlideSupervisor:
         assert p is not None
         return math.degrees(math.atan2(p.vel_ned_mps[1], p.vel_ned_mps[0])) % 360.0
 
-    def strips(self, sites: tuple[CandidateSite, ...], exclude: tuple[str, ...]
-               ) -> list[StripSite]:
+    def strips(self, sites: tuple[CandidateSite, ...], exclude: tuple[str, ...],
+               wind: tuple[float, float] | None = None) -> list[StripSite]:
         st = self.app.tracker.state
         yaw = math.degrees(st.attitude.yaw_rad) if st.attitude is not None else 0.0
         v = self.app.cfg.vehicle
@@ -238,9 +305,13 @@ class GlideSupervisor:
             if sid in exclude:
                 continue
             axis = self.axes.get(sid, (s.heading_deg + yaw) % 180.0)
-            out.append(StripSite(sid, self.ne(s.lat_deg, s.lon_deg), axis,
-                                 max(v.footprint_length_m, v.footprint_width_m),
-                                 min(v.footprint_length_m, v.footprint_width_m), s.risk))
+            length = max(v.footprint_length_m, v.footprint_width_m)
+            width = min(v.footprint_length_m, v.footprint_width_m)
+            if wind is not None:  # turned toward the wind within the free ground around it
+                axis = into_wind_axis_deg(axis, length, width, s.free_margin_m, wind,
+                                          self.sp.max_crosswind_mps)
+            out.append(StripSite(sid, self.ne(s.lat_deg, s.lon_deg), axis, length, width,
+                                 s.risk))
             if len(out) >= MAX_STRIPS:
                 break
         return out
@@ -290,7 +361,7 @@ class GlideSupervisor:
             self.app.post(GlidePlanned(self.app.now(), None, "", (0.0, 0.0), None,
                                        ("no position",)))
             return
-        strips = self.strips(a.sites, a.exclude)
+        strips = self.strips(a.sites, a.exclude, gs.wind_ne_mps)
         sp = self.sp
         cur = a.current if isinstance(a.current, ApproachPlan) else None
         base = glide_params(self.app.cfg)
@@ -300,7 +371,8 @@ class GlideSupervisor:
 
         def work() -> tuple[Any, GlideParams, float | None]:
             # the speed (best glide, or faster into the wind) whose plan keeps more margin
-            chs = [(choose(gs, strips, g, sp), g) for g in speeds]
+            w = math.hypot(*gs.wind_ne_mps)
+            chs = [(choose(gs, strips, g, strip_params_for(sp, g, w)), g) for g in speeds]
             ch, g = max(chs, key=lambda c: c[0].plan.margin_m if c[0].plan else -math.inf)
             keep = None
             if cur is not None:

@@ -219,3 +219,23 @@ def test_speed_to_fly_and_polygon_axis() -> None:
     u, w = np.array([math.cos(a), math.sin(a)]), np.array([-math.sin(a), math.cos(a)])
     rect = np.array([s * 30 * u + t * 7.5 * w for s, t in ((1, 1), (1, -1), (-1, -1), (-1, 1))])
     assert polygon_axis_deg(rect) == pytest.approx(30.0, abs=1e-6)
+
+
+def test_strip_turned_into_the_wind_within_its_free_margin() -> None:
+    from companion.glide_supervisor import into_wind_axis_deg, rotation_fits
+
+    # a 60 x 15 m strip turned 90 deg needs 22.5 m of free ground beside it
+    assert rotation_fits(60.0, 15.0, 22.6, 90.0) and not rotation_fits(60.0, 15.0, 22.4, 90.0)
+    assert rotation_fits(60.0, 15.0, 0.0, 0.0) and not rotation_fits(60.0, 15.0, 1.0, 10.0)
+    wind = (0.0, -10.0)  # air moving west: the wind axis is 90 deg (east-west)
+    # found north-south (crosswind 10 m/s): turned until the crosswind is <= 5 m/s (off 30 deg)
+    a = into_wind_axis_deg(0.0, 60.0, 15.0, 40.0, wind, 6.0)
+    assert a in (pytest.approx(60.0), pytest.approx(120.0))  # 90 deg off: either way
+    assert 10.0 * abs(math.cos(math.radians(a))) <= 5.0 + 1e-9
+    # little free ground: only as far as it fits (less than 10 deg here), never further
+    b = into_wind_axis_deg(0.0, 60.0, 15.0, 4.0, wind, 6.0)
+    turn = (b + 90.0) % 180.0 - 90.0
+    assert 0.0 < abs(turn) < 10.0 and rotation_fits(60.0, 15.0, 4.0, turn)
+    # already within the crosswind limit, or calm: the selector's axis
+    assert into_wind_axis_deg(80.0, 60.0, 15.0, 40.0, wind, 6.0) == 80.0
+    assert into_wind_axis_deg(0.0, 60.0, 15.0, 40.0, (0.1, 0.1), 6.0) == 0.0

@@ -183,6 +183,40 @@ def glides(seeds: tuple[int, ...], autopilots: tuple[str, ...], with_naive: bool
     }
 
 
+def combine(paths: list[Path]) -> int:
+    """The last line over the per-run rows printed by split runs (``--skip``) of this script."""
+    rows, real = [], ""
+    for p in paths:
+        for line in p.read_text().splitlines():
+            f = line.split()
+            if len(f) >= 12 and f[0] in ("ardupilot", "px4") and f[1].isdigit():
+                rows.append(f)
+            if line.startswith("real recordings:"):
+                real = line
+    def num(x: str) -> float | None:
+        return None if x == "-" else float(x)
+    seeds = sorted({int(f[1]) for f in rows})
+    print(f"combined {len(rows)} runs, seeds {seeds[0]}..{seeds[-1]}: {seeds}")
+    flown = [f for f in rows if num(f[5]) is not None]
+
+    def med(xs: list[float]) -> float:
+        return float(np.median(xs)) if xs else float("nan")
+    out = {
+        "safe_rate": sum(f[10] == "True" for f in rows) / len(rows),
+        "planned_rate": len(flown) / len(rows),
+        "along_err_m_p50": med([abs(float(f[5])) for f in flown]),
+        "cross_err_m_p50": med([abs(float(f[6])) for f in flown]),
+        "heading_err_deg_p50": med([abs(float(f[7])) for f in flown]),
+        "detect_s_p50": med([float(f[4]) for f in rows if num(f[4]) is not None]),
+        "naive_along_err_m_p50": med([float(f[11]) for f in rows if num(f[11]) is not None]),
+    }
+    kv = dict(x.split("=") for x in real.split(": ", 1)[1].split()) if real else {}
+    print(" ".join(f"{k}={v:.2f}" for k, v in out.items())
+          + f" real_detect_s_p50={kv.get('detect_s_p50', 'nan')}"
+          + f" false_triggers={kv.get('false_triggers', 'nan')}")
+    return 0
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path(_ROOT).parent / "shared" / "data" / "sitl")
@@ -193,7 +227,11 @@ def main() -> int:
                     help="flavour(s) (default: ardupilot; the sitl plane is ArduPilot-only)")
     ap.add_argument("--no-naive", action="store_true", help="skip the naive comparison")
     ap.add_argument("--log-root", type=Path, default=None, help="keep each run's logs here")
+    ap.add_argument("--combine", type=Path, nargs="+", default=None,
+                    help="only combine the outputs of split runs into the last line")
     args = ap.parse_args()
+    if args.combine:
+        return combine(args.combine)
     both, energy, false = detection(args.data)
     print(f"real recordings: detect_s_p50={np.median(both):.2f} detect_s_max={max(both):.2f} "
           f"detect_energy_s_p50={np.median(energy):.2f} "

@@ -83,6 +83,8 @@ class ScenarioSpec:
     # site selection while monitoring (the trigger reuses a fresh monitoring selection);
     # False: the app selects from scratch after the trigger
     preselect: bool = True
+    # the autopilot flavours the scenario runs on (the sitl plane is ArduPilot-only)
+    autopilots: tuple[str, ...] = ("ardupilot", "px4")
 
     def expected(self, seed: int) -> str:
         """The outcome this scenario must end in on ``seed`` (the suite's own runs)."""
@@ -263,6 +265,9 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
 
     spec = SCENARIOS[name]
     if name in GLIDE_CASES:  # fixed-wing engine out: companion.glide_run
+        if autopilot not in spec.autopilots:
+            raise ValueError(f"scenario {name}: autopilot {autopilot!r} not simulated; one of "
+                             f"{spec.autopilots}")
         return await _glide_scenario(name, autopilot, seed, log_dir, camera_wh)
     rp = params or RunParams()
     if rp.failure_agl_m is not None or rp.max_sim_s is not None:
@@ -656,6 +661,8 @@ def run_suite(names: list[str] | None = None, autopilots: tuple[str, ...] = ("ar
     for seed in seeds:
         for name in names or list(SCENARIOS):
             for ap in autopilots:
+                if ap not in SCENARIOS[name].autopilots:
+                    continue
                 d = Path(log_root) / f"{name}-{ap}-{seed}" if log_root else None
                 out.append(run_scenario(name, ap, seed, d, camera_wh))
     return out
@@ -667,7 +674,8 @@ def summarise(results: list[ScenarioResult]) -> dict[str, Any]:
     safe = [r for r in landing_all if r.touchdown_safe]
     # every landing that went for a site, wherever it came down ("landed" is within 2 m of
     # it by definition: counting only those would cap the median)
-    errs = [r.distance_to_site_m for r in landing_all if r.distance_to_site_m is not None]
+    errs = [r.distance_to_site_m for r in landing_all if r.distance_to_site_m is not None
+            and r.glide is None]  # (a glide's is to its aim point: bench/glide.py's figures)
     errs_mf = [r.distance_to_site_m for r in landing_all
                if r.distance_to_site_m is not None and r.name == "motor_failure"]
     t2c = [r.trigger_to_reposition_real_s for r in results
@@ -708,11 +716,12 @@ from companion.glide_run import run_glide_async  # noqa: E402
 
 SCENARIOS.update({s.name: s for s in (
     ScenarioSpec("engine_out", "fixed-wing engine out at 150 m AGL, 5 m/s wind: glide to a "
-                 "strip into the wind (loiter down, final, touchdown)", max_sim_s=240.0),
+                 "strip into the wind (loiter down, final, touchdown)", max_sim_s=240.0,
+                 autopilots=("ardupilot",)),
     ScenarioSpec("engine_out_low", "fixed-wing engine out at 100 m AGL, no wind",
-                 max_sim_s=180.0),
+                 max_sim_s=180.0, autopilots=("ardupilot",)),
     ScenarioSpec("engine_out_high", "fixed-wing engine out at 400 m AGL, 10 m/s wind",
-                 max_sim_s=540.0),
+                 max_sim_s=540.0, autopilots=("ardupilot",)),
 )})
 
 

@@ -53,6 +53,7 @@ async def fly(fw: Any, log_dir: Path) -> dict[str, Any]:
         await tr.wait_for(lambda st: st.home is not None and st.position is not None
                           and bool(st.ekf_ok) and (st.gps_fix or 0) >= 3, 120.0, "home, EKF")
         adapter = await make_adapter(comp, "ardupilot", timeout_s=30.0)
+        comp_texts = adapter.tracker.subscribe_statustext(maxsize=512)  # what the app's link got
         await adapter.configure_streams()
         cfg = app_config(log_dir)
         intr = CameraIntrinsics.from_fov(1280, 720, cfg.camera.hfov_deg)
@@ -92,6 +93,11 @@ async def fly(fw: Any, log_dir: Path) -> dict[str, Any]:
             if t.text.startswith("SIM Hit ground"):
                 hit = (tr.state, float(t.text.split()[4]))
         await asyncio.sleep(3.0)
+        while True:
+            try:
+                got.append((await comp_texts.get(timeout_s=0.01)).text)
+            except Exception:  # noqa: BLE001 - LinkTimeout: drained
+                break
         s = app.stats
         out: dict[str, Any] = {
             "texts": got, "states": [x[1] for x in s.states], "errors": list(s.errors),
@@ -136,7 +142,7 @@ def test_real_arduplane_app_glide_landing(tmp_path: Path) -> None:
     assert sw and sw[0].get("params", {}).get("THR_MAX") == 0.0, sw  # every PARAM_SET echoed
     missions = [x for x in recs if x["kind"] == "glide_mission"]
     assert missions and all(x["ok"] for x in missions), missions  # ACK ACCEPTED, read back equal
-    assert "Flight plan received" in r["texts"]
+    assert "Flight plan received" in r["texts"]  # (sent on the link that uploaded)
     assert r["states"][:3] == ["GLIDE_SETUP", "PLANNING", "UPLOADING"], r["states"]
     assert "FINAL" in r["states"] and r["hit"], r["states"]
     # one real landing on its strip (60 x 15 m footprint, aim 20 m past its near end), held to

@@ -174,7 +174,7 @@ def test_the_whole_suite_meets_the_issue(tmp_path) -> None:
     from companion.statemachine import UNDECLARED
 
     results = run_suite(seeds=(1,), log_root=tmp_path)
-    assert len(results) == 2 * len(SCENARIOS)
+    assert len(results) == sum(len(s.autopilots) for s in SCENARIOS.values())
     assert UNDECLARED == []  # every state a handler chose was declared in its row
     assert [(r.name, r.autopilot, r.outcome) for r in results if not r.ok] == []
     s = summarise(results)

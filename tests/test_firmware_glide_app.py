@@ -58,7 +58,7 @@ async def fly(fw: Any, log_dir: Path) -> dict[str, Any]:
         cfg = app_config(log_dir)
         intr = CameraIntrinsics.from_fov(1280, 720, cfg.camera.hfov_deg)
 
-        def pose_fn(_t: float) -> tuple[float, ...] | None:
+        def pose_fn(_t: float) -> tuple[float, float, float, float, float, float] | None:
             st = adapter.state
             p, a = st.position, st.attitude
             if p is None or a is None:
@@ -109,6 +109,7 @@ async def fly(fw: Any, log_dir: Path) -> dict[str, Any]:
         if hit is not None and sup is not None and sup.aim is not None and sup.frame is not None:
             st, vz = hit
             out["vz_mps"] = vz
+            assert st.position is not None
             t_ne = sup.ne(st.position.lat_deg, st.position.lon_deg)
             a_ne = sup.ne(*sup.aim["aim_latlon"])
             if sup.aim["heading_deg"] is not None:

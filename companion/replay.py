@@ -11,9 +11,10 @@ from pathlib import Path
 from typing import Any
 
 from companion import statemachine as sm
-from companion.app import _COMMAND_KINDS, MAV_TYPE_GCS
+from companion.app import MAV_TYPE_GCS
 from companion.config import AppConfig
 from companion.controllability import assess
+from companion.executor import COMMAND_KINDS
 from companion.observe import observe
 from companion.triggers import TriggerInputs, TriggerMonitor
 from flight.modes import ModeAttribution, ModeAttributor, ModeCause, command_modes
@@ -81,7 +82,7 @@ def replay_tlog_open_loop(path: str | Path, cfg: AppConfig) -> Iterator[dict[str
                 if isinstance(a, sm.RequestSelection):
                     queue.append(sm.Sites((), "no camera in replay") if a.purpose is sm.Purpose.SELECT
                                  else sm.Verify(True, "no camera in replay"))
-                kind = _COMMAND_KINDS.get(type(a))
+                kind = COMMAND_KINDS.get(type(a))
                 if kind is not None:  # what the adapter would expect of this command
                     modes.expect(command_modes(st.autopilot, kind) | {st.mode})
                 if isinstance(a, sm.ResumeCommanding):

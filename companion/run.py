@@ -7,9 +7,7 @@ import asyncio
 import contextlib
 import logging
 import signal
-import socket
 from pathlib import Path
-from typing import Any
 
 import pymap3d
 
@@ -17,6 +15,7 @@ from companion.app import ForcedLandingApp, camera_from_config
 from companion.camera_source import open_source, render_pose
 from companion.config import AppConfig, ConfigError
 from companion.journal import Journal
+from companion.operator import send_operator_trigger, serve_operator_socket
 from flight.adapters import make_adapter
 from flight.errors import LinkTimeout
 from flight.link import LinkConfig, MavLink
@@ -24,38 +23,7 @@ from flight.telemetry import Autopilot
 
 log = logging.getLogger(__name__)
 
-
-# ---------------------------------------------------------------------- operator socket
-def send_operator_trigger(path: str, reason: str, timeout_s: float = 3.0) -> str:
-    """Client side of ``forcedland trigger``: one line to the app's Unix socket, one reply."""
-    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
-        s.settimeout(timeout_s)
-        s.connect(path)
-        s.sendall(("TRIGGER " + reason.replace("\n", " ") + "\n").encode())
-        return s.recv(256).decode(errors="replace").strip()
-
-
-async def serve_operator_socket(app: ForcedLandingApp, path: str) -> Any:
-    """Unix socket server for ``forcedland trigger`` (removed on exit by the caller)."""
-    p = Path(path)
-    with contextlib.suppress(FileNotFoundError):
-        p.unlink()
-
-    async def handle(r: asyncio.StreamReader, w: asyncio.StreamWriter) -> None:
-        try:
-            line = (await asyncio.wait_for(r.readline(), 2.0)).decode(errors="replace").strip()
-            if line.startswith("TRIGGER"):
-                app.request_operator(line[len("TRIGGER"):].strip() or "forcedland trigger")
-                w.write(f"OK state={app.machine.state.value}\n".encode())
-            else:
-                w.write(b"ERR expected: TRIGGER <reason>\n")
-            await w.drain()
-        except Exception as e:  # noqa: BLE001
-            log.warning("operator socket: %s", e)
-        finally:
-            w.close()
-
-    return await asyncio.start_unix_server(handle, path=str(p))
+__all__ = ["run_app", "send_operator_trigger"]  # the client stays importable from here
 
 
 # ---------------------------------------------------------------------- forcedland run
@@ -120,7 +88,9 @@ async def run_app(cfg: AppConfig, duration_s: float | None = None) -> int:
         holder["app"] = app
         server = None
         try:
-            server = await serve_operator_socket(app, cfg.triggers.operator_socket)
+            server = await serve_operator_socket(
+                app.request_operator, lambda: app.machine.state.value,
+                cfg.triggers.operator_socket)
         except OSError as e:
             log.warning("operator socket %s not available: %s", cfg.triggers.operator_socket, e)
         link.send_statustext("FL: companion monitoring", 6)

@@ -42,6 +42,7 @@ class AutopilotAdapter(Protocol):
 
     link: MavLink
     tracker: StateTracker
+    modes: ModeAttributor
 
     @property
     def state(self) -> VehicleState: ...

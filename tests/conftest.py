@@ -48,6 +48,20 @@ def aerial_data(shared_data: Path) -> Path:
     return shared_data / "aerial"
 
 
+# Under pytest-xdist (`make test` runs `-n auto --dist loadgroup`) the tests that start real
+# firmware share one worker, one after the other (PX4's GCS link is UDP 14550 for every
+# instance), and so do the campaign tests (each starts its own worker pool or Ray cluster).
+SERIAL_GROUPS = ("firmware", "campaign")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        for group in SERIAL_GROUPS:
+            if item.get_closest_marker(group) is not None:
+                item.add_marker(pytest.mark.xdist_group(group))
+                break
+
+
 def pytest_runtest_setup(item: pytest.Item) -> None:
     """Tests marked ``firmware`` need ``../shared/firmware`` (``FORCEDLAND_FIRMWARE``)."""
     if FIRMWARE_MISSING is not None and item.get_closest_marker("firmware") is not None:

@@ -30,6 +30,7 @@ from typing import Any
 from companion.app import ForcedLandingApp
 from companion.camera_source import WorldSource
 from companion.config import AppConfig, CameraConfig, LogConfig, SelectionConfig, VehicleConfig
+from companion.glide_supervisor import set_camera
 from companion.journal import Journal
 from companion.statemachine import State
 from flight.adapters import make_adapter
@@ -155,8 +156,8 @@ async def run_glide_async(res: Any, name: str, autopilot: str, seed: int, log_pa
             # the world (and the camera over it) centred where the plane loiters
             tr0 = sim.truth
             world = _world(seed, (tr0.lat_deg, tr0.lon_deg, home[2]))
-            app.camera = WorldSource(world, intr, Mount(), pose_fn, cfg.camera.latency_s, seed,
-                                     render_t_fn=lambda _t: sim.t_s)
+            set_camera(app, WorldSource(world, intr, Mount(), pose_fn, cfg.camera.latency_s, seed,
+                                     render_t_fn=lambda _t: sim.t_s))
             centre = (tr0.lat_deg, tr0.lon_deg)
             await asyncio.sleep(10.0 + 10.0 * rng.random())
             t_fail = loop.time()

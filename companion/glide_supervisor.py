@@ -510,4 +510,20 @@ def attach(app: Any) -> GlideSupervisor | None:
         return None
     sup = GlideSupervisor(app)
     app.monitor.engine_out = sup.detector
+    recorder = getattr(app, "recorder", None)
+    if recorder is not None:  # every recorded selection: the strips' axes from their polygons
+        record = recorder.record
+
+        def record_and_axes(res: Any, purpose: Any, **extra: Any) -> None:
+            sup.on_selection(res)
+            record(res, purpose, **extra)
+
+        setattr(recorder, "record", record_and_axes)  # noqa: B010 - the instance's hook
     return sup
+
+
+def set_camera(app: Any, camera: Any) -> None:
+    """Give a running app its camera (the scenarios make the world where the engine fails)."""
+    app.camera = camera
+    if getattr(app, "vision", None) is not None:
+        app.vision.camera = camera

@@ -24,6 +24,7 @@ if __name__ == "__main__":
 from companion.app import ForcedLandingApp
 from companion.camera_source import WorldSource
 from companion.glide_run import _along_cross, _world, app_config
+from companion.glide_supervisor import set_camera
 from companion.journal import Journal
 from flight.adapters import make_adapter
 from flight.camera import CameraIntrinsics, Mount
@@ -75,7 +76,7 @@ async def fly(fw: Any, log_dir: Path) -> dict[str, Any]:
         p, h = tr.state.position, tr.state.home
         assert p is not None and h is not None
         world = await asyncio.to_thread(_world, SEED, (p.lat_deg, p.lon_deg, h.alt_amsl_m))
-        app.camera = WorldSource(world, intr, Mount(), pose_fn, cfg.camera.latency_s, SEED)
+        set_camera(app, WorldSource(world, intr, Mount(), pose_fn, cfg.camera.latency_s, SEED))
         await asyncio.sleep(6.0)  # a monitoring selection or two
         loop = asyncio.get_running_loop()
         await set_param(gcs, "SIM_ENGINE_MUL", 0)

@@ -77,7 +77,7 @@ from flight.mission import (
     loiter_index,
 )
 from flight.params import glide_switch
-from flight.telemetry import FlightMode, VehicleState
+from flight.telemetry import Autopilot, FlightMode, VehicleState
 
 log = logging.getLogger(__name__)
 
@@ -409,13 +409,20 @@ class GlideSupervisor:
         home_alt = home.alt_amsl_m if home is not None else self.frame.alt0_m
         home_t = (home.lat_deg, home.lon_deg, home.alt_amsl_m) if home is not None else (
             self.frame.lat0_deg, self.frame.lon0_deg, self.frame.alt0_m)
+        # item 0 is home on ArduPilot only (PX4 flies its item 0 as a waypoint)
+        home0 = home_t if self.first_seq == 1 else None
         if a.plan is not None:
             gp = self.gp_of(a.plan)
             return glide_mission(to_glide_approach(a.plan, self.frame, self.strip_alt_amsl_m,
-                                                   home_alt, gp.best_glide_mps), home_t)
+                                                   home_alt, gp.best_glide_mps), home0)
         la, lo = self.latlon(a.straight_ne_m)
-        return [home_item(*home_t), land_start(la, lo),
-                land(la, lo, self.strip_alt_amsl_m - home_alt)]
+        return ([home_item(*home_t)] if home0 else []) + [
+            land_start(la, lo), land(la, lo, self.strip_alt_amsl_m - home_alt)]
+
+    @property
+    def first_seq(self) -> int:
+        """The first item flown: 1 on ArduPilot (item 0 = home), 0 on PX4."""
+        return 0 if self.app.tracker.state.autopilot is Autopilot.PX4 else 1
 
     async def _fly(self, a: FlyGlide) -> None:
         app = self.app
@@ -430,11 +437,11 @@ class GlideSupervisor:
             await self.mc.upload(items)
             if self._blocked():
                 return
-            await self.mc.set_current(1)
+            await self.mc.set_current(self.first_seq)
             self.seq = -1  # the old mission's MISSION_CURRENT no longer counts
             if app.tracker.state.mode != FlightMode.AUTO:
                 await app.adapter.set_mode(FlightMode.AUTO)
-            compare_items(items, await self.mc.download(), start=1)
+            compare_items(items, await self.mc.download(), start=self.first_seq)
         except Exception as e:  # noqa: BLE001 - answered as a failed upload
             detail = f"{type(e).__name__}: {e}"
             app.journal.write("glide_mission", app.now(), ok=False, error=detail)

@@ -82,10 +82,10 @@ def make_firmware(sim: Simulator) -> Firmware:
 
         return PX4(sim)
     if sim.config.vehicle == "plane":
-        from sitl.ardupilot import ArduPlane
+        from sitl.arduplane import ArduPlane
 
         return ArduPlane(sim)
-    from sitl.ardupilot import ArduCopter
+    from sitl.arducopter import ArduCopter
 
     return ArduCopter(sim)
 

@@ -95,7 +95,8 @@ class ForcedLandingApp:
                  intrinsics: CameraIntrinsics | None = None, mount: Mount | None = None,
                  finder: SiteFinder | None = None, vtime: bool = False,
                  vtime_compute_s: float | None = 0.05,
-                 truth_fn: Callable[[], dict[str, Any]] | None = None) -> None:
+                 truth_fn: Callable[[], dict[str, Any]] | None = None,
+                 trace: Callable[[dict[str, Any]], None] | None = None) -> None:
         self.cfg = cfg
         self.link = link
         self.adapter = adapter
@@ -116,6 +117,7 @@ class ForcedLandingApp:
         self.vtime = vtime
         self._compute = Compute(vtime, vtime_compute_s)
         self.truth_fn = truth_fn
+        self.trace = trace  # every trigger, state change, action and mode change (replay)
         self.stats = AppStats()
         self.done = asyncio.Event()
         self._events: asyncio.Queue[Any] | None = None
@@ -325,6 +327,8 @@ class ForcedLandingApp:
             ctx = self._ctx()
             new, actions = sm.step(old, ctx, e)
             self.machine = new
+            if self.trace is not None:
+                self._trace_step(ctx.t_s, e, old.state, new.state, actions)
             if not isinstance(e, sm.Tick) or actions or new.state != old.state:
                 self.journal.write("event", ctx.t_s, event=type(e).__name__,
                                    data=e if not isinstance(e, sm.Sites) else {
@@ -335,6 +339,19 @@ class ForcedLandingApp:
                 follow = self._execute(a, ctx)
                 if follow is not None:
                     pending.append(follow)
+
+    def _trace_step(self, t: float, e: Any, old: sm.State, new: sm.State, actions: list[Any]
+                    ) -> None:
+        assert self.trace is not None
+        if isinstance(e, sm.Trigger):
+            self.trace({"t_s": t, "kind": "trigger", "cause": e.event.cause.value,
+                        "severity": e.event.severity.name, "detail": e.event.detail})
+        if new != old:
+            self.trace({"t_s": t, "kind": "state", "from": old.value, "to": new.value})
+
+    def _trace_action(self, t: float, a: Any, **extra: Any) -> None:
+        if self.trace is not None:
+            self.trace({"t_s": t, "kind": "action", **sm.action_to_dict(a), **extra})
 
     def _on_state(self, old: sm.State, new: sm.State, t: float) -> None:
         log.info("state %s -> %s", old.value, new.value)
@@ -375,6 +392,8 @@ class ForcedLandingApp:
 
     def _execute(self, a: Any, ctx: sm.Context) -> Any:
         """Run one action; returns a follow-up event to dispatch at once (or None)."""
+        if not isinstance(a, (sm.CheckControllability, *COMMAND_KINDS)):
+            self._trace_action(ctx.t_s, a)  # (motion commands: as sent, in _command)
         if isinstance(a, sm.SendStatus):
             self.journal.write("status", ctx.t_s, text=a.text, severity=a.severity)
             try:
@@ -416,8 +435,9 @@ class ForcedLandingApp:
         before the state machine hears of it)."""
         if self._silenced or self.adapter.is_pilot_in_control():
             self.stats.commands_after_yield += int(self._silenced)
-            self.journal.write("suppressed", t, action=sm.action_to_dict(a),
-                               why="yielded" if self._silenced else "pilot in control")
+            why = "yielded" if self._silenced else "pilot in control"
+            self.journal.write("suppressed", t, action=sm.action_to_dict(a), why=why)
+            self._trace_action(t, a, suppressed=why)
             return
         self.executor.cancel()
         kind = COMMAND_KINDS[type(a)]
@@ -440,6 +460,7 @@ class ForcedLandingApp:
             self.recorder.mark_chosen(self.machine.site)
         self.journal.write("command", t, cmd=kind, action=sm.action_to_dict(a),
                            state=self.machine.state)
+        self._trace_action(t, a)
         if isinstance(a, sm.Reposition) and self._response is None and not self._urgent():
             # (after a thrust loss the vehicle is sluggish by nature: no response check)
             self._response = ResponseCheck(self.ctl_params)
@@ -457,6 +478,9 @@ class ForcedLandingApp:
                            system_status=ch.system_status, who=att.cause.value, why=att.why)
         if att.cause is ModeCause.FAILSAFE:
             self._failsafe_attr = att
+        if self.trace is not None and att.cause is not ModeCause.OURS:
+            self.trace({"t_s": t, "kind": "mode", "who": att.cause.value, "mode": ch.new.value,
+                        "why": att.why})
         if self.machine.state not in sm.ACTIVE or att.cause is ModeCause.OURS:
             return
         if att.cause is ModeCause.PILOT:

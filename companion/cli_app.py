@@ -35,9 +35,11 @@ def register(sub: Any) -> None:
     p.add_argument("--no-report", action="store_true", help="skip the HTML report")
     p.set_defaults(func=_cmd_demo)
 
-    p = sub.add_parser("replay", help="open loop over a .tlog: triggers and decisions")
+    p = sub.add_parser("replay", help="the app on virtual time fed a .tlog: triggers and "
+                       "decisions")
     p.add_argument("tlog")
     p.add_argument("--config", default=None)
+    p.add_argument("--journal", default=None, help="write the app's journal to this folder")
     p.add_argument("--json", action="store_true", help="one JSON object per line")
     p.set_defaults(func=_cmd_replay)
 
@@ -146,10 +148,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from companion.replay import replay_tlog_open_loop
+    from companion.replay import replay_tlog
 
     cfg = _load_cfg(args.config)
-    for line in replay_tlog_open_loop(args.tlog, cfg):
+    for line in replay_tlog(args.tlog, cfg, args.journal):
         print(json.dumps(line, allow_nan=False) if args.json else _fmt_replay(line))
     return 0
 

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from flight.errors import TelemetryInvalid
 from flight.validation import check_range
 
 F64 = npt.NDArray[np.float64]
@@ -193,8 +194,6 @@ def rot_from_quat_wxyz(q_wxyz: npt.ArrayLike) -> F64:
     """3x3 rotation of a quaternion ``(w, x, y, z)`` (Hamilton, maps child -> parent, like
     MAVLink ATTITUDE_QUATERNION body -> NED). Normalised here; raises
     :class:`flight.errors.TelemetryInvalid` for a non-finite or (near) zero-norm quaternion."""
-    from flight.errors import TelemetryInvalid
-
     q = np.asarray(q_wxyz, dtype=np.float64).reshape(-1)
     if q.shape != (4,) or not np.all(np.isfinite(q)):
         raise TelemetryInvalid(f"quaternion must be 4 finite values (w, x, y, z), got {q.tolist()}")

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, TypedDict
 
 from flight.errors import CommandRejected, LinkTimeout
+from flight.link_types import command_name, mavlink, message_id, result_name
 
 if TYPE_CHECKING:
     from typing_extensions import Unpack
@@ -121,8 +122,6 @@ class CommandClient:
 
     async def set_message_interval(self, msg: str | int, hz: float, **kw: Any) -> CommandAck:
         """MAV_CMD_SET_MESSAGE_INTERVAL (``hz`` 0 = stop, < 0 = firmware default)."""
-        from flight.link import mavlink, message_id
-
         mid = message_id(msg)
         interval_us = 0 if hz < 0 else (-1 if hz == 0 else int(round(1e6 / hz)))
         return await self.command_long(
@@ -149,8 +148,6 @@ class CommandClient:
     ) -> CommandAck:
         """Send ``build(attempt, sysid, compid)`` until its final COMMAND_ACK (options and
         defaults: :class:`CommandOptions`)."""
-        from flight.link import command_name, result_name
-
         sysid, compid = target or self.link.target_ids()
         name = command_name(command)
         want_s = want or name

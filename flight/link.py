@@ -33,6 +33,7 @@ from typing import Any
 from pymavlink.dialects.v20 import all as mavlink2
 
 from flight.clock import Clock, LoopClock
+from flight.commands import CommandClient
 from flight.connection import (
     ACCEPTED_URL_FORMS,
     ConnectionUrl,
@@ -187,8 +188,6 @@ class MavLink:
     def commands(self) -> Any:
         """A :class:`flight.commands.CommandClient` bound to this link."""
         if self._commands is None:
-            from flight.commands import CommandClient
-
             self._commands = CommandClient(self)
         return self._commands
 

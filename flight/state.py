@@ -58,6 +58,7 @@ from flight.mode_tables import (
     normalise_mode,
     px4_custom_mode,
 )
+from flight.subscription import Subscription
 from flight.telemetry import (
     Attitude,
     Autopilot,
@@ -184,8 +185,6 @@ class StateTracker:
 
     def subscribe(self, maxsize: int = 1) -> Any:
         """Bounded drop-oldest queue of snapshots, one per decoded update."""
-        from flight.link import Subscription
-
         sub: Subscription[VehicleState] = Subscription(
             maxsize, lambda s: self._state_subs.remove(s) if s in self._state_subs else None
         )
@@ -194,8 +193,6 @@ class StateTracker:
 
     def subscribe_statustext(self, maxsize: int = 64) -> Any:
         """Bounded queue of :class:`StatusText` from the autopilot (reassembled chunks)."""
-        from flight.link import Subscription
-
         sub: Subscription[StatusText] = Subscription(
             maxsize, lambda s: self._text_subs.remove(s) if s in self._text_subs else None
         )
@@ -203,8 +200,6 @@ class StateTracker:
         return sub
 
     def subscribe_mode_changes(self, maxsize: int = 16) -> Any:
-        from flight.link import Subscription
-
         sub: Subscription[ModeChange] = Subscription(
             maxsize, lambda s: self._mode_subs.remove(s) if s in self._mode_subs else None
         )

@@ -76,20 +76,6 @@ class MissionItem:
     alt_m: float
 
 
-def make_firmware(sim: Simulator) -> Firmware:
-    if sim.config.autopilot == "px4":
-        from sitl.px4 import PX4
-
-        return PX4(sim)
-    if sim.config.vehicle == "plane":
-        from sitl.arduplane import ArduPlane
-
-        return ArduPlane(sim)
-    from sitl.arducopter import ArduCopter
-
-    return ArduCopter(sim)
-
-
 def _wrap_pi(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 

@@ -17,6 +17,7 @@ from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from pymavlink.dialects.v20 import all as mavlink
 from pymavlink.dialects.v20 import ardupilotmega as _mav
 
 from flight.transport import MemoryTransport, memory_pipe
@@ -118,8 +119,6 @@ class DirectLink:
 
     def __init__(self, sim: Simulator, sysid: int = 255, compid: int = 190,
                  keep: bool = True, parse: bool = True) -> None:
-        from pymavlink.dialects.v20 import all as mavlink
-
         self.sim = sim
         self.mavlink = mavlink
         self.mav = mavlink.MAVLink(None, srcSystem=sysid, srcComponent=compid)

@@ -18,6 +18,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from pymavlink.dialects.v20 import all as mav_all
+from pymavlink.generator.mavcrc import x25crc
+
 from flight.clock import Clock, LoopClock
 from flight.framing import HEADER_LEN, Framer, packet_msgid, packet_sysid
 from flight.tlog import TlogRecord, TlogWriter, iter_tlog
@@ -128,8 +131,6 @@ _CRC_EXTRA: dict[int, int] = {}
 def _crc_extras() -> dict[int, int]:
     """CRC_EXTRA per message id of every dialect pymavlink ships (``all``), cached."""
     if not _CRC_EXTRA:
-        from pymavlink.dialects.v20 import all as mav_all
-
         _CRC_EXTRA.update({mid: cls.crc_extra for mid, cls in mav_all.mavlink_map.items()})
     return _CRC_EXTRA
 
@@ -146,8 +147,6 @@ def _crc_check(check_crc: bool) -> Callable[[bytes], bool | None]:
         extra = extras.get(mid) if mid is not None else None
         if extra is None:
             return True  # unknown message id: framed by length only
-        from pymavlink.generator.mavcrc import x25crc
-
         payload_end = HEADER_LEN[pkt[0]] + pkt[1]
         crc = x25crc(pkt[1:payload_end])
         crc.accumulate(bytes([extra]))

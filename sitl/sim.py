@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 from flight.geodesy import FlatEarthFrame
 from sitl.failures import Failure
+from sitl.firmwares import make_firmware
 from sitl.fixedwing import FixedWing, FixedWingParams
 from sitl.vehicle import (
     Battery,
@@ -189,8 +190,6 @@ class Simulator:
 
     def __init__(self, config: SimConfig | None = None, failures: Sequence[Failure] = (),
                  terrain_height_m: Callable[[float, float], float] | None = None) -> None:
-        from sitl.autopilot import make_firmware
-
         self.config = config = config or SimConfig()
         self.rng = random.Random(config.seed)
         self.t_s = 0.0

@@ -1,5 +1,5 @@
 """companion.app on virtual time against the simulator: operator trigger over MAVLink, a
-failing vision stage that must not stop the landing, the open-loop replay of a recording."""
+failing vision stage that must not stop the landing, the replay of a recording."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from companion.app import MAV_CMD_USER_1, ForcedLandingApp
 from companion.config import AppConfig, LogConfig
 from companion.journal import Journal, read_journal
-from companion.replay import replay_tlog_open_loop
+from companion.replay import replay_tlog
 from companion.statemachine import State
 from sitl import vtime
 
@@ -114,33 +114,37 @@ def test_vision_fault_does_not_stop_the_landing(tmp_path) -> None:
     assert any(t.startswith("FL: internal error (vision select)") for t in texts)
 
 
-def test_replay_battery_failsafe_open_loop(sitl_data) -> None:
-    lines = list(replay_tlog_open_loop(sitl_data / "battery_failsafe.tlog", AppConfig()))
+def test_replay_battery_failsafe(sitl_data) -> None:
+    lines = list(replay_tlog(sitl_data / "battery_failsafe.tlog", AppConfig()))
     trig = [x for x in lines if x["kind"] == "trigger" and x["severity"] == "CRITICAL"]
     assert trig and trig[0]["cause"] == "battery"
     assert 67.0 <= trig[0]["t_rel_s"] <= 68.0
     states = [x["to"] for x in lines if x["kind"] == "state"]
-    assert states[:2] == ["TRIGGERED", "SELECTING"]
+    # no camera in replay: the selection finds it dead and the app lands in place
+    assert states == ["TRIGGERED", "SELECTING", "LANDING_IN_PLACE", "LANDED"]
     acts = [x for x in lines if x["kind"] == "action"]
     # the low-battery RTL at 57.1 s is only watched; the critical level starts the landing
     assert acts[0]["text"] == "FL: battery low — watching"
     assert 57.0 <= acts[0]["t_rel_s"] <= 57.4
     after = [a for a in acts if a["t_rel_s"] >= trig[0]["t_rel_s"]]
     assert after[0]["text"] == "FL: battery critical — forced landing"
-    # the autopilot's own LAND failsafe at 75.3 s: taken over (resumed), not obeyed
-    land = [x for x in lines if x["kind"] == "mode" and x["mode"] == "LAND"]
-    assert land and land[0]["who"] == "failsafe" and 75.0 <= land[0]["t_rel_s"] <= 75.6
+    land = next(a for a in acts if a["action"] == "LandHere")
+    assert land["reason"] == "camera dead" and land["t_rel_s"] == trig[0]["t_rel_s"]
+    # the low-battery RTL is the autopilot's failsafe; its LAND failsafe at 75.3 s is the
+    # mode we asked for (ours: nobody to yield to, nothing to report)
+    modes = [(x["who"], x["mode"]) for x in lines if x["kind"] == "mode"]
+    assert modes == [("failsafe", "RTL")]
     assert all(math.isfinite(x["t_rel_s"]) for x in lines)
 
 
 def test_replay_nominal_does_nothing(sitl_data) -> None:
-    assert [x for x in replay_tlog_open_loop(sitl_data / "nominal.tlog", AppConfig())
+    assert [x for x in replay_tlog(sitl_data / "nominal.tlog", AppConfig())
             if x["kind"] != "mode"] == []
 
 
 @pytest.mark.parametrize("name", ["gps_loss"])
 def test_replay_gps_loss_lands_in_place(sitl_data, name) -> None:
-    lines = list(replay_tlog_open_loop(sitl_data / f"{name}.tlog", AppConfig()))
+    lines = list(replay_tlog(sitl_data / f"{name}.tlog", AppConfig()))
     acts = [x for x in lines if x["kind"] == "action"]
     assert any(a["action"] == "LandHere" for a in acts)
     assert not any(a["action"] == "Reposition" for a in acts)

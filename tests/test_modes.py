@@ -191,10 +191,11 @@ def _write_tlog(path: Path, script: list[tuple[float, Any]], t0_unix: float = 1.
 
 
 def _replay(path: Path) -> list[dict[str, Any]]:
+    """``forcedland replay`` with the camera and finder of the live test below."""
     from companion.config import AppConfig
-    from companion.replay import replay_tlog_open_loop
+    from companion.replay import replay_tlog
 
-    return list(replay_tlog_open_loop(path, AppConfig()))
+    return list(replay_tlog(path, AppConfig(), camera=_Cam(), finder=_NoSites()))
 
 
 @pytest.mark.parametrize("flavour", ["ardupilot", "px4"])
@@ -210,9 +211,9 @@ def test_replay_of_the_issue_packets_yields(tmp_path: Path, flavour: str) -> Non
     moves = [r for r in recs if r["kind"] == "action"
              and r["action"] in ("Reposition", "LandHere", "DeployParachute")]
     assert moves and all(r["t_rel_s"] < t_pilot for r in moves)
-    resumed = [r for r in recs if r["kind"] == "action" and r["action"] == "SendStatus"
-               and "resuming" in r["text"]]
-    assert len(resumed) == 1  # the RC failsafe's RTL was taken over once, as before
+    # the RC failsafe's RTL does not end the landing: a command follows it before the pilot
+    t_fs = next(r["t_rel_s"] for r in recs if r["kind"] == "mode" and r["who"] == "failsafe")
+    assert any(t_fs < r["t_rel_s"] < t_pilot for r in moves)
 
 
 # ------------------------------------------------------------------ the live app, same packets

@@ -7,6 +7,7 @@ from dataclasses import replace
 
 import pytest
 
+from companion.decision.model import Awaiting
 from companion.statemachine import (
     ACTIVE,
     IGNORED,
@@ -392,3 +393,17 @@ def test_descent_aborted_climbs_and_takes_the_next_site() -> None:
     assert m.state == State.REPOSITIONING and m.site == s2
     assert [x for x in a if isinstance(x, Reposition)] == [
         Reposition(s2.lat_deg, s2.lon_deg, GROUND + 15.0, "site")]
+
+
+def test_a_refused_land_is_sent_again_at_the_next_tick_not_at_once() -> None:
+    """An instant refusal (ArduPlane: UNSUPPORTED) used to be re-sent in the same step, for
+    ever, at one instant; now the retry waits for the next tick."""
+    m = Machine(State.LANDING_IN_PLACE, awaiting=Awaiting.COMMAND)
+    m2, a = step(m, ctx(10.0), CommandDone("land", False, "UNSUPPORTED", "no NAV_LAND"))
+    assert m2.state == State.LANDING_IN_PLACE and m2.awaiting is Awaiting.RETRY
+    assert [type(x) for x in a] == [SendStatus] and a[0].text == "FL: land UNSUPPORTED"
+    m3, a = step(m2, ctx(10.1), Tick())
+    assert [x.reason for x in a if isinstance(x, LandHere)] == ["retry"]
+    assert m3.awaiting is Awaiting.COMMAND and m3.await_t_s == 10.1
+    _, a = step(m3, ctx(10.2), Tick())
+    assert not [x for x in a if isinstance(x, LandHere)]  # once per refusal

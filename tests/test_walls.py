@@ -55,3 +55,36 @@ def test_the_wall_check_sees_function_local_imports(tmp_path: Path) -> None:
     p = tmp_path / "m.py"
     p.write_text("import os\n\ndef f():\n    from companion.app import X\n    import sitl.sim\n")
     assert [m for _, m in imports_of(p)] == ["os", "companion.app", "sitl.sim"]
+
+
+# optional or heavy third-party packages a function may import where it needs them (the
+# default install stays light and fast to start); everything else is imported at the top
+HEAVY = {"cv2", "scipy", "rasterio", "sklearn", "ray", "onnxruntime", "pyarrow", "serial",
+         "mavsdk"}
+
+
+def local_imports(path: Path) -> list[tuple[int, str]]:
+    """(line, module) of every import inside a function of the file."""
+    out: list[tuple[int, str]] = []
+    for fn in ast.walk(ast.parse(path.read_text(encoding="utf-8"), str(path))):
+        if isinstance(fn, ast.FunctionDef | ast.AsyncFunctionDef):
+            for node in ast.walk(fn):
+                if isinstance(node, ast.Import):
+                    out += [(node.lineno, a.name) for a in node.names]
+                elif isinstance(node, ast.ImportFrom) and node.module:
+                    out.append((node.lineno, node.module))
+    return out
+
+
+@pytest.mark.parametrize("package", ["flight", "sitl"])
+def test_function_local_imports_only_for_heavy_optional_packages(package: str) -> None:
+    bad = sorted({f"{p.relative_to(ROOT)}:{line} imports {mod}"
+                  for p in (ROOT / package).rglob("*.py")
+                  for line, mod in local_imports(p) if mod.split(".")[0] not in HEAVY})
+    assert bad == []
+
+
+def test_local_imports_are_found(tmp_path: Path) -> None:
+    p = tmp_path / "m.py"
+    p.write_text("import os\n\nasync def f():\n    import json\n    from scipy import optimize\n")
+    assert local_imports(p) == [(4, "json"), (5, "scipy")]

@@ -164,6 +164,11 @@ def g_cmd_failed(m: Machine, ctx: Context, ev: CommandDone) -> bool:
     return not ev.ok
 
 
+def g_land_retry_due(m: Machine, ctx: Context, ev: Tick) -> bool:
+    """A refused land waits to be sent again (:func:`h_cmd_failed`)."""
+    return m.awaiting is Awaiting.RETRY
+
+
 def g_cmd_ok(m: Machine, ctx: Context, ev: CommandDone) -> bool:
     return ev.ok
 

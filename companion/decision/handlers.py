@@ -343,9 +343,16 @@ def h_cmd_failed_but_moving(m: Machine, ctx: Context, ev: CommandDone) -> Result
 
 def h_cmd_failed(m: Machine, ctx: Context, ev: CommandDone) -> Result:
     if ev.kind == CommandKind.LAND:
-        # landing itself refused: nothing better to offer than retrying it next tick
-        return m, [_status(f"FL: land {ev.result}", MAV_SEVERITY_CRITICAL), LandHere("retry")]
+        # landing itself refused: nothing better to offer than retrying it at the next tick
+        # (h_land_retry) — not at once: an instant refusal (UNSUPPORTED) would loop forever
+        return replace(m, awaiting=Awaiting.RETRY), [
+            _status(f"FL: land {ev.result}", MAV_SEVERITY_CRITICAL)]
     return h_land_in_place(m, ctx, ev, f"{ev.kind} {ev.result}")
+
+
+def h_land_retry(m: Machine, ctx: Context, ev: Tick) -> Result:
+    """The refused land, sent again (one tick after the refusal)."""
+    return replace(m, awaiting=Awaiting.COMMAND, await_t_s=ctx.t_s), [LandHere("retry")]
 
 
 def h_cmd_ok(m: Machine, ctx: Context, ev: CommandDone) -> Result:

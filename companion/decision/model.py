@@ -36,6 +36,7 @@ class Awaiting(Word):
     SELECT = "select"
     VERIFY = "verify"
     COMMAND = "command"
+    RETRY = "retry"  # a refused land command: sent again at the next tick
 
 
 class Purpose(Word):

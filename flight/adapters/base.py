@@ -23,6 +23,7 @@ import math
 from collections.abc import Awaitable, Callable
 from typing import Any, Protocol, runtime_checkable
 
+from flight.adapters.ready import arm_when_ready, wait_ready
 from flight.errors import CommandRejected, LinkTimeout, NotSupported, PilotInControl
 from flight.geodesy import distance_m
 from flight.link import MavLink, mavlink
@@ -244,15 +245,11 @@ class AdapterBase:
 
     async def wait_ready(self, timeout_s: float, progress: Any = None) -> VehicleState:
         """See :func:`flight.adapters.ready.wait_ready`."""
-        from flight.adapters.ready import wait_ready
-
         return await wait_ready(self, timeout_s, progress)
 
     async def arm_when_ready(self, timeout_s: float = 120.0, progress: Any = None,
                              before_arm: Callable[[], Awaitable[None]] | None = None) -> int:
         """See :func:`flight.adapters.ready.arm_when_ready`."""
-        from flight.adapters.ready import arm_when_ready
-
         return await arm_when_ready(self, timeout_s, progress, before_arm)
 
     # -- common commands ---------------------------------------------------------------------

@@ -3,6 +3,7 @@ GeoTIFF and DEM loading (rasterio), labelled tiles and :func:`open_world` specs.
 
 from __future__ import annotations
 
+import json
 import logging
 import math
 from collections.abc import Mapping
@@ -13,6 +14,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 import pymap3d
+import yaml
 
 from sitl.world.generate import generate_world
 from sitl.world.model import (
@@ -36,8 +38,6 @@ SIDECAR_NAME = "world.yaml"
 def save_world(world: World, directory: str | Path) -> Path:
     """Write ``image.png``, ``labels.png``, optional ``elevation.npy`` and the sidecar
     ``world.yaml`` into ``directory``; returns the sidecar path (``load_world`` reads it)."""
-    import yaml
-
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(d / "image.png"), world.image_bgr):
@@ -98,8 +98,6 @@ def load_world(path: str | Path) -> World:
     labels (uint8 class-id PNG), elevation (.npy/.tif, m above ground_alt_amsl_m),
     heading_deg, ground_alt_amsl_m, classes {id: name}, objects (MovingObject fields).
     """
-    import yaml
-
     p = Path(path)
     if p.is_dir():
         p = p / SIDECAR_NAME
@@ -200,8 +198,6 @@ def load_dem(
     img = np.repeat(grey[:, :, None], 3, axis=2)
     lab = np.full(dem.shape, UNLABELED, np.uint8)
     if buildings_geojson is not None:
-        import json
-
         from rasterio.features import rasterize
         from rasterio.warp import transform_geom
 

@@ -134,6 +134,38 @@ def _fake_runs(behaviours):
     return runs
 
 
+def test_scheduler_keeps_each_world_on_one_worker_and_steals_at_the_end() -> None:
+    from companion.campaign.schedule import Scheduler, WorkerCache, world_key
+
+    runs = []
+    for seed in (1, 2, 3):
+        for scen in ("pilot_override", "battery_critical", "gps_loss", "motor_failure"):
+            p = {"scenario": scen, "autopilot": "ardupilot", "seed": seed, "combined": []}
+            p["run_id"] = run_id(p)
+            runs.append(p)
+    q = Scheduler(runs)
+    assert len(q) == 12
+    workers = [WorkerCache(), WorkerCache()]
+    gens = [0, 0]
+    got: list[list[dict]] = [[], []]
+    i = 0
+    while q:
+        w = workers[i]
+        before = list(w.keys)
+        r = q.take(w, [workers[1 - i]])
+        gens[i] += world_key(r) not in before
+        got[i].append(r)
+        i = 1 - i
+    assert sorted(r["run_id"] for g in got for r in g) == sorted(r["run_id"] for r in runs)
+    # 3 worlds over 2 workers: one each, the third by one worker and stolen by the other at
+    # the end (spec order handed out alternately made each worker generate all 3)
+    assert gens == [2, 2]
+    assert {r["seed"] for r in got[0][:4]} == {1} and {r["seed"] for r in got[1][:4]} == {2}
+    # the landing scenarios (the longer runs) first in each world, else the spec order
+    assert [r["scenario"] for r in got[0][:4]] == ["battery_critical", "motor_failure",
+                                                  "pilot_override", "gps_loss"]
+
+
 def test_hang_and_crash_are_rows_and_the_campaign_goes_on(tmp_path) -> None:
     from tests.campaign_fakes import fake_run
 

@@ -47,6 +47,7 @@ def execute(params: dict[str, Any], log_root: str) -> dict[str, Any]:
     if log_dir.exists():  # a run killed half-way before: start clean
         shutil.rmtree(log_dir, ignore_errors=True)
     wall0 = time.perf_counter()
+    cpu0 = time.process_time()
     handler = _ErrorLog()
     root = logging.getLogger()
     root.addHandler(handler)
@@ -69,6 +70,10 @@ def execute(params: dict[str, Any], log_root: str) -> dict[str, Any]:
     finally:
         root.removeHandler(handler)
     row["wall_s"] = time.perf_counter() - wall0
+    # CPU seconds of this run, and of its worker process so far (imports, worlds, every run
+    # it flew): wall-clock figures on a shared machine also measure the neighbours
+    row["cpu_s"] = time.process_time() - cpu0
+    row["worker_cpu_s"] = time.process_time()
     return row
 
 

@@ -23,10 +23,9 @@ from companion.campaign.runner import (
     Progress,
     RunSummary,
     Sink,
-    _take,
     pending_runs,
-    world_key,
 )
+from companion.campaign.schedule import Scheduler, WorkerCache
 
 
 def _import_ray() -> Any:
@@ -95,13 +94,12 @@ def run_ray(runs: list[dict[str, Any]], out_dir: str | Path, address: str | None
     actor_cls = ray.remote(num_cpus=1, max_restarts=0)(_Worker)
     cap = max(1, int(ray.cluster_resources().get("CPU", 1)))
     actors = [actor_cls.remote() for _ in range(cap)]
-    worlds: list[tuple[Any, ...] | None] = [None] * cap
+    worlds = [WorkerCache() for _ in range(cap)]
     free = list(range(cap))
     t0 = time.perf_counter()
     prog = Progress(len(todo), progress)
     sink = Sink(out, batch)
-    order = sorted(range(len(todo)), key=lambda i: (str(world_key(todo[i])), i))
-    queue = [todo[i] for i in reversed(order)]
+    queue = Scheduler(todo)  # each run to the actor that holds its world (schedule.py)
     flying: dict[Any, tuple[int, dict[str, Any], float]] = {}
 
     def on_row(row: dict[str, Any]) -> None:
@@ -113,14 +111,13 @@ def run_ray(runs: list[dict[str, Any]], out_dir: str | Path, address: str | None
     def replace(i: int) -> None:
         ray.kill(actors[i], no_restart=True)
         actors[i] = actor_cls.remote()
-        worlds[i] = None
+        worlds[i] = WorkerCache()
 
     try:
         while queue or flying:
             while queue and free:
                 i = free.pop()
-                p = _take(queue, worlds[i])
-                worlds[i] = world_key(p)
+                p = queue.take(worlds[i], [w for j, w in enumerate(worlds) if j != i])
                 flying[actors[i].run.remote(p, log_root)] = (i, p, time.perf_counter())
             ready, _ = ray.wait(list(flying), num_returns=1, timeout=1.0)
             for ref in ready:

@@ -12,7 +12,8 @@ appears twice (two processes resumed the same directory) counts once, the first 
 Columns: identity (``run_id``, ``scenario``, ``autopilot``, ``seed``, ``fault``), parameters
 (``p_*``, every field of the run's parameter dict), outcome and scores (see
 :mod:`companion.scenarios`), timings (``trigger_to_first_command_s`` simulated,
-``trigger_to_reposition_real_s`` with the measured compute, ``wall_s``, ``sim_s``), the journal
+``trigger_to_reposition_real_s`` with the measured compute, ``wall_s``, ``sim_s``,
+``cpu_s`` the run's CPU seconds, ``worker_cpu_s`` its worker process's CPU seconds so far), the journal
 summary (``states``, ``statustexts``, ``last_decision``, ``app_errors``, ``trace_sha``),
 ``traceback`` and ``log_dir``.
 """
@@ -44,7 +45,7 @@ SCHEMA_FIELDS: tuple[tuple[str, pa.DataType], ...] = (
     ("trigger_to_reposition_real_s", _F), ("preselected", _B), ("yield_latency_s", _F),
     ("commands_after_yield", _I), ("repositions", _I), ("crashed", _B), ("task_errors", _I),
     ("app_errors", _LS), ("states", _LS), ("last_decision", _STR), ("statustexts", _LS),
-    ("notes", _LS), ("traceback", _STR), ("wall_s", _F), ("sim_s", _F), ("log_dir", _STR),
+    ("notes", _LS), ("traceback", _STR), ("wall_s", _F), ("cpu_s", _F), ("worker_cpu_s", _F), ("sim_s", _F), ("log_dir", _STR),
     ("trace_sha", _STR), ("vision_ms_p50", _F), ("host", _STR), ("pid", _I),
     ("finished_unix_s", _F),
 )

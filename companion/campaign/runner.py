@@ -26,6 +26,10 @@ from typing import Any, TextIO
 
 from companion.campaign import results
 from companion.campaign.execute import STATUS_CRASH, STATUS_HANG, failed_row
+from companion.campaign.schedule import Scheduler, WorkerCache, world_key
+
+__all__ = ["WORKER_ENV", "LocalPool", "Progress", "RunSummary", "Sink", "pending_runs",
+           "run_local", "world_key"]
 
 log = logging.getLogger(__name__)
 
@@ -136,6 +140,8 @@ def _worker(conn: Connection, log_root: str, target: Callable[..., dict[str, Any
     root = logging.getLogger()
     root.setLevel(logging.ERROR)
     root.addHandler(logging.NullHandler())
+    # the imports (~2 s of CPU) before the first run, not inside its wall time
+    import companion.scenarios  # noqa: F401
     from companion.campaign.execute import execute
 
     run = execute if target is None else target
@@ -156,23 +162,7 @@ class _Slot:
     params: dict[str, Any] | None = None
     deadline: float = 0.0
     started: float = 0.0
-    world: tuple[Any, ...] | None = None  # the world its last run flew over (cached there)
-
-
-def world_key(params: dict[str, Any]) -> tuple[Any, ...]:
-    """What a worker caches between runs: the procedural world of (seed, home)."""
-    ws = params.get("world_seed")
-    return (params.get("autopilot"), params.get("seed") if ws is None else ws)
-
-
-def _take(queue: list[dict[str, Any]], key: tuple[Any, ...] | None) -> dict[str, Any]:
-    """The next run for a worker: one over the world it has (generating a world costs about
-    half a run), else the next in order. ``queue`` is reversed (next = last)."""
-    if key is not None:
-        for i in range(len(queue) - 1, -1, -1):
-            if world_key(queue[i]) == key:
-                return queue.pop(i)
-    return queue.pop()
+    worlds: WorkerCache = field(default_factory=WorkerCache)  # the worlds its process holds
 
 
 class LocalPool:
@@ -211,14 +201,12 @@ class LocalPool:
 
     def run(self, todo: list[dict[str, Any]], on_row: Callable[[dict[str, Any]], None]
             ) -> None:
-        # runs over the same world next to each other (each worker keeps a few worlds)
-        order = sorted(range(len(todo)), key=lambda i: (str(world_key(todo[i])), i))
-        queue = [todo[i] for i in reversed(order)]
+        # each run to the worker that holds its world (schedule.py)
+        queue = Scheduler(todo)
         while queue or any(s.params is not None for s in self.slots):
             for s in self.slots:
                 if s.params is None and queue:
-                    s.params = _take(queue, s.world)
-                    s.world = world_key(s.params)
+                    s.params = queue.take(s.worlds, [o.worlds for o in self.slots if o is not s])
                     s.started = time.perf_counter()
                     s.deadline = s.started + self.timeout_s
                     s.conn.send(s.params)

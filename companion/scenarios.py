@@ -61,6 +61,7 @@ from sitl.harness import TwoLinks
 from sitl.run_params import RunParams
 from sitl.sim import SimConfig, Simulator
 from sitl.world import COARSE_CLASSES, SAFE_CLASSES, MovingObject, generate_world
+from sitl.worlds import named_world, terrain_fn
 
 log = logging.getLogger(__name__)
 
@@ -275,8 +276,12 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
     simcfg = SimConfig(autopilot=autopilot, seed=seed, wind=rp.wind(seed))
     home = simcfg.home
     if world is None:
-        world = _world(seed if rp.world_seed is None else rp.world_seed, home)
+        wseed = seed if rp.world_seed is None else rp.world_seed
+        world = (_world(wseed, home) if rp.world == "procedural"
+                 else named_world(rp.world, wseed, home))  # a campaign's named world
     sim = Simulator(simcfg)
+    if world.elevation_m is not None:  # a DEM world: the vehicle's ground is its terrain
+        sim.terrain_height_m = terrain_fn(world, sim.frame)
     cfg = AppConfig(camera=CameraConfig(width_px=camera_wh[0], height_px=camera_wh[1]),
                     selection=SelectionConfig(preselect_hz=0.5 if spec.preselect else 0.0),
                     log=LogConfig(log_dir=str(log_path)))
@@ -325,7 +330,9 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
             app_task = None
             if name != "autopilot_land":
                 app_task = asyncio.create_task(app.run(), name="app")
-            await _fly_to(gcs, autopilot, hover_lat, hover_lon, spec.hover_agl_m, home[2])
+            # above the ground at the hover point (= the home's altitude on a flat world)
+            await _fly_to(gcs, autopilot, hover_lat, hover_lon, spec.hover_agl_m,
+                          world.elevation_at(hover_lat, hover_lon))
             await asyncio.sleep(rp.failure_delay_s)
             t_fail = sim.t_s
             res.notes.append(f"failure at sim t={t_fail:.1f} s")

@@ -19,6 +19,7 @@ from typing import Any
 from flight.validation import check_range
 from sitl.failures import Failure
 from sitl.vehicle import WindParams
+from sitl.worlds import parse_world_name
 
 # extra faults a run may add on top of its scenario's own failure
 COMBINED = ("gps_glitch", "gps_loss", "link_loss", "camera_dead_descent")
@@ -28,7 +29,9 @@ COMBINED = ("gps_glitch", "gps_loss", "link_loss", "camera_dead_descent")
 class RunParams:
     """Run parameters over a scenario (defaults: the scenario unchanged).
 
-    world_seed: procedural world [0, 2**31) (None = the run's seed).
+    world: a named world (:mod:`sitl.worlds`): ``procedural`` (default), ``real:tune`` /
+    ``real:report`` (real aerial textures), ``dem:<stem>`` (real terrain from a DEM GeoTIFF).
+    world_seed: the world's seed [0, 2**31) (None = the run's seed).
     wind_speed_mps: mean wind [0, 25] (None = the scenario's 2 m/s breeze).
     wind_from_deg: direction the mean wind blows from, [0, 360] (None = seeded).
     gust_std_mps: gust 1-sigma per horizontal axis [0, 10] (None = 0.7 m/s).
@@ -49,6 +52,7 @@ class RunParams:
     max_sim_s: simulated time limit after the failure [5, 600] s (None = the scenario's).
     """
 
+    world: str = "procedural"
     world_seed: int | None = None
     wind_speed_mps: float | None = None
     wind_from_deg: float | None = None
@@ -69,6 +73,7 @@ class RunParams:
     max_sim_s: float | None = None
 
     def __post_init__(self) -> None:
+        parse_world_name(self.world)
         if self.world_seed is not None:
             if not isinstance(self.world_seed, int) or isinstance(self.world_seed, bool):
                 raise ValueError(f"RunParams.world_seed: want an integer, got "

@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion.campaign import results
@@ -113,6 +114,53 @@ def test_shipped_fault_spec_and_overrides() -> None:
             load_spec(bad)
         finally:
             bad.unlink()
+
+
+def test_spec_world_dimension_and_named_worlds(aerial_data) -> None:
+    from sitl import worlds
+    from sitl.sim import SimConfig
+    from sitl.world import SAFE_CLASSES
+    from sitl.worlds import named_world
+
+    c = load_spec(ROOT / "campaigns" / "worlds.toml", ["campaign.seeds=[1]"])
+    assert sorted({r["world"] for r in c.runs}) == ["dem:opengeos_dtm", "procedural",
+                                                     "real:report"]
+    assert len(c.runs) == 3 * 3 * 2 and len(set(c.run_ids)) == len(c.runs)
+    with pytest.raises(SpecError, match=r"no DEM .*nope\.tif; there: \['opengeos_dsm'"):
+        parse_spec(_spec(fixed={"world": "dem:nope"}), "t.toml")
+    with pytest.raises(SpecError, match="'real:x' unknown"):
+        parse_spec(_spec(grid={"world": ["procedural", "real:x"]}), "t.toml")
+    home = SimConfig(autopilot="ardupilot", seed=1).home
+    real = named_world("real:report", 3, home)
+    worlds._CACHE.clear()  # built again from the data, not the worker's copy
+    again = named_world("real:report", 3, home)
+    assert (real.image_bgr == again.image_bgr).all() and (real.labels == again.labels).all()
+    assert real.image_bgr.shape == (8 * 360, 5 * 640, 3) and real.m_per_px == 0.1
+    safe = np.isin(real.labels, list(SAFE_CLASSES)).mean()
+    assert 0.2 < safe < 0.95  # real hazards and real safe ground
+    dem = named_world("dem:opengeos_dtm", 1, home)
+    assert dem.elevation_m is not None
+    assert dem.elevation_at(home[0], home[1]) == pytest.approx(home[2], abs=1e-3)
+    relief = float(dem.elevation_m.max() - dem.elevation_m.min())
+    assert 1.0 < relief < 15.3  # the DTM spans 6.9-22.1 m
+
+
+@pytest.mark.slow
+def test_runs_on_real_texture_and_dem_worlds_reproduce(aerial_data, tmp_path) -> None:
+    from companion.campaign.execute import execute
+
+    c = parse_spec({"campaign": {"name": "w", "scenarios": ["motor_failure"], "seeds": [1],
+                                 "camera": [480, 270]},
+                    "fixed": {"failure_agl_m": 12.0, "max_sim_s": 40.0},
+                    "grid": {"world": ["real:report", "dem:opengeos_dtm"]}})
+    rows = [execute(p, str(tmp_path / "a")) for p in c.runs]
+    assert [r["status"] for r in rows] == ["done", "done"], [r["traceback"] for r in rows]
+    assert all(r["landing"] and r["touchdown_class"] for r in rows)
+    assert rows[0]["trace_sha"] != rows[1]["trace_sha"]
+    # fully determined by its parameters: both again, bit for bit
+    again = [execute(p, str(tmp_path / "b")) for p in c.runs]
+    assert [[r[k] for k in DETERMINISTIC] for r in again] == [
+        [r[k] for k in DETERMINISTIC] for r in rows]
 
 
 def test_wilson_interval() -> None:

@@ -226,6 +226,7 @@ def build_campaign_report(campaign_dir: str | Path, worst: int = 10) -> str:
                _group(rows, lambda r: _bin_label(AGL_BINS_M, agl_m(r), " m")),
                lambda k: k[1]),
         _table("Per autopilot", _group(rows, lambda r: r["autopilot"])),
+        _table("Per world", _group(rows, lambda r: r.get("p_world") or "procedural")),
     ])
 
     # worst runs, each with its own report page

@@ -28,6 +28,11 @@ Format (every section but ``[campaign]`` optional; unknown keys are refused)::
     scenario = "battery_critical"
     combined = ["gps_glitch"]
 
+Worlds are a dimension like any other: ``world = "real:report"`` in ``[fixed]``, or
+``world = ["procedural", "real:report", "dem:opengeos_dtm"]`` in ``[grid]`` (names:
+:mod:`sitl.worlds`; the data they need is checked when the spec is read), each seeded by
+``world_seed`` (default: the run's seed).
+
 Runs = (scenarios x grid + cases) x autopilots x seeds x samples. Each run is fully
 determined by its parameter dict (``scenario``, ``autopilot``, ``seed``, ``camera_w``,
 ``camera_h``, ``overlays`` and every :class:`sitl.run_params.RunParams` field, resolved); its
@@ -47,6 +52,7 @@ from pathlib import Path
 from typing import Any
 
 from sitl.run_params import RunParams
+from sitl.worlds import check_world_name
 
 try:  # Python 3.11+
     import tomllib
@@ -242,6 +248,11 @@ def parse_spec(data: dict[str, Any], where: str = "spec") -> Campaign:
                     ids.add(rid)
                     params["run_id"] = rid
                     runs.append(params)
+    for w in sorted({str(r["world"]) for r in runs}):
+        try:
+            check_world_name(w)
+        except ValueError as e:
+            raise SpecError(f"{where}: {e}") from None
     return Campaign(name, str(c.get("description", "")), float(timeout), tuple(runs))
 
 

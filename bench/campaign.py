@@ -26,7 +26,10 @@ stand-down; cpu_s_per_run = mean CPU seconds of one run (1-worker passes).
 Usage: ``python bench/campaign.py [--runs N] [--repeat N] [--no-ray] [--keep DIR]``
 Last line: ``runs_per_core_min=… scaling_2_workers=… ray_overhead_pct=… safe_rate=…
 safe_rate_ci95_low=… crashes=… unsafe_commands=… max_yield_latency_s=… scaling_2_workers_cpu=…
-ray_overhead_cpu_pct=… cpu_s_per_run=… others_cores=…``
+ray_overhead_cpu_pct=… cpu_s_per_run=… others_cores=… machine_ceiling=…``
+
+machine_ceiling: two pure-Python processes against one (work per CPU-second each): the
+scaling this machine gives any second process, measured before the passes.
 """
 
 from __future__ import annotations
@@ -95,6 +98,39 @@ class Pass:
         self.load1 = os.getloadavg()[0]
 
 
+def _spin(seconds: float, out: Any) -> None:
+    """Pure-Python work for ``seconds`` of CPU; puts (units, cpu_s) on ``out``."""
+    c0 = time.process_time()
+    n = 0
+    while time.process_time() - c0 < seconds:
+        x = 0
+        for i in range(20000):
+            x += i * i % 7
+        n += 1
+    out.put((n, time.process_time() - c0))
+
+
+def machine_ceiling(seconds: float = 3.0) -> tuple[float, float]:
+    """(2-process / 1-process work per CPU-second, neighbours' cores meanwhile): what the
+    machine itself gives a second busy process (1.0 = a second core as fast as the first;
+    shared vCPU hardware or a lower all-core clock show up here, not in our code)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    rates = []
+    with Pass() as ps:
+        for k in (1, 2):
+            q = ctx.Queue()
+            procs = [ctx.Process(target=_spin, args=(seconds, q)) for _ in range(k)]
+            for p in procs:
+                p.start()
+            got = [q.get() for _ in procs]
+            for p in procs:
+                p.join()
+            rates.append(sum(n / c for n, c in got) / k)
+    return rates[1] / rates[0], ps.others_cores
+
+
 def _critical_cpu(rows: list[dict[str, Any]]) -> float:
     """CPU seconds of the busiest worker process through its last run."""
     per: dict[Any, float] = {}
@@ -132,6 +168,9 @@ def main() -> int:
             from companion.campaign import ray_runner
         except ImportError:
             print("no ray: pip install 'forcedland[campaign]'")
+    ceiling, ceil_others = machine_ceiling()
+    print(f"machine: a second busy process does {ceiling:.3f} of the first's work per CPU-s "
+          f"(others {ceil_others:.2f} cores)")
     kinds = ["local1", "local2"] + (["ray"] if ray_runner is not None else [])
     walls: dict[str, list[float]] = {k: [] for k in kinds}
     crit: dict[str, list[float]] = {k: [] for k in kinds}
@@ -176,6 +215,11 @@ def main() -> int:
     scaling_cpu = ratio("local1", "local2", crit) / 2.0
     pairs = [w1 / w2 / 2.0 for w1, w2 in zip(walls["local1"], walls["local2"], strict=True)]
     print("scaling per repeat (wall): " + " ".join(f"{x:.3f}" for x in pairs))
+    run_cpu = {k: [sum(float(r.get("cpu_s") or 0.0) for r in results.read_rows(
+        root / f"{k}-{i}")) for i in range(args.repeat)] for k in ("local1", "local2")}
+    work = [a / b for a, b in zip(run_cpu["local1"], run_cpu["local2"], strict=True)]
+    print("run CPU 1 worker / 2 workers (same runs): " + " ".join(f"{x:.3f}" for x in work)
+          + " (< 1: each run costs more CPU with both cores busy)")
     ray_over = ray_over_cpu = float("nan")
     if "ray" in walls:
         ray_over = (ratio("ray", "local2", walls) - 1.0) * 100.0
@@ -192,7 +236,7 @@ def main() -> int:
           f"max_yield_latency_s={h['max_yield_latency_s']:.3f} "
           f"scaling_2_workers_cpu={scaling_cpu:.3f} ray_overhead_cpu_pct={ray_over_cpu:.1f} "
           f"cpu_s_per_run={sum(cpu_run) / max(1, len(cpu_run)):.2f} "
-          f"others_cores={sum(others) / len(others):.2f}")
+          f"others_cores={sum(others) / len(others):.2f} machine_ceiling={ceiling:.3f}")
     return 0
 
 

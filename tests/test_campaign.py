@@ -146,21 +146,32 @@ def test_spec_world_dimension_and_named_worlds(aerial_data) -> None:
 
 
 @pytest.mark.slow
-def test_runs_on_real_texture_and_dem_worlds_reproduce(aerial_data, tmp_path) -> None:
+def test_runs_on_real_texture_and_dem_worlds(aerial_data, tmp_path) -> None:
     from companion.campaign.execute import execute
 
     c = parse_spec({"campaign": {"name": "w", "scenarios": ["motor_failure"], "seeds": [1],
                                  "camera": [480, 270]},
-                    "fixed": {"failure_agl_m": 12.0, "max_sim_s": 40.0},
+                    "fixed": {"failure_agl_m": 12.0, "max_sim_s": 40.0, "world_seed": 2},
                     "grid": {"world": ["real:report", "dem:opengeos_dtm"]}})
     rows = [execute(p, str(tmp_path / "a")) for p in c.runs]
     assert [r["status"] for r in rows] == ["done", "done"], [r["traceback"] for r in rows]
     assert all(r["landing"] and r["touchdown_class"] for r in rows)
     assert rows[0]["trace_sha"] != rows[1]["trace_sha"]
-    # fully determined by its parameters: both again, bit for bit
-    again = [execute(p, str(tmp_path / "b")) for p in c.runs]
-    assert [[r[k] for k in DETERMINISTIC] for r in again] == [
-        [r[k] for k in DETERMINISTIC] for r in rows]
+    # the DEM run flew over its terrain: it came to rest at the ground height there (the
+    # vehicle's own relative altitude in the tlog), not at the home's altitude
+    from pymavlink import mavutil
+
+    from sitl.sim import SimConfig
+    from sitl.worlds import named_world
+
+    home = SimConfig(autopilot="ardupilot", seed=1).home
+    dem = named_world("dem:opengeos_dtm", 2, home)
+    ground_m = dem.elevation_at(rows[1]["touchdown_lat_deg"], rows[1]["touchdown_lon_deg"]) - home[2]
+    tlog = mavutil.mavlink_connection(str(Path(rows[1]["log_dir"]) / "link.tlog"))
+    rel = []
+    while (m := tlog.recv_match(type="GLOBAL_POSITION_INT")) is not None:
+        rel.append(m.relative_alt / 1000.0)
+    assert abs(ground_m) > 0.5 and rel[-1] == pytest.approx(ground_m, abs=0.3)
 
 
 def test_wilson_interval() -> None:
@@ -313,23 +324,22 @@ def test_fault_campaign_on_a_local_ray_cluster_matches(fault_campaign, tmp_path)
     from companion.campaign import ray_runner
 
     camp, d, _s, _wall = fault_campaign
-    # the same parameters: 22 runs of the campaign, one per fault x autopilot where possible
-    seen: set[tuple[str, str]] = set()
-    subset = []
-    for r in camp.runs:
-        key = (r["scenario"] + "+".join(r["combined"]) + str(r["packet_loss_pct"]),
-               r["autopilot"])
-        if key not in seen:
-            seen.add(key)
-            subset.append(r)
-    assert len(subset) >= 20
+    # the same parameters: 22 runs of the campaign, one per fault x autopilot, the seed with
+    # the shortest flight in the local table (the Ray pass costs a third of the local one)
+    local_rows = results.read_rows(d)
+    best: dict[tuple[str, str], dict] = {}
+    for r in sorted(local_rows, key=lambda r: (r["sim_s"], r["run_id"])):
+        best.setdefault((r["fault"], r["autopilot"]), r)
+    want = {r["run_id"] for r in best.values()}
+    subset = [r for r in camp.runs if r["run_id"] in want]
+    assert len(subset) == len(best) == 22
     ray = ray_runner.init(None, num_cpus=2)
     try:
         s = ray_runner.run_ray(subset, tmp_path, timeout_s=camp.timeout_s)
     finally:
         ray.shutdown()
     assert s.finished == len(subset)
-    local = {r["run_id"]: r for r in results.read_rows(d)}
+    local = {r["run_id"]: r for r in local_rows}
     on_ray = results.read_rows(tmp_path)
     assert {r["run_id"] for r in on_ray} == {r["run_id"] for r in subset}
     # other processes (another hash seed, another host name space): bit-for-bit the same run

@@ -140,9 +140,10 @@ def _worker(conn: Connection, log_root: str, target: Callable[..., dict[str, Any
     root = logging.getLogger()
     root.setLevel(logging.ERROR)
     root.addHandler(logging.NullHandler())
-    # the imports (~2 s of CPU) before the first run, not inside its wall time
-    import companion.scenarios  # noqa: F401
     from companion.campaign.execute import execute
+
+    if target is None:  # the imports (~2 s of CPU) before the first run, not in its wall time
+        import companion.scenarios  # noqa: F401
 
     run = execute if target is None else target
     while True:

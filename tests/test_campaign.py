@@ -146,6 +146,7 @@ def test_spec_world_dimension_and_named_worlds(aerial_data) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.campaign
 def test_runs_on_real_texture_and_dem_worlds(aerial_data, tmp_path) -> None:
     from companion.campaign.execute import execute
 
@@ -231,7 +232,9 @@ def test_hang_and_crash_are_rows_and_the_campaign_goes_on(tmp_path) -> None:
     runs = _fake_runs(["ok", "hang", "ok", "die", "raise", "ok", "ok", "ok"])
     t0 = time.perf_counter()
     s = run_local(runs, tmp_path, workers=2, timeout_s=12.0, target=fake_run)
-    assert time.perf_counter() - t0 < 60
+    # the hang (a 3600 s sleep) was cut at its limit; a generous bound: a loaded machine
+    # (make test spreads the suite over the cores beside other sessions) starts workers slowly
+    assert time.perf_counter() - t0 < 300
     assert s.finished == 8 and not s.interrupted
     rows = {r["run_id"]: r for r in results.read_rows(tmp_path)}
     assert len(rows) == 8
@@ -264,7 +267,7 @@ def test_ctrl_c_stops_cleanly_and_keeps_finished_rows(tmp_path) -> None:
         "print('interrupted', s.interrupted, s.finished)\n")
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=sigint_default)
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 240  # a loaded machine starts the workers slowly
     # wait until a few runs finished (progress lines on stderr), then Ctrl-C
     seen = 0
     assert p.stderr is not None
@@ -291,6 +294,7 @@ def fault_campaign(tmp_path_factory):
     return camp, d, s, time.perf_counter() - t0
 
 
+@pytest.mark.slow
 @pytest.mark.campaign
 def test_fault_campaign_on_local_processes(fault_campaign) -> None:
     camp, d, s, _wall = fault_campaign
@@ -318,6 +322,7 @@ def test_fault_campaign_on_local_processes(fault_campaign) -> None:
     assert not math.isnan(h["safe_rate"]) and h["landings"] >= 30
 
 
+@pytest.mark.slow
 @pytest.mark.campaign
 def test_fault_campaign_on_a_local_ray_cluster_matches(fault_campaign, tmp_path) -> None:
     pytest.importorskip("ray")
@@ -372,6 +377,7 @@ class _Plots(html.parser.HTMLParser):
             self._cur = None
 
 
+@pytest.mark.slow
 @pytest.mark.campaign
 def test_campaign_report_renders_with_its_plots(fault_campaign, tmp_path) -> None:
     _camp, d, _s, _wall = fault_campaign

@@ -35,6 +35,7 @@ from companion.decision.glide import (
     g_keep,
     g_on_final,
     g_plan_found,
+    g_press_on,
     g_replan_due,
     g_upload_retry,
     g_uploaded,
@@ -54,6 +55,7 @@ from companion.decision.glide import (
     h_keep,
     h_leave_loiter,
     h_on_final,
+    h_press_on,
     h_replan,
 )
 from companion.decision.guards import (
@@ -362,6 +364,7 @@ TABLE: tuple[Row, ...] = (
     Row(_FLYING, Tick, g_replan_due, None, h_replan),
     Row(_FLYING, GlidePlanned, g_keep, None, h_keep),
     Row(_FLYING, GlidePlanned, g_plan_found, S.UPLOADING, h_drop_site),
+    Row(S.APPROACH, GlidePlanned, g_press_on, None, h_press_on),
     Row(_FLYING, GlidePlanned, g_always, S.UPLOADING, h_drop_straight),
     Row(GLIDING, ModeChange, g_glide_failsafe, S.UPLOADING, h_glide_resume),
     Row(GLIDING, ModeChange, g_glide_failsafe_observe, S.AUTOPILOT_LANDING,

@@ -105,7 +105,8 @@ async def fly(fw: Any, log_dir: Path) -> dict[str, Any]:
             "trigger": s.trigger, "hit": hit is not None,
             "detect_latency_s": None if s.trigger_t_s is None else
             (s.trigger_t_s - t_fail) * SPEEDUP,
-            "records": list(journal.records)}
+            "records": list(journal.records),
+            "fl_texts": [x["text"] for x in journal.records if x.get("kind") == "status"]}
         sup = app.glide
         if hit is not None and sup is not None and sup.aim is not None and sup.frame is not None:
             st, vz = hit
@@ -149,11 +150,13 @@ def test_real_arduplane_app_glide_landing(tmp_path: Path) -> None:
     assert "FINAL" in r["states"] and r["hit"], r["states"]
     # one real landing on its strip (60 x 15 m footprint, aim 20 m past its near end), held to
     # the bounds of the stand-alone real-firmware test
+    assert "along_m" in r, r["fl_texts"]  # flew a strip plan (not straight ahead)
     assert -20.0 <= r["along_m"] <= 100.0 and abs(r["cross_m"]) <= 12.5, r
     assert abs(r["heading_err_deg"]) <= 25.0 and r["vz_mps"] < 3.0, r
 
 
 if __name__ == "__main__":
     r = run_real(Path(tempfile.mkdtemp(prefix="fw-glide-app-")))
-    print({k: v for k, v in r.items() if k not in ("records", "texts")})
+    print({k: v for k, v in r.items() if k not in ("records", "texts", "fl_texts")})
+    print(r["fl_texts"])
     print(r["texts"][-15:])

@@ -166,6 +166,15 @@ def test_replan_period_keep_drop_and_straight() -> None:
     # short and nothing reachable: straight ahead
     m4, a = step(m, ctx(4.5), GlidePlanned(4.5, None, "", (900.0, 0.0), keep_margin_m=-16.0))
     assert m4.state == State.UPLOADING and m4.glide.straight and m4.glide.dropped == (s1,)
+    # out of the loiter, short and nothing else in reach: press on to the strip ahead
+    ap = replace(m, state=State.APPROACH)
+    m6, a = step(ap, ctx(4.5), GlidePlanned(4.5, None, "", (900.0, 0.0), keep_margin_m=-16.0))
+    assert m6.state == State.APPROACH and m6.glide.site_id == s1 and not m6.glide.straight
+    assert not any(isinstance(x, FlyGlide) for x in a)
+    assert texts(a) == ["FL: short (-16 m), no other strip — pressing on"]
+    # ... but another strip in reach is taken
+    m7, a = step(ap, ctx(4.5), GlidePlanned(4.5, other, s2, (0.0, 0.0), keep_margin_m=-16.0))
+    assert m7.state == State.UPLOADING and m7.site_index == 1
     # straight ahead and still nothing: keep flying it
     m4 = replace(m4, state=State.APPROACH)
     m5, a = step(m4, ctx(9.0), GlidePlanned(9.0, None, "", (880.0, 0.0)))

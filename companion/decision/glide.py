@@ -120,6 +120,13 @@ def g_keep(m: Machine, ctx: Context, ev: GlidePlanned) -> bool:
     return ev.keep_margin_m is not None and ev.keep_margin_m >= -ctx.params.glide_keep_margin_m
 
 
+def g_press_on(m: Machine, ctx: Context, ev: GlidePlanned) -> bool:
+    """On the approach (out of the loiter, toward the final), short and nothing else in
+    reach: the strip ahead is the straight-ahead spot — its approach was seen on the way in,
+    a fresh straight-ahead point lies at the footprint's edge in an unknown direction."""
+    return ev.plan is None and not _mem(m).straight and bool(_mem(m).site_id)
+
+
 def g_glide_failsafe(m: Machine, ctx: Context, ev: ModeChange) -> bool:
     return ev.cause is ModeCause.FAILSAFE and ctx.params.take_over_failsafe
 
@@ -221,6 +228,12 @@ def h_drop_site(m: Machine, ctx: Context, ev: GlidePlanned) -> Result:
         text = f"FL: re-planned ({why})"
     m2, acts = h_glide_fly(m, ctx, ev)
     return m2, [_status(text, MAV_SEVERITY_CRITICAL), *acts]
+
+
+def h_press_on(m: Machine, ctx: Context, ev: GlidePlanned) -> Result:
+    why = f"{ev.keep_margin_m:.0f} m" if ev.keep_margin_m is not None else "no plan"
+    return m, [_status(f"FL: short ({why}), no other strip — pressing on",
+                       MAV_SEVERITY_WARNING)]
 
 
 def h_drop_straight(m: Machine, ctx: Context, ev: GlidePlanned) -> Result:

@@ -229,6 +229,15 @@ class SelectionConfig(_Section):
                                  "a site not seen for this long is forgotten")
     distance_scale_m: float = _f(50.0, 1.0, 10000.0, "m",
                                  "ranking: score / (1 + distance / this) — nearer is better")
+    margin_ref_m: float = _f(3.0, 0.1, 1000.0, "m",
+                             "ranking: free margin around a site that earns full credit; "
+                             "score x (1 + margin_weight x min(margin, this) / this), so a site "
+                             "with more room wins over a slightly nearer one (both reachable)")
+    margin_weight: float = _f(1.0, 0.0, 10.0, "", "weight of the free-margin credit")
+    occupied_radius_m: float = _f(4.0, 0.0, 100.0, "m",
+                                  "a remembered site this close to one found occupied in the "
+                                  "latest frame is no candidate either (a parked car, a person "
+                                  "walking, a vehicle moving among the sites)")
     surroundings: bool = _f(False, doc="judge each site by what lies around it (hazards in "
                             "the ring, margins by class, roofs; vision.surroundings, issue 16); "
                             "off until the app's re-plan sequences are checked with it")

@@ -22,10 +22,14 @@ from typing import Any
 import numpy as np
 
 from companion.config import AppConfig
+from companion.site_geo import FlatGeolocation, PoseAtCapture, geolocate_flat
 from companion.statemachine import CandidateSite
 from flight.camera import CameraIntrinsics, Mount
 
 log = logging.getLogger(__name__)
+
+__all__ = ["FinderResult", "FlatGeolocation", "GeoSite", "PoseAtCapture", "SiteFinder",
+           "geolocate_flat", "miss_m"]
 
 
 def miss_m(site: CandidateSite, point_ne_m: tuple[float, float] | None) -> float:
@@ -59,125 +63,7 @@ class FinderResult:
         return tuple(g.site for g in self.sites)
 
 
-@dataclass(frozen=True, slots=True)
-class PoseAtCapture:
-    """Vehicle pose at the frame's capture time, with its uncertainty (1-sigma)."""
-
-    t_s: float
-    lat_deg: float
-    lon_deg: float
-    alt_amsl_m: float
-    roll_rad: float
-    pitch_rad: float
-    yaw_rad: float
-    ground_alt_amsl_m: float
-    pos_sigma_m: float = 1.0
-    att_sigma_rad: float = math.radians(0.5)
-    ground_sigma_m: float = 0.3
-    vel_ned_mps: tuple[float, float, float] = (0.0, 0.0, 0.0)
-
-    @property
-    def agl_m(self) -> float:
-        return self.alt_amsl_m - self.ground_alt_amsl_m
-
-
-_CHI2_2_95 = -2.0 * math.log(0.05)
-MEMORY_MAX_SITES = 100  # ground sites remembered at most (the newest kept)  # 95 % of a 2-D Gaussian: semi-axis = sqrt(k * lambda)
-
-
-@dataclass(frozen=True, slots=True)
-class FlatGeolocation:
-    """Batch result of :func:`geolocate_flat`: N pixels on flat ground at the pose.
-
-    ``ne_m`` (N, 2): ground points north/east of the vehicle (m); ``valid`` (N,): the ray hits
-    the ground within ``max_range_m``; ``ellipse_95_rel_m`` (N,): semi-major axis of the 95 %
-    ellipse of the point *relative to the vehicle's own position estimate* (attitude, height,
-    ground height and pixel errors; the autopilot flies in that same frame), NaN if invalid.
-    """
-
-    ne_m: np.ndarray
-    valid: np.ndarray
-    ellipse_95_rel_m: np.ndarray
-
-
-def _ground_ne(cam: CameraIntrinsics, mount: Mount, roll: np.ndarray, pitch: np.ndarray,
-               yaw: np.ndarray, height_m: np.ndarray, px: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """(K, N, 2) ground NE offsets and (K, N) ray range for K attitude/height variants of the
-    same N pixels (``px`` (K, N, 2)): rays through the pixels, rotated to NED, cut with the
-    plane ``height_m`` below the vehicle (tangent plane; the Earth's curvature drop at 100 m
-    is < 1 mm)."""
-    from flight.camera import rays_cam_from_pixels, rot_body_to_ned
-
-    k, n = px.shape[0], px.shape[1]
-    rays = rays_cam_from_pixels(cam, px.reshape(-1, 2)).reshape(k, n, 3)
-    r_bc = mount.r_body_from_cam()
-    lever = np.asarray(mount.lever_arm_m, dtype=np.float64)
-    ne = np.empty((k, n, 2))
-    rng = np.empty((k, n))
-    for i in range(k):
-        r_nb = rot_body_to_ned(float(roll[i]), float(pitch[i]), float(yaw[i]))
-        o = r_nb @ lever
-        r = rays[i] @ (r_nb @ r_bc).T  # (N, 3) NED
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (float(height_m[i]) - o[2]) / r[:, 2]
-        t[r[:, 2] <= 1e-6] = np.inf
-        ne[i] = o[:2] + t[:, None] * r[:, :2]
-        rng[i] = t
-    return ne, rng
-
-
-def geolocate_flat(cam: CameraIntrinsics, mount: Mount, pose: PoseAtCapture, px: np.ndarray,
-                   pixel_sigma_px: float = 1.0, max_range_m: float = 500.0) -> FlatGeolocation:
-    """Pixels (N, 2) → flat-ground points in one vectorised pass, with their 95 % relative
-    uncertainty by first-order propagation (central differences over roll, pitch, yaw, the
-    vehicle's height, the ground height and the pixel; inputs independent).
-
-    The same collinearity model as :func:`flight.geometry.geolocate_pixel` on
-    :class:`flight.geometry.FlatGround` (which uses the unscented transform per pixel, ~7 ms
-    each on a Pi-class core: too slow for every site of every frame at 10 fps).
-    """
-    pts = np.asarray(px, dtype=np.float64).reshape(-1, 2)
-    n = pts.shape[0]
-    if n == 0:
-        return FlatGeolocation(np.zeros((0, 2)), np.zeros(0, bool), np.zeros(0))
-    h = pose.agl_m
-    # variants: nominal, then +/- for roll, pitch, yaw, height (vehicle down + ground), u, v
-    da, dh, dp = 1e-4, 1e-3, 0.1
-    deltas = [(0, 0, 0, 0, 0, 0)]
-    for j, d in ((0, da), (1, da), (2, da), (3, dh), (4, dp), (5, dp)):
-        for sgn in (1.0, -1.0):
-            v = [0.0] * 6
-            v[j] = sgn * d
-            deltas.append(tuple(v))  # type: ignore[arg-type]
-    dl = np.asarray(deltas)  # (K, 6)
-    k = dl.shape[0]
-    roll = pose.roll_rad + dl[:, 0]
-    pitch = pose.pitch_rad + dl[:, 1]
-    yaw = pose.yaw_rad + dl[:, 2]
-    height = h + dl[:, 3]
-    pxk = np.broadcast_to(pts, (k, n, 2)).copy()
-    pxk[:, :, 0] += dl[:, 4][:, None]
-    pxk[:, :, 1] += dl[:, 5][:, None]
-    ne, rng = _ground_ne(cam, mount, roll, pitch, yaw, height, pxk)
-    valid = np.isfinite(rng[0]) & (rng[0] > 0) & (rng[0] <= max_range_m) & (h > 0)
-    valid &= np.all(np.isfinite(ne), axis=(0, 2))
-    sig = np.array([pose.att_sigma_rad, pose.att_sigma_rad, pose.att_sigma_rad,
-                    math.hypot(pose.pos_sigma_m, pose.ground_sigma_m), pixel_sigma_px,
-                    pixel_sigma_px])
-    steps = np.array([da, da, da, dh, dp, dp])
-    with np.errstate(invalid="ignore"):
-        jac = (ne[1::2] - ne[2::2]) / (2.0 * steps[:, None, None])  # (6, N, 2)
-        js = jac * sig[:, None, None]
-        cov = np.einsum("jni,jnk->nik", js, js)  # (N, 2, 2)
-        tr = cov[:, 0, 0] + cov[:, 1, 1]
-        det = cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] ** 2
-        lam = 0.5 * tr + np.sqrt(np.maximum(0.25 * tr * tr - det, 0.0))
-        semi = np.sqrt(_CHI2_2_95 * np.maximum(lam, 0.0))
-    semi[~valid] = np.nan
-    out_ne = ne[0].copy()
-    out_ne[~valid] = np.nan
-    return FlatGeolocation(out_ne, valid, semi)
+MEMORY_MAX_SITES = 100  # ground sites remembered at most (the newest kept)
 
 
 def _class_vector(probs: dict[str, float]) -> np.ndarray:
@@ -205,6 +91,7 @@ class _Memo:
     geo: GeoSite  # the latest observation (polygon, pixel, heading, ellipse)
     n_obs: int = 1  # detections (frames whose sites included it): the sums' count
     gsd_m: float = math.inf  # finest GSD of a detection from above lowalt_verify_agl_m
+    detected_t_s: float = -math.inf  # last frame whose own selection found it
 
 
 class SiteFinder:
@@ -330,7 +217,9 @@ class SiteFinder:
         """Reachable first; then other sites before last-resort ones; then by score over
         (1 + distance / ``distance_scale_m``) (urgent: by the free margin, capped at
         ``clearance_m`` and in whole metres, then the distance to the preferred point);
-        ranks 1..N; at most ``max_sites``."""
+        ranks 1..N; at most ``max_sites``. Not urgent, the score is also scaled by the free
+        margin credit (``margin_ref_m``, ``margin_weight``; the margin less the 95 % ellipse): more
+        room beats a little nearer."""
         if urgent:
             cap = max(0.0, clearance_m)
 
@@ -339,11 +228,15 @@ class SiteFinder:
                 return (not g.site.reachable, g.site.last_resort, -room,
                         miss_m(g.site, prefer_ne_m))
         else:
-            scale = self.cfg.selection.distance_scale_m
+            sel = self.cfg.selection
+            scale, ref, wm = sel.distance_scale_m, sel.margin_ref_m, sel.margin_weight
 
             def key(g: GeoSite) -> tuple[Any, ...]:
+                # room beyond the geolocation ellipse: the margin that is really there
+                free = g.site.free_margin_m - g.site.ellipse_95_m
+                room = 1.0 + wm * min(max(0.0, free), ref) / ref
                 return (not g.site.reachable, g.site.last_resort,
-                        -g.site.score / (1.0 + g.site.distance_m / scale))
+                        -g.site.score * room / (1.0 + g.site.distance_m / scale))
         ordered = sorted(sites, key=key)[: self.cfg.selection.max_sites]
         return tuple(replace(g, site=replace(g.site, rank=i + 1)) for i, g in enumerate(ordered))
 
@@ -467,7 +360,7 @@ class SiteFinder:
             if best < 0:
                 mem.append(_Memo(n, e, g.site.lat_deg, g.site.lon_deg, g.site.ground_alt_amsl_m,
                                  t, t, 1, pv, float(s.suitability), float(s.risk), -math.inf,
-                                 g, gsd_m=gsd_high))
+                                 g, gsd_m=gsd_high, detected_t_s=t))
                 matched.add(len(mem) - 1)
                 continue
             m = mem[best]
@@ -484,6 +377,7 @@ class SiteFinder:
             m.seen += 1
             m.n_obs += 1
             m.last_t_s = t
+            m.detected_t_s = t
             if pv is not None:
                 m.probs_sum = pv if m.probs_sum is None else m.probs_sum + pv
             m.suit_sum += float(s.suitability)
@@ -507,10 +401,18 @@ class SiteFinder:
                 elif free is False:
                     mem[i].missed_t_s = t
         self._memory = mem[-MEMORY_MAX_SITES:]
+        # found occupied in this frame: neither it nor a remembered site close to it
+        occupied = [(m.n_m, m.e_m) for m in self._memory
+                    if m.missed_t_s >= m.last_t_s and m.missed_t_s == t]
+        r_occ = sel.occupied_radius_m
         out: list[GeoSite] = []
         for m in self._memory:
             if m.missed_t_s >= m.last_t_s:
                 continue  # the latest look at it did not find it free
+            if m.detected_t_s < t and any(math.hypot(m.n_m - a, m.e_m - b) <= r_occ
+                                          for a, b in occupied):
+                continue  # only remembered (not found by this frame's selection), next to
+                # a site occupied now: whatever took that one may be moving
             cs = self._summarise(m, veh_ne, pose.agl_m, reach)
             if cs is not None:
                 out.append(replace(m.geo, site=cs))

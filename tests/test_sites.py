@@ -176,3 +176,56 @@ def test_low_altitude_recheck_compares_with_the_site_memory() -> None:
     cv2.rectangle(blocked, (280, 140), (360, 220), (20, 20, 20), -1)
     okb, detailb, _, _ = f.verify(blocked, over(site, 6.0), site)
     assert okb is False and detailb.startswith("obstacle in the footprint"), detailb
+
+
+def test_more_free_margin_wins_over_a_little_nearer_when_both_are_reachable() -> None:
+    from companion.sites import GeoSite
+    from companion.statemachine import CandidateSite
+
+    f = SiteFinder(AppConfig(), CAM, Mount(), classifier=None, overlays=False)
+
+    def site(dist: float, margin: float, reachable: bool = True, ell: float = 0.0) -> GeoSite:
+        cs = CandidateSite(0, LAT, LON, GROUND, "grass", 0.8, 0.1, dist, 0.0,
+                           ellipse_95_m=ell, reachable=reachable, score=0.8,
+                           free_margin_m=margin)
+        return GeoSite(cs, (), (0.0, 0.0))
+
+    near_tight, far_roomy = site(5.0, 0.5), site(12.0, 3.0)
+    out = f._order([near_tight, far_roomy], False, None)
+    assert [g.site.distance_m for g in out] == [12.0, 5.0]
+    # the reach model says no: the nearer one is taken
+    out = f._order([near_tight, site(12.0, 3.0, reachable=False)], False, None)
+    assert [g.site.distance_m for g in out] == [5.0, 12.0]
+    # margin inside the geolocation ellipse is no margin: equal room, nearer wins
+    out = f._order([near_tight, site(12.0, 3.0, ell=2.5)], False, None)
+    assert [g.site.distance_m for g in out] == [5.0, 12.0]
+    # equal margins: nearer first
+    out = f._order([site(12.0, 3.0), site(5.0, 3.0)], False, None)
+    assert [g.site.distance_m for g in out] == [5.0, 12.0]
+
+
+def test_no_remembered_site_next_to_an_occupied_one() -> None:
+    f = SiteFinder(AppConfig(), CAM, Mount(), classifier=None, overlays=False)
+    f.find(frame(), pose(0.0), always)
+    r2 = f.find(frame(), pose(1.0), always)
+    best = r2.sites[0]
+    cx, cy = best.center_px
+    blk = ((int(cx) - 15, int(cy) - 15), (int(cx) + 15, int(cy) + 15))
+    r3 = f.find(frame(blk), pose(2.0), always)
+    occ = [m for m in f._memory if m.missed_t_s == 2.0]
+    assert occ, "the occupied site is remembered as missed"
+    r_occ = AppConfig().selection.occupied_radius_m
+    near_old = [m for m in f._memory if m.detected_t_s < 2.0 and m.missed_t_s < m.last_t_s
+                and any(math.hypot(m.n_m - o.n_m, m.e_m - o.e_m) <= r_occ for o in occ)]
+    assert near_old, "the frame has remembered sites next to the occupied one"
+    ids = {(round(m.lat_deg, 9), round(m.lon_deg, 9)) for m in near_old}
+    assert r3.sites and not any((round(g.site.lat_deg, 9), round(g.site.lon_deg, 9)) in ids
+                                for g in r3.sites)
+    # with the radius at 0 they are candidates again
+    cfg = AppConfig()
+    f0 = SiteFinder(replace(cfg, selection=replace(cfg.selection, occupied_radius_m=0.0)),
+                    CAM, Mount(), classifier=None, overlays=False)
+    f0.find(frame(), pose(0.0), always)
+    f0.find(frame(), pose(1.0), always)
+    r3b = f0.find(frame(blk), pose(2.0), always)
+    assert len(r3b.sites) >= len(r3.sites)

@@ -1,7 +1,7 @@
 """Scenario suite benchmark: every closed-loop scenario, both autopilot flavours, seeded, on
 virtual time; then CPU and RSS of monitoring + selecting at 10 fps on 1280×720 frames.
 
-Usage: ``python bench/scenarios.py [--seeds 1,2] [--only NAME,...] [--autopilots ardupilot,px4]
+Usage: ``python bench/scenarios.py [--seeds 1-20 | 1,2] [--only NAME,...] [--autopilots ardupilot,px4]
 [--log-root DIR] [--skip-cpu]``
 
 Scores (see ``companion/scenarios.py``): safe_rate = touchdown on ground-truth-safe ground over the
@@ -20,7 +20,7 @@ of a real recording at its rate + trigger monitor) and selecting at 10 fps on 12
 fps_capacity = frames per second one core would sustain at the measured CPU cost per frame.
 Last line: ``safe_rate=… touchdown_err_m_p50=… trigger_to_cmd_s_p50=… crashes=…`` followed by
 ``yield_ok=… commands_after_yield=… trigger_to_cmd_scratch_s_p50=… safe_rate_steerable=… cpu_cores=… rss_mb=… fps=…
-fps_capacity=…``.
+fps_capacity=… seeds=…`` (the seed range it used).
 """
 
 from __future__ import annotations
@@ -212,7 +212,7 @@ def _print_cpu(c: dict[str, float]) -> None:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seeds", default="1")
+    ap.add_argument("--seeds", default="1", help="seeds: a list 1,2,5 or a range 1-20")
     ap.add_argument("--only", default="")
     ap.add_argument("--autopilots", default="ardupilot,px4")
     ap.add_argument("--log-root", default=None)
@@ -236,7 +236,9 @@ def main() -> int:
     from companion.scenarios import SCENARIOS, run_scenario, summarise
 
     names = [n for n in args.only.split(",") if n] or list(SCENARIOS)
-    seeds = [int(s) for s in args.seeds.split(",") if s]
+    seeds = _parse_seeds(args.seeds)
+    print(f"seeds {_seed_text(seeds)} ({len(seeds)}), scenarios {len(names)}, autopilots "
+          f"{','.join(a for a in args.autopilots.split(',') if a)}")
     aps = [a for a in args.autopilots.split(",") if a]
     results = []
     hdr = (f"{'scenario':20s} {'autopilot':9s} {'seed':>4s} {'outcome':18s} {'ok':3s} "
@@ -283,8 +285,35 @@ def main() -> int:
           f"trigger_to_cmd_scratch_s_p50={s['trigger_to_cmd_scratch_s_p50']:.3f} "
           f"safe_rate_steerable={s['safe_rate_steerable']:.3f} "
           f"cpu_cores={cpu['cpu_cores']:.2f} rss_mb={cpu['rss_mb']:.0f} fps={cpu['fps']:.1f} "
-          f"fps_capacity={cpu.get('fps_capacity', float('nan')):.0f}")
+          f"fps_capacity={cpu.get('fps_capacity', float('nan')):.0f} "
+          f"seeds={_seed_text(seeds)}")
     return 0
+
+
+def _parse_seeds(text: str) -> list[int]:
+    """``1-20`` or ``1,2,5`` (or both: ``1-3,7``) -> the seeds, in order."""
+    out: list[int] = []
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        a, sep, b = part.partition("-")
+        try:
+            lo, hi = int(a), int(b) if sep else int(a)
+        except ValueError as exc:
+            raise SystemExit(f"--seeds: want 1-20 or 1,2,5, got {text!r}") from exc
+        if hi < lo:
+            raise SystemExit(f"--seeds: want A <= B in {part!r}")
+        out.extend(range(lo, hi + 1))
+    if not out:
+        raise SystemExit(f"--seeds: no seed in {text!r}")
+    return out
+
+
+def _seed_text(seeds: list[int]) -> str:
+    """``1-20`` for a contiguous range, else the list."""
+    if seeds == list(range(seeds[0], seeds[0] + len(seeds))) and len(seeds) > 1:
+        return f"{seeds[0]}-{seeds[-1]}"
+    return ",".join(str(s) for s in seeds)
 
 
 if __name__ == "__main__":

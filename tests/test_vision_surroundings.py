@@ -164,3 +164,66 @@ def test_cell_mlp_numpy_inference_learns_separable_cells() -> None:
     assert (pr.argmax(axis=1) == yt).mean() > 0.95
     m2 = CellModel.from_bytes(m.save_bytes())
     assert np.allclose(m2.predict_proba(xt), pr, atol=1e-5)
+
+
+def test_region_average_judges_a_surface_as_a_whole_and_keeps_its_boundary() -> None:
+    """A lawn (left) with scattered cells misread as water, beside real water (right): the
+    edge-aware average makes the lawn's cells grass again and leaves the water water."""
+    from vision.surroundings import region_average
+
+    rng = np.random.default_rng(4)
+    gh, gw = 20, 30
+    cls = np.full((gh, gw), GRASS)
+    cls[:, 20:] = WATER
+    desc = np.repeat((cls == WATER)[:, :, None].astype(np.float32) * 5.0, 7, axis=2)
+    desc += rng.normal(0.0, 0.2, desc.shape).astype(np.float32)
+    probs = np.zeros((gh, gw, len(CLASS_NAMES)), np.float32)
+    probs[np.arange(gh)[:, None], np.arange(gw)[None, :], cls] = 1.0
+    odd = (rng.uniform(size=(gh, gw)) < 0.25) & (cls == GRASS)  # a quarter of the lawn
+    probs[odd] = 0.0
+    probs[odd, WATER] = 1.0
+    out = region_average(probs, desc, 4, 2.0)
+    assert np.allclose(out.sum(axis=2), 1.0, atol=1e-5)
+    lawn = cls == GRASS
+    assert (probs[lawn].argmax(axis=1) == GRASS).mean() < 0.8
+    assert (out[lawn].argmax(axis=1) == GRASS).mean() > 0.97
+    assert (out[~lawn].argmax(axis=1) == WATER).all()
+    # across the boundary nothing leaks: the lawn cells next to the water stay grass
+    edge = out[:, 19][~odd[:, 19]]
+    assert edge[:, WATER].max() < 0.5 and (edge.argmax(axis=1) == GRASS).all()
+
+
+def test_painted_marks_in_a_row_reject_scattered_strokes_do_not() -> None:
+    """Parking bays (parallel white strokes on grey asphalt) around a footprint reject it;
+    the same number of strokes in random directions (cracks, stones) does not."""
+    import cv2
+
+    from vision.surroundings import paint_marks
+
+    def scene(aligned: bool) -> np.ndarray:
+        rng = np.random.default_rng(9)
+        img = np.full((400, 400, 3), 120, np.uint8)
+        img = np.clip(img + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8)
+        for i in range(6):
+            x = 100 + 40 * i
+            ang = 0.0 if aligned else rng.uniform(0, np.pi)
+            dx, dy = 25 * np.sin(ang), 25 * np.cos(ang)  # 2.5 m strokes at 5 cm/px
+            for y0 in (150, 250):
+                cv2.line(img, (int(x - dx), int(y0 - dy)), (int(x + dx), int(y0 + dy)),
+                         (235, 235, 235), 3)
+        return img
+
+    sp = SurroundParams(paint_marks=4)
+    for aligned in (True, False):
+        img = scene(aligned)
+        m = paint_marks(img, GSD, sp.paint_contrast)
+        assert len(m) >= 8, len(m)  # 12 strokes drawn (a few touch)
+        probs = np.zeros((20, 20, len(CLASS_NAMES)), np.float32)
+        probs[:, :, GRASS] = 1.0
+        ctx = FrameContext(probs, np.zeros((20, 20, 7), np.float32), 1.0 / 20.0,
+                           np.zeros((0, 4)), np.zeros((20, 20), np.float32), m)
+        a = assess(ctx, (200.0, 200.0), 2.0, GSD, 1.0, sp)
+        if aligned:
+            assert a.reject is not None and a.reject.startswith("painted marks"), a
+        else:
+            assert a.reject is None, a

@@ -254,6 +254,15 @@ class SurroundParams:
     margin_boundary: float = 1.0  # [-] buffer multiple within which a cell unlike the
     # footprint's ground rejects it, range [0, 10]
     boundary_z: float = 2.5  # [-] descriptor distance (frame-std units) of "unlike", [0.1, 50]
+    smooth_cells: int = 4  # [cells] radius of the edge-aware averaging of the cell posteriors
+    # over cells of like surface (a bilateral filter on the descriptors: a region is judged
+    # as a whole, not cell by cell), 0 = off, range [0, 10]
+    smooth_z: float = 2.0  # [-] descriptor distance scale of that averaging, range [0.1, 50]
+    paint_marks: int = 0  # [-] painted marks (bright, straight, thin: parking bays, lane
+    # dashes) within the ring that reject a site (a car park is a car park), 0 = off, [0, 100]
+    paint_contrast: float = 25.0  # [grey] top-hat contrast of a painted mark, range [1, 255]
+    ground_min: float = 0.0  # [-] mean P(grass or bare soil) the footprint's cells need (positive
+    # evidence of open ground; 0 = off), range [0, 1]
 
     def __post_init__(self) -> None:
         check_range("cell_m", self.cell_m, 0.1, 100.0)
@@ -274,6 +283,11 @@ class SurroundParams:
         check_range("enclosure_m", self.enclosure_m, 0.0, 100.0)
         check_range("margin_boundary", self.margin_boundary, 0.0, 10.0)
         check_range("boundary_z", self.boundary_z, 0.1, 50.0)
+        check_range("smooth_cells", self.smooth_cells, 0, 10)
+        check_range("smooth_z", self.smooth_z, 0.1, 50.0)
+        check_range("ground_min", self.ground_min, 0.0, 1.0)
+        check_range("paint_marks", self.paint_marks, 0, 100)
+        check_range("paint_contrast", self.paint_contrast, 1.0, 255.0)
 
 
 @dataclass(frozen=True, slots=True)

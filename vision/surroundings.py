@@ -29,7 +29,7 @@ edge, in the ring ``0 <= d <= ring_m`` (default one footprint length + the buffe
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -56,6 +56,8 @@ class FrameContext:
     cell_scale: float
     segments: np.ndarray
     small: np.ndarray
+    marks: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (M, 3) painted
+    # marks: centre x, y (frame px), direction (rad)
 
 
 @dataclass(frozen=True, slots=True)
@@ -89,6 +91,8 @@ def frame_context(frame_bgr: np.ndarray, gsd_m: float, edges_a: np.ndarray, k: i
     d = feats[:, :, list(_DESC)]
     sd = d.reshape(-1, d.shape[2]).std(axis=0)
     desc = d / np.maximum(sd, np.array([0.02, 0.02, 0.02, 0.02, 0.02, 0.02, 0.02]))
+    if probs is not None and p.smooth_cells > 0:
+        probs = region_average(probs, desc, p.smooth_cells, p.smooth_z)
     gh, gw = d.shape[:2]
     gsd_a = gsd_m * k
     # probabilistic Hough on the edge map pooled to ~line_min_m / 12 px (cheap, same lines)
@@ -108,7 +112,81 @@ def frame_context(frame_bgr: np.ndarray, gsd_m: float, edges_a: np.ndarray, k: i
     if small_hits_a is not None:
         small = cv2.resize(small_hits_a.astype(np.float32), (gw, gh),
                            interpolation=cv2.INTER_AREA) * (small_hits_a.size / max(1, gh * gw))
-    return FrameContext(probs, desc.astype(np.float32), float(cs), seg, small)
+    marks = paint_marks(frame_bgr, gsd_m, p.paint_contrast) if p.paint_marks > 0 else \
+        np.zeros((0, 3))
+    return FrameContext(probs, desc.astype(np.float32), float(cs), seg, small, marks)
+
+
+MARK_GSD_M = 0.1  # [m/px] working resolution of the painted-mark detector
+
+
+def paint_marks(frame_bgr: np.ndarray, gsd_m: float, contrast: float) -> np.ndarray:
+    """(M, 3) painted marks: centre x, y in frame px and stroke direction (rad); painted marks: bright thin straight strokes on a darker
+    surface (parking bays, lane dashes, arrows), 1-8 m long and at most 0.8 m wide (a blurred 15 cm stroke).
+
+    On a grey image at ~10 cm/px: white top-hat (0.7 m square) above ``contrast`` grey levels
+    over a background below 190, connected components whose minimum-area rectangle is long,
+    thin and mostly filled (a stroke, not a crack network or scattered stones)."""
+    gray = frame_bgr if frame_bgr.ndim == 2 else cv2.cvtColor(frame_bgr, cv2.COLOR_BGR2GRAY)
+    f = min(1.0, gsd_m / MARK_GSD_M)
+    g = gray if f >= 0.99 else cv2.resize(gray, (max(8, round(gray.shape[1] * f)),
+                                                 max(8, round(gray.shape[0] * f))),
+                                          interpolation=cv2.INTER_AREA)
+    work_gsd = gsd_m / f
+    ksz = max(3, int(round(0.7 / work_gsd)) | 1)
+    k = cv2.getStructuringElement(cv2.MORPH_RECT, (ksz, ksz))
+    bg = cv2.morphologyEx(g, cv2.MORPH_OPEN, k)
+    mark = ((cv2.subtract(g, bg) > contrast) & (bg < 190)).astype(np.uint8)
+    n, lab, stats, cents = cv2.connectedComponentsWithStats(mark, connectivity=8)
+    if n <= 1:
+        return np.zeros((0, 3))
+    # second moments per component (one bincount pass): a stroke of length L, width W has
+    # variances L^2/12 and W^2/12 along and across it
+    ys, xs = np.nonzero(lab)
+    li = lab[ys, xs]
+    cnt = np.bincount(li, minlength=n).astype(float)
+    cnt[0] = 1.0
+    mx, my = np.bincount(li, xs, n) / cnt, np.bincount(li, ys, n) / cnt
+    sxx = np.bincount(li, xs * xs.astype(float), n) / cnt - mx * mx
+    syy = np.bincount(li, ys * ys.astype(float), n) / cnt - my * my
+    sxy = np.bincount(li, xs * ys.astype(float), n) / cnt - mx * my
+    tr, det = sxx + syy, sxx * syy - sxy * sxy
+    disc = np.sqrt(np.maximum(0.25 * tr * tr - det, 0.0))
+    ln = np.sqrt(12.0 * np.maximum(0.5 * tr + disc, 0.0)) + 1.0
+    wd = np.sqrt(12.0 * np.maximum(0.5 * tr - disc, 0.0)) + 1.0
+    lo_px, hi_px, w_px = 1.0 / work_gsd, 8.0 / work_gsd, 0.8 / work_gsd
+    area = stats[:, cv2.CC_STAT_AREA].astype(float)
+    ok = (ln >= lo_px) & (ln <= hi_px) & (wd <= w_px) & (area >= 0.5 * ln * wd)
+    ok[0] = False
+    if not ok.any():
+        return np.zeros((0, 3))
+    theta = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)  # stroke direction, rad in (-pi/2, pi/2]
+    xy = (np.asarray(cents[ok], float) + 0.5) / f - 0.5
+    return np.concatenate([xy, theta[ok, None]], axis=1)
+
+
+def region_average(probs: np.ndarray, desc: np.ndarray, radius: int, z: float) -> np.ndarray:
+    """Edge-aware average of (gh, gw, C) cell posteriors over the cells within ``radius`` of
+    each cell, weighted by exp(-0.5 (descriptor distance / z)^2) (a bilateral filter with the
+    surface descriptor (gh, gw, D) as the range term): a surface is judged over its extent,
+    so a few odd cells of a lawn do not read as water, and the average does not leak across
+    a boundary to another surface."""
+    gh, gw, _ = probs.shape
+    r = int(radius)
+    pp = np.pad(probs, ((r, r), (r, r), (0, 0)), mode="edge")
+    dp = np.pad(desc, ((r, r), (r, r), (0, 0)), mode="edge")
+    acc = np.zeros_like(probs, dtype=np.float32)
+    wsum = np.zeros((gh, gw), np.float32)
+    inv = np.float32(-0.5 / (z * z))
+    for dy in range(-r, r + 1):
+        for dx in range(-r, r + 1):
+            if dx * dx + dy * dy > r * r:
+                continue
+            dd = dp[r + dy:r + dy + gh, r + dx:r + dx + gw]
+            w = np.exp(inv * ((dd - desc) ** 2).mean(axis=2))
+            acc += w[:, :, None] * pp[r + dy:r + dy + gh, r + dx:r + dx + gw]
+            wsum += w
+    return (acc / np.maximum(wsum, 1e-6)[:, :, None]).astype(np.float32)
 
 
 def _seg_distance(cx: float, cy: float, seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -191,6 +269,12 @@ def assess_many(ctx: FrameContext, centres_px: np.ndarray, length_m: float, gsd_
             reasons[i] = f"water or canopy under the footprint (P {wet[i]:.2f})"
         for i in map(int, np.flatnonzero(built >= p.built_max)):
             reasons[i] = f"paved or built ground (P {built[i]:.2f})"
+        if p.ground_min > 0.0:
+            gp = ((pr[..., _IDX["grass"]] + pr[..., _IDX["bare_soil"]]) * foot).sum(
+                axis=(1, 2)) / nf
+            for i in map(int, np.flatnonzero(gp < p.ground_min)):
+                if reasons[i] is None:
+                    reasons[i] = f"not open ground (P(grass or bare soil) {gp[i]:.2f})"
     unlike = ring & (dist >= p.boundary_z)
     dun = np.where(unlike, d, big).min(axis=(1, 2))
     for i in map(int, np.flatnonzero(dun < buffer_m * p.margin_boundary)):
@@ -202,6 +286,23 @@ def assess_many(ctx: FrameContext, centres_px: np.ndarray, length_m: float, gsd_
         for i in map(int, np.flatnonzero(hits >= p.small_ring_hits)):
             if reasons[i] is None:
                 reasons[i] = f"small objects around ({int(hits[i])} cells)"
+    if p.paint_marks > 0 and len(ctx.marks):
+        dm = np.hypot(ctx.marks[None, :, 0] - centres[:, None, 0],
+                      ctx.marks[None, :, 1] - centres[:, None, 1]) * gsd_m - half_m
+        # a row of bays or lane dashes: marks of one direction (within 12 deg); cracks and
+        # stones scatter in every direction
+        th = ctx.marks[:, 2]
+        dth = np.abs(((th[:, None] - th[None, :]) + np.pi / 2) % np.pi - np.pi / 2)
+        aligned = (dth <= np.radians(12.0)).astype(np.int32)  # (M, M)
+        for i in range(n):
+            if reasons[i] is not None:
+                continue
+            sel = np.flatnonzero(dm[i] <= ring_m)
+            if len(sel) < p.paint_marks:
+                continue
+            row = int(aligned[np.ix_(sel, sel)].sum(axis=1).max())
+            if row >= p.paint_marks:
+                reasons[i] = f"painted marks around ({row} in a row: car park or road)"
     sides: list[int] = [0] * n
     if len(ctx.segments):
         for i in range(n):

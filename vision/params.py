@@ -254,7 +254,7 @@ class SurroundParams:
     margin_boundary: float = 1.0  # [-] buffer multiple within which a cell unlike the
     # footprint's ground rejects it, range [0, 10]
     boundary_z: float = 2.5  # [-] descriptor distance (frame-std units) of "unlike", [0.1, 50]
-    smooth_cells: int = 4  # [cells] radius of the edge-aware averaging of the cell posteriors
+    smooth_cells: int = 3  # [cells] radius of the edge-aware averaging of the cell posteriors
     # over cells of like surface (a bilateral filter on the descriptors: a region is judged
     # as a whole, not cell by cell), 0 = off, range [0, 10]
     smooth_z: float = 2.0  # [-] descriptor distance scale of that averaging, range [0.1, 50]

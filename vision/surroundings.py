@@ -171,22 +171,28 @@ def region_average(probs: np.ndarray, desc: np.ndarray, radius: int, z: float) -
     surface descriptor (gh, gw, D) as the range term): a surface is judged over its extent,
     so a few odd cells of a lawn do not read as water, and the average does not leak across
     a boundary to another surface."""
-    gh, gw, _ = probs.shape
+    gh, gw, nc = probs.shape
     r = int(radius)
-    pp = np.pad(probs, ((r, r), (r, r), (0, 0)), mode="edge")
-    dp = np.pad(desc, ((r, r), (r, r), (0, 0)), mode="edge")
-    acc = np.zeros_like(probs, dtype=np.float32)
+    pp = np.pad(probs.astype(np.float32), ((r, r), (r, r), (0, 0)), mode="edge")
+    dp = np.pad(desc.astype(np.float32), ((r, r), (r, r), (0, 0)), mode="edge")
+    d0 = desc.astype(np.float32)
+    valid = np.pad(np.ones((gh, gw), np.float32), r)  # cells beyond the grid weigh nothing
+    acc = np.zeros((gh, gw, nc), np.float32)
     wsum = np.zeros((gh, gw), np.float32)
-    inv = np.float32(-0.5 / (z * z))
-    for dy in range(-r, r + 1):
-        for dx in range(-r, r + 1):
-            if dx * dx + dy * dy > r * r:
-                continue
-            dd = dp[r + dy:r + dy + gh, r + dx:r + dx + gw]
-            w = np.exp(inv * ((dd - desc) ** 2).mean(axis=2))
-            acc += w[:, :, None] * pp[r + dy:r + dy + gh, r + dx:r + dx + gw]
-            wsum += w
-    return (acc / np.maximum(wsum, 1e-6)[:, :, None]).astype(np.float32)
+    inv = np.float32(-0.5 / (z * z * desc.shape[2]))
+    # offsets: the 3x3 neighbourhood plus, beyond r = 3, a stride-2 lattice inside the disc
+    # (21 instead of 49 at r = 4: the same extent, less than half the work)
+    step = 2 if r > 3 else 1
+    offs = {(dy, dx) for dy in range(-r, r + 1, step) for dx in range(-r, r + 1, step)
+            if dx * dx + dy * dy <= r * r}
+    offs |= {(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if r >= 1}
+    for dy, dx in sorted(offs):
+        diff = dp[r + dy:r + dy + gh, r + dx:r + dx + gw] - d0
+        w = np.exp(inv * np.einsum("ijk,ijk->ij", diff, diff)) * \
+            valid[r + dy:r + dy + gh, r + dx:r + dx + gw]
+        acc += w[:, :, None] * pp[r + dy:r + dy + gh, r + dx:r + dx + gw]
+        wsum += w
+    return acc / np.maximum(wsum, 1e-6)[:, :, None]
 
 
 def _seg_distance(cx: float, cy: float, seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

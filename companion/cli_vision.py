@@ -180,7 +180,8 @@ def _print_world_eval(label: str, summ: Any) -> None:
     print(f"{label}: top-1 safe {summ.top1_safe}/{summ.n_with_safe} "
           f"({100 * summ.top1_safe_rate:.1f} %), top-1 on a roof {summ.top1_on_roof}, "
           f"top-1 with a hazard within the margin {sum(summ.top1_near.values())} "
-          f"{dict(sorted(summ.top1_near.items()))}, no site {summ.no_site}, "
+          f"{dict(sorted(summ.top1_near.items()))}, no site {summ.no_site}, unsafe top-1 "
+          f"{summ.top1_unsafe}/{summ.n_worlds}, "
           f"median {summ.median_ms:.0f} ms/frame")
     print("  per layout (top-1 safe / worlds): " + ", ".join(
         f"{k} {a}/{b}" for k, (a, b) in summ.per_layout.items()))

@@ -49,6 +49,7 @@ class EvalSummary:
     per_layout: dict[str, tuple[int, int]]  # layout -> (top1 safe, worlds with a safe spot)
     median_ms: float
     confusion: dict[tuple[str, str], int] = field(default_factory=dict)  # (truth, pred)
+    top1_unsafe: int = 0  # worlds whose top-1 site is not safe (a site given, a wrong one)
 
     @property
     def top1_safe_rate(self) -> float:
@@ -105,6 +106,7 @@ def summarise(results: Sequence[WorldResult]) -> EvalSummary:
         len(results), len(with_safe), sum(r.top1_safe for r in with_safe),
         sum(r.top1_on_roof for r in results), near, sum(r.n_sites == 0 for r in with_safe),
         layouts, ms[len(ms) // 2] if ms else 0.0, conf,
+        sum(r.n_sites > 0 and not r.top1_safe for r in results),
     )
 
 

@@ -17,7 +17,10 @@ Split (documented, by source image for every hazard texture):
 * ``report``: hazards from the Dutch aerial tile (``deepforest_test_tiled``: river, flat and
   sheet roofs, car park with painted bays, road, trees, lawn, sand) and the Swiss lake
   (``detectree_swissimage_ref-img``); safe ground from the Brazil field's lower half
-  (rows > 1300) and the SJER grass right of col 200. Seeds :data:`REPORT_SEEDS`.
+  (rows > 1300) and the SJER grass right of col 200. Seeds :data:`REPORT_SEEDS` (201-220)
+  for the reported figure; :data:`DEV_SEEDS` (101-120) are report-split worlds whose failures
+  were looked at while the selector was designed (the first round's figures were on them),
+  so they are no longer a clean held-out set.
 
 Safe ground textures share two source images between the splits (disjoint regions): there
 are no other real bare-field/grass orthophotos in the shared data. Nothing is tuned on the
@@ -63,7 +66,8 @@ WORLD_SIZE_PX = (640, 360)  # (W, H): 64 x 36 m, what a 1280x720 80 deg camera s
 FRAME_GSD_M = 0.05  # [m/px] the evaluation frame: the world upsampled x2 (1280x720)
 HAZARD_CLASSES: frozenset[int] = frozenset({WATER, ROAD, VEHICLE, BUILDING, PERSON, TREES})
 TUNE_SEEDS = tuple(range(1, 21))
-REPORT_SEEDS = tuple(range(101, 121))
+DEV_SEEDS = tuple(range(101, 121))  # report textures, looked at while designing (issue 16)
+REPORT_SEEDS = tuple(range(201, 221))  # report textures, fresh layouts: the figure reported
 
 
 @dataclass(frozen=True, slots=True)
@@ -415,7 +419,8 @@ def compose(layout: str, seed: int, split: str, directory: str | None = None) ->
 def world_set(split: str, seeds: tuple[int, ...] | None = None,
               layouts: tuple[str, ...] = LAYOUTS, directory: str | None = None
               ) -> list[LabelledWorld]:
-    """Every layout x seed of a split (default seeds: :data:`TUNE_SEEDS` / :data:`REPORT_SEEDS`)."""
+    """Every layout x seed of a split (default seeds: :data:`TUNE_SEEDS` / :data:`REPORT_SEEDS`;
+    the report split's :data:`DEV_SEEDS` when asked)."""
     seeds = seeds or (TUNE_SEEDS if split == "tune" else REPORT_SEEDS)
     return [compose(lay, s, split, directory) for lay in layouts for s in seeds]
 

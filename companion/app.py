@@ -54,9 +54,10 @@ import pymap3d
 
 from companion import statemachine as sm
 from companion.camera_source import Frame, FrameSource
-from companion.capture_pose import CapturePose
+from companion.capture_pose import CaptureFusionParams, CapturePose
 from companion.config import AppConfig, ConfigError
 from companion.controllability import ControllabilityParams, ResponseCheck, assess
+from companion.depth import load_depth
 from companion.journal import Journal
 from companion.observe import ground_alt_m, observe, position_ok
 from companion.reach import (
@@ -66,6 +67,7 @@ from companion.reach import (
     predict_touchdown,
 )
 from companion.reachable import ReachSnapshot
+from companion.site_tracks import AppSiteTracks
 from companion.sites import FinderResult, PoseAtCapture, SiteFinder, miss_m
 from companion.triggers import (
     Cause,
@@ -199,7 +201,11 @@ class ForcedLandingApp:
         self._site_ids: dict[tuple[float, float], int] = {}  # journal id of each site listed
         self._still_since: float | None = None
         self._own_landed = False
-        self._capture = CapturePose()
+        # issue 15: the capture-time pose's position from the fusion filter, and one track per
+        # ground site over frames (companion.site_tracks); depth (DEM) in companion.depth
+        self._capture = CapturePose(fusion=CaptureFusionParams.from_config(cfg))
+        self._depth = load_depth(cfg)
+        self._tracks = AppSiteTracks.from_config(cfg, self.intrinsics, self.mount, self._depth)
         if self.tracker is not None and hasattr(self.tracker, "add_update_listener"):
             self.tracker.add_update_listener(lambda _t: self._capture.observe(self.tracker.state))
 
@@ -221,6 +227,7 @@ class ForcedLandingApp:
         self.journal.write("start", self.now(), config_vehicle=self.cfg.vehicle,
                            autopilot=self.tracker.state.autopilot,
                            table=sm.describe_table())
+        self._depth_note()  # issue 15: say once whether depth evidence is used
         specs: list[tuple[str, Callable[[], Awaitable[None]]]] = [
             ("control", self._control), ("modes", self._modes), ("gcs", self._gcs),
             ("operator", self._operator_cmds)]
@@ -240,6 +247,14 @@ class ForcedLandingApp:
             self.journal.write("end", self.now(), state=self.machine.state,
                                task_errors=self.stats.task_errors)
             self.journal.flush()
+
+    def _depth_note(self) -> None:
+        """Issue 15: whether the decision has depth evidence (a DEM), said once at start."""
+        text = self._depth.describe() if self._depth is not None else (
+            "FL: no depth (no DEM): flat ground assumed")
+        self.journal.write("note", self.now(), text=text)
+        with contextlib.suppress(Exception):
+            self.link.send_statustext(text[:50], 6)
 
     async def _guarded(self, name: str, fn: Callable[[], Awaitable[None]]) -> None:
         backoff = 0.1
@@ -922,6 +937,8 @@ class ForcedLandingApp:
                 img = frame.image_bgr
                 res = await self._compute(functools.partial(
                     self.finder.find, img, pose, self.reach_snapshot().reaches, overlay=False))
+                res = self._tracks.apply(res, pose, self._capture.position_cov_ne_m2(),
+                                         self._capture.frame_offset_ne_m())  # issue 15
                 self.stats.vision_wall_s.append(res.wall_s)
                 del self.stats.vision_wall_s[:-1000]
                 if res.usable:
@@ -948,6 +965,8 @@ class ForcedLandingApp:
                 res = await self._compute(functools.partial(
                     self.finder.find, img, pose, self.reach_snapshot().reaches, urgent=urgent,
                     prefer_ne_m=prefer, clearance_m=clearance))
+                res = self._tracks.apply(res, pose, self._capture.position_cov_ne_m2(),
+                                         self._capture.frame_offset_ne_m())  # issue 15
                 self._record_selection(res, sm.Purpose.SELECT)
                 reason = res.reason if not res.sites else ""
                 if urgent and res.sites and not any(s.site.reachable for s in res.sites):
@@ -959,8 +978,16 @@ class ForcedLandingApp:
             assert req.site is not None
             site = req.site
             img = frame.image_bgr
-            out = await self._compute(functools.partial(self.finder.verify, img, pose, site))
+            out = await self._compute(functools.partial(  # issue 15: in the fused frame
+                self.finder.verify, img, pose,
+                self._tracks.fused_site(site, self._capture.frame_offset_ne_m())))
             ok, detail, res, refined = out
+            res = self._tracks.apply(res, pose, self._capture.position_cov_ne_m2(),
+                                     self._capture.frame_offset_ne_m())  # issue 15
+            if refined:  # issue 15: re-detected in this frame -> its track's refined position
+                refined = self._tracks.refined(site, pose, refined,
+                                               self._capture.position_cov_ne_m2(),
+                                               self._capture.frame_offset_ne_m())
             if res.sites or res.overlay_bgr is not None:
                 self._record_selection(res, req.purpose, site_rank=site.rank, ok=ok,
                                        detail=detail)

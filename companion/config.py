@@ -252,6 +252,35 @@ class AutopilotConfig(_Section):
 
 
 @dataclass(frozen=True, slots=True)
+class FusionConfig(_Section):
+    """Capture-time pose fusion and site refinement over frames (issue 15)."""
+
+    enabled: bool = _f(True, doc="position at capture time from the fusion filter "
+                       "(flight.fusion, covariance grows without GPS); false: raw samples")
+    refine_sites: bool = _f(True, doc="one track per ground site over frames: position from "
+                            "the multi-ray intersection, 95 % ellipse shrinking with views; "
+                            "sites whose ellipse exceeds their margin are not flown to")
+    gps_h_sigma_m: float = _f(1.0, 0.01, 100.0, "m", "correlated horizontal error of the "
+                              "autopilot's GPS-aided position (1-sigma)")
+    gps_tau_s: float = _f(30.0, 0.1, 3600.0, "s", "its correlation time")
+    pixel_sigma_px: float = _f(1.5, 0.1, 50.0, "px", "1-sigma of a site centre in the image")
+    track_radius_m: float = _f(3.0, 0.1, 50.0, "m", "a detection this close to a track's "
+                               "point on the ground is that track")
+
+
+@dataclass(frozen=True, slots=True)
+class TerrainConfig(_Section):
+    """Depth evidence: a DEM (GeoTIFF) under the flight area (issue 15)."""
+
+    dem_file: str = _f("", doc="GeoTIFF DEM (heights m AMSL), read once at start in tiles "
+                       "('' = no DEM: flat ground at the home/rangefinder height)")
+    dem_sigma_m: float = _f(0.5, 0.0, 100.0, "m", "1-sigma of a DEM height")
+    max_slope_deg: float = _f(12.0, 1.0, 45.0, "deg", "steepest ground a site may have")
+    max_roughness_m: float = _f(0.15, 0.01, 5.0, "m", "largest height deviation from the "
+                                "site's fitted plane")
+
+
+@dataclass(frozen=True, slots=True)
 class LogConfig(_Section):
     """Where the decision journal, overlays and the link's .tlog go."""
 
@@ -268,6 +297,8 @@ class AppConfig:
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
     log: LogConfig = field(default_factory=LogConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)  # issue 15
+    terrain: TerrainConfig = field(default_factory=TerrainConfig)  # issue 15
 
     def __post_init__(self) -> None:
         t = self.triggers
@@ -290,6 +321,8 @@ _SECTIONS: dict[str, type] = {
     "selection": SelectionConfig,
     "autopilot": AutopilotConfig,
     "log": LogConfig,
+    "fusion": FusionConfig,
+    "terrain": TerrainConfig,
 }
 
 

@@ -570,3 +570,16 @@ def map_to_image(grid: npt.NDArray[np.generic], map_col: npt.ArrayLike, map_row:
     out = cv2.remap(src, np.asarray(map_col, np.float32), np.asarray(map_row, np.float32),
                     cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT, borderValue=fill)
     return out.astype(bool) if a.dtype == np.bool_ else out
+
+
+def plane_check(heights_m: npt.ArrayLike, cell_e_m: float, cell_n_m: float) -> tuple[float, float]:
+    """Least-squares plane through a (k, k) height patch (rows north-down, m; cells
+    ``cell_e_m`` x ``cell_n_m``): (slope of the plane in degrees, largest |deviation| m)."""
+    h = np.asarray(heights_m, dtype=np.float64)
+    if h.ndim != 2 or h.shape[0] < 2 or h.shape[1] < 2 or not np.all(np.isfinite(h)):
+        raise TerrainInputError(f"plane_check: wanted a finite (k, k>=2) patch, got {h.shape}")
+    r, c = np.mgrid[0:h.shape[0], 0:h.shape[1]]
+    a = np.column_stack((c.ravel() * cell_e_m, r.ravel() * cell_n_m, np.ones(h.size)))
+    coef, *_ = np.linalg.lstsq(a, h.ravel(), rcond=None)
+    resid = h.ravel() - a @ coef
+    return math.degrees(math.atan(math.hypot(coef[0], coef[1]))), float(np.max(np.abs(resid)))

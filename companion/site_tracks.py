@@ -1,0 +1,460 @@
+"""Site refinement over frames: the same ground site seen in several frames is one track whose
+position comes from an incremental multi-ray intersection (pure; no I/O, no clocks).
+
+Each detection is a ray from the camera centre at the capture-time pose through the site's
+pixel. A track keeps the normal equations of the weighted least-squares point closest to its
+rays (the linear triangulation of Hartley & Zisserman, *Multiple View Geometry*, 2nd ed.,
+§12.2, accumulated incrementally as in the rover bundle adjustment of Di, Xu, Wang & Li,
+"Photogrammetric processing of rover imagery of the 2003 Mars Exploration Rover mission",
+ISPRS J. 2008: each new image adds its rays to the normal matrix; earlier ones stay), plus a
+ground-height prior (flat ground at the pose's ground height, or the DEM under the site) so
+that near-parallel rays from a slowly moving camera still give a well-conditioned point:
+
+    A = sum_i w_i (I - d_i d_i^T) + e_d e_d^T / s_g^2,   b = sum_i w_i (I - d_i d_i^T) o_i + ...
+    x = A^-1 b,  w_i = 1 / (r_i^2 s_ang^2 + s_rel^2)
+
+Errors are split in two: the part that differs from frame to frame (pixel noise, the white
+part of the attitude and position error) is in the ray weights and averages down as views add
+up; the part common to all the track's frames (the correlated GPS error of the fused position,
+the slowly varying attitude error) does not average down and is added to the reported
+covariance as ``cov_common = P_pos,ne + (r s_att,common)^2 I``. The 95 % ellipse is from the
+sum. A new ray whose perpendicular miss of the current point exceeds the chi2(2) gate of its
+predicted variance is an outlier (counted, not used). Tracks unseen for ``max_age_s`` end.
+
+:func:`apply_tracks` puts the refined position and ellipse into a :class:`FinderResult` and
+marks sites whose 95 % ellipse exceeds their free margin (buffer + obstacle-free ground) as
+not reachable: the state machine does not fly to them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from scipy.stats import chi2
+
+from flight.camera import CameraIntrinsics, Mount, r_ned_from_cam, rays_cam_from_pixels
+from flight.geodesy import LocalFrame, r_frame_from_local_ned
+from flight.geometry import CameraPose
+from flight.uncertainty import Ellipse, ellipse_from_cov
+from flight.validation import check_range
+
+F64 = npt.NDArray[np.float64]
+_ED = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True, slots=True)
+class TrackParams:
+    """Parameters of :class:`SiteTracks`.
+
+    assoc_radius_m: a detection within this of a track's point is that track, (0, 50] m.
+    gate_probability: chi2(2) outlier gate of a new ray, (0.5, 1).
+    pixel_sigma_px: 1-sigma of a site centre in the image, (0, 50] px.
+    att_white_sigma_rad: attitude error that differs between frames, [0, 0.1] rad.
+    att_common_sigma_rad: attitude error common to a track's frames, [0, 0.1] rad.
+    rel_pos_sigma_m: position error that differs between frames, (0, 10] m.
+    ground_sigma_m: 1-sigma of the ground-height prior, (0, 100] m.
+    min_ray_dt_s: rays of one track closer in time than this are not added, [0, 10] s.
+    max_age_s: a track unseen this long ends, (0, 3600] s.
+    max_tracks: tracks kept at most (oldest dropped), [1, 10000].
+    forget_tau_s: the rays' information decays with this time constant (the autopilot's
+      frame drifts with its GPS error: older views describe an older frame), (0, 1e6] s.
+    """
+
+    assoc_radius_m: float = 3.0
+    gate_probability: float = 0.999
+    pixel_sigma_px: float = 1.5
+    att_white_sigma_rad: float = math.radians(0.35)
+    att_common_sigma_rad: float = math.radians(0.35)
+    rel_pos_sigma_m: float = 0.15
+    ground_sigma_m: float = 0.5
+    min_ray_dt_s: float = 0.2
+    max_age_s: float = 60.0
+    max_tracks: int = 200
+    forget_tau_s: float = 30.0
+
+    def __post_init__(self) -> None:
+        check_range("TrackParams.assoc_radius_m", self.assoc_radius_m, 0.0, 50.0, lo_open=True)
+        check_range("TrackParams.gate_probability", self.gate_probability, 0.5, 1.0,
+                    lo_open=True, hi_open=True)
+        check_range("TrackParams.pixel_sigma_px", self.pixel_sigma_px, 0.0, 50.0, lo_open=True)
+        check_range("TrackParams.att_white_sigma_rad", self.att_white_sigma_rad, 0.0, 0.1)
+        check_range("TrackParams.att_common_sigma_rad", self.att_common_sigma_rad, 0.0, 0.1)
+        check_range("TrackParams.rel_pos_sigma_m", self.rel_pos_sigma_m, 0.0, 10.0, lo_open=True)
+        check_range("TrackParams.ground_sigma_m", self.ground_sigma_m, 0.0, 100.0, lo_open=True)
+        check_range("TrackParams.min_ray_dt_s", self.min_ray_dt_s, 0.0, 10.0)
+        check_range("TrackParams.max_age_s", self.max_age_s, 0.0, 3600.0, lo_open=True)
+        check_range("TrackParams.max_tracks", self.max_tracks, 1, 10000)
+        check_range("TrackParams.forget_tau_s", self.forget_tau_s, 0.0, 1e6, lo_open=True)
+
+
+@dataclass(frozen=True, slots=True)
+class Detection:
+    """One site in one frame: its centre pixel (u, v) and its ground height (m AMSL: the flat
+    assumption's, or the DEM's under the site)."""
+
+    center_px: tuple[float, float]
+    ground_alt_amsl_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class SiteEstimate:
+    """A track's refined site at ``t_s``: point in the tracker's ``frame`` (NED m), horizontal
+    covariance (2, 2) m^2 with the common-mode part included, its 95 % ellipse, the rays used
+    and rejected."""
+
+    track_id: int
+    t_s: float
+    point_ned_m: tuple[float, float, float]
+    cov_ne_m2: F64
+    ellipse: Ellipse
+    n_rays: int
+    n_rejected: int
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+
+
+@dataclass
+class _Track:
+    tid: int
+    a: F64  # the rays' normal matrix (3, 3), decayed with forget_tau_s
+    b: F64
+    g_down: float  # the ground prior's down coordinate (m)
+    x: F64
+    cov: F64
+    n: int
+    rejected: int
+    last_ray_t: float
+    last_seen_t: float
+
+
+class SiteTracks:
+    """Tracks of ground sites over frames (see the module docstring). Not thread-safe: one
+    owner (the vision worker) calls :meth:`update`; it returns frozen :class:`SiteEstimate`."""
+
+    def __init__(self, cam: CameraIntrinsics, mount: Mount, params: TrackParams | None = None
+                 ) -> None:
+        self.cam, self.mount = cam, mount
+        self.params = params or TrackParams()
+        self.frame: LocalFrame | None = None
+        self._tracks: list[_Track] = []
+        self._next_id = 1
+        self._gate = float(chi2.ppf(self.params.gate_probability, 2))
+        self.outliers = 0
+
+    def _ray(self, pose: CameraPose, px: tuple[float, float]) -> tuple[F64, F64]:
+        assert self.frame is not None
+        rot = r_frame_from_local_ned(self.frame, pose.lat_deg, pose.lon_deg)
+        r_nc = rot @ r_ned_from_cam(pose.roll_rad, pose.pitch_rad, pose.yaw_rad, self.mount)
+        r_nb = r_nc @ self.mount.r_body_from_cam().T
+        o = self.frame.to_ned(pose.lat_deg, pose.lon_deg, pose.alt_amsl_m) + r_nb @ np.asarray(
+            self.mount.lever_arm_m, dtype=np.float64)
+        d = r_nc @ rays_cam_from_pixels(self.cam, px)[0]
+        return np.asarray(o, dtype=np.float64), d / np.linalg.norm(d)
+
+    def _ang2(self) -> float:
+        p = self.params
+        f = 0.5 * (self.cam.fx_px + self.cam.fy_px)
+        return p.att_white_sigma_rad**2 + (p.pixel_sigma_px / f) ** 2
+
+    def update(self, pose: CameraPose, detections: Sequence[Detection],
+               cov_pos_ne_m2: npt.ArrayLike | None = None) -> list[SiteEstimate | None]:
+        """Add one frame's detections (rays from ``pose``); returns the estimate of each
+        detection's track, in the order of ``detections`` (None: the ray does not meet the
+        ground). ``cov_pos_ne_m2``: the fused position's horizontal covariance at this frame
+        (the common-mode part; default: the pose's)."""
+        p = self.params
+        if self.frame is None:
+            self.frame = LocalFrame(pose.lat_deg, pose.lon_deg, 0.0)
+        t = pose.t_s
+        self._tracks = [k for k in self._tracks if t - k.last_seen_t <= p.max_age_s]
+        cpos = np.asarray(cov_pos_ne_m2 if cov_pos_ne_m2 is not None
+                          else pose.cov_pos_ned_m2[:2, :2], dtype=np.float64).reshape(2, 2)
+        used: set[int] = set()
+        out: list[SiteEstimate | None] = []
+        s_ang2 = self._ang2()
+        for det in detections:
+            o, d = self._ray(pose, det.center_px)
+            x0 = self._ground_point(o, d, det.ground_alt_amsl_m)
+            if x0 is None:
+                out.append(None)
+                continue
+            g_down = float(x0[2])
+            trk = self._associate(x0, used)
+            if trk is None:
+                trk = self._new_track(g_down, t)
+            used.add(trk.tid)
+            self._add_ray(trk, o, d, s_ang2, t)
+            trk.last_seen_t = t
+            out.append(self._estimate(trk, o, cpos, t))
+        if len(self._tracks) > p.max_tracks:
+            self._tracks = self._tracks[-p.max_tracks:]
+        return out
+
+    def _ground_point(self, o: F64, d: F64, ground_alt_amsl_m: float) -> F64 | None:
+        assert self.frame is not None
+        g_down = -(ground_alt_amsl_m - self.frame.alt0_m)
+        if d[2] <= 1e-3:
+            return None
+        rng0 = (g_down - o[2]) / d[2]
+        if not (math.isfinite(rng0) and rng0 > 0):
+            return None
+        return o + rng0 * d
+
+    def single_view_ne(self, pose: CameraPose, px: tuple[float, float],
+                       ground_alt_amsl_m: float) -> tuple[float, float] | None:
+        """Where the pixel's ray from ``pose`` meets the ground height (NE m in ``frame``)."""
+        if self.frame is None:
+            self.frame = LocalFrame(pose.lat_deg, pose.lon_deg, 0.0)
+        o, d = self._ray(pose, px)
+        x0 = self._ground_point(o, d, ground_alt_amsl_m)
+        return None if x0 is None else (float(x0[0]), float(x0[1]))
+
+    def lookup(self, north_m: float, east_m: float, pose: CameraPose,
+               cov_pos_ne_m2: npt.ArrayLike | None = None) -> SiteEstimate | None:
+        """The estimate of the track nearest (north, east) within ``assoc_radius_m`` (no ray
+        added), its common-mode covariance taken at ``pose``."""
+        k = self._associate(np.array([north_m, east_m, 0.0]), set())
+        if k is None or k.n == 0 or self.frame is None:
+            return None
+        o, _ = self._ray(pose, (self.cam.cx_px, self.cam.cy_px))
+        cpos = np.asarray(cov_pos_ne_m2 if cov_pos_ne_m2 is not None
+                          else pose.cov_pos_ned_m2[:2, :2], dtype=np.float64).reshape(2, 2)
+        return self._estimate(k, o, cpos, pose.t_s)
+
+    def _associate(self, x0: F64, used: set[int]) -> _Track | None:
+        best, best_d = None, self.params.assoc_radius_m
+        for k in self._tracks:
+            if k.tid in used:
+                continue
+            dd = float(np.hypot(k.x[0] - x0[0], k.x[1] - x0[1]))
+            if dd <= best_d:
+                best, best_d = k, dd
+        return best
+
+    def _new_track(self, g_down: float, t: float) -> _Track:
+        k = _Track(self._next_id, np.zeros((3, 3)), np.zeros(3), g_down,
+                   np.array([0.0, 0.0, g_down]), np.eye(3) * 1e6, 0, 0, -math.inf, t)
+        self._next_id += 1
+        self._tracks.append(k)
+        return k
+
+    def _add_ray(self, k: _Track, o: F64, d: F64, s_ang2: float, t: float) -> None:
+        p = self.params
+        proj = np.eye(3) - np.outer(d, d)
+        if k.n == 0:  # first ray: the point is where it meets the ground prior
+            rng = max(float((k.x[2] - o[2]) / d[2]), 1e-3)
+        else:
+            v = k.x - o
+            rng = float(v @ d)
+            if rng <= 0:
+                k.rejected += 1
+                self.outliers += 1
+                return
+            if t - k.last_ray_t < p.min_ray_dt_s:
+                return  # nearly the same view: its errors are not independent
+            # residual in the plane perpendicular to the ray vs its predicted variance
+            e1 = np.cross(d, [1.0, 0.0, 0.0] if abs(d[0]) < 0.9 else [0.0, 1.0, 0.0])
+            e1 /= np.linalg.norm(e1)
+            basis = np.stack((e1, np.cross(d, e1)))
+            var = rng * rng * s_ang2 + p.rel_pos_sigma_m**2
+            s = basis @ k.cov @ basis.T + np.eye(2) * var
+            r2 = basis @ (v - rng * d)
+            if float(r2 @ np.linalg.solve(s, r2)) > self._gate:
+                k.rejected += 1
+                self.outliers += 1
+                return
+        w = 1.0 / (rng * rng * s_ang2 + p.rel_pos_sigma_m**2)
+        lam = math.exp(-(t - k.last_ray_t) / p.forget_tau_s) if k.n else 1.0
+        k.a = lam * k.a + w * proj
+        k.b = lam * k.b + w * proj @ o
+        sg2 = p.ground_sigma_m**2
+        a = k.a + np.outer(_ED, _ED) / sg2
+        b = k.b + _ED * k.g_down / sg2
+        k.x = np.asarray(np.linalg.solve(a, b), dtype=np.float64)
+        k.cov = np.asarray(np.linalg.inv(a), dtype=np.float64)
+        k.n += 1
+        k.last_ray_t = t
+
+    def _estimate(self, k: _Track, o: F64, cpos: F64, t: float) -> SiteEstimate:
+        assert self.frame is not None
+        rng = float(np.linalg.norm(k.x - o))
+        common = cpos + np.eye(2) * (rng * self.params.att_common_sigma_rad) ** 2
+        cov = 0.5 * (k.cov[:2, :2] + k.cov[:2, :2].T) + common
+        lat, lon, alt = self.frame.to_geodetic(k.x)
+        return SiteEstimate(k.tid, t, (float(k.x[0]), float(k.x[1]), float(k.x[2])), cov,
+                            ellipse_from_cov(cov, 0.95), k.n, k.rejected, float(lat), float(lon),
+                            float(alt))
+
+
+def camera_pose_of(p: Any) -> CameraPose:
+    """A :class:`CameraPose` from a :class:`companion.sites.PoseAtCapture`."""
+    return CameraPose(p.lat_deg, p.lon_deg, p.alt_amsl_m, p.roll_rad, p.pitch_rad, p.yaw_rad,
+                      p.t_s, np.eye(3) * p.pos_sigma_m**2, np.eye(3) * p.att_sigma_rad**2,
+                      tuple(p.vel_ned_mps))
+
+
+def to_autopilot_frame(lat_deg: float, lon_deg: float, offset_ne_m: tuple[float, float]
+                       ) -> tuple[float, float]:
+    """An absolute (fused-frame) point moved by the autopilot's frame offset
+    (:meth:`companion.capture_pose.CapturePose.frame_offset_ne_m`): what to command."""
+    from flight.geodesy import offset_latlon
+
+    if offset_ne_m == (0.0, 0.0):
+        return lat_deg, lon_deg
+    return offset_latlon(lat_deg, lon_deg, offset_ne_m[0], offset_ne_m[1])
+
+
+def fits_margin(ellipse_95_m: float, free_margin_m: float, buffer_m: float) -> bool:
+    """A site may be flown to only if its 95 % ellipse fits the clear ground around its
+    footprint (the buffer plus the obstacle-free margin): the margin grows with the ellipse."""
+    return ellipse_95_m <= buffer_m + max(0.0, free_margin_m)
+
+
+class AppSiteTracks:
+    """The app's use of :class:`SiteTracks` (one owner: the app's event loop; inputs are frozen
+    results and poses). ``enabled`` False: results pass through unchanged.
+    ``ground_alt_fn(lat, lon)``: ground height under a point (a DEM), None = the site's own."""
+
+    def __init__(self, cam: CameraIntrinsics, mount: Mount, params: TrackParams | None,
+                 buffer_m: float, enabled: bool = True,
+                 ground_alt_fn: Callable[[float, float], float | None] | None = None,
+                 site_check_fn: Callable[[float, float], str | None] | None = None) -> None:
+        self.tracks = SiteTracks(cam, mount, params)
+        self.buffer_m = buffer_m
+        self.enabled = enabled
+        self.ground_alt_fn = ground_alt_fn
+        self.site_check_fn = site_check_fn  # depth: None = fit, else why not
+        self.refused = 0  # sites marked not reachable for an ellipse larger than their margin
+        self.refused_depth: dict[str, int] = {}  # reason -> count
+
+    @classmethod
+    def from_config(cls, cfg: Any, cam: CameraIntrinsics, mount: Mount, depth: Any = None
+                    ) -> AppSiteTracks:
+        """From ``[fusion]``; ``depth`` (a :class:`companion.depth.DemDepth` or None) gives
+        the ground height under each site and its slope / roughness check."""
+        f = cfg.fusion
+        p = TrackParams(assoc_radius_m=f.track_radius_m, pixel_sigma_px=f.pixel_sigma_px,
+                        forget_tau_s=f.gps_tau_s)
+        fp = max(cfg.vehicle.footprint_length_m, cfg.vehicle.footprint_width_m)
+        check = None if depth is None else (
+            lambda la, lo: depth.check_site(la, lo, fp))  # noqa: E731
+        return cls(cam, mount, p, cfg.selection.buffer_m, f.refine_sites,
+                   None if depth is None else depth.height_at, check)
+
+    def _depth_ok(self, lat: float, lon: float) -> bool:
+        if self.site_check_fn is None:
+            return True
+        why = self.site_check_fn(lat, lon)
+        if why is not None:
+            key = why.split(" ")[1] if " " in why else why
+            self.refused_depth[key] = self.refused_depth.get(key, 0) + 1
+        return why is None
+
+    def _ground(self, lat: float, lon: float, default: float) -> float:
+        h = self.ground_alt_fn(lat, lon) if self.ground_alt_fn is not None else None
+        return float(h) if h is not None and math.isfinite(h) else float(default)
+
+    def apply(self, res: Any, pose: Any, cov_pos_ne_m2: npt.ArrayLike | None = None,
+              offset_ne_m: tuple[float, float] = (0.0, 0.0)) -> Any:
+        """``res`` (a FinderResult geolocated with the fused ``pose``) with each site at its
+        track's refined position and 95 % ellipse, moved into the autopilot's frame by
+        ``offset_ne_m`` (what the state machine commands). A site detected in this frame (its
+        centre pixel's ray from ``pose`` lands within the association radius of it) adds a
+        ray; a remembered site takes its track's estimate; sites whose ellipse does not fit
+        their margin are marked not reachable and ranked after the reachable ones."""
+        sites = getattr(res, "sites", ())
+        if not sites:
+            return res
+        if not self.enabled:
+            return self._shifted(res, offset_ne_m)  # (the depth checks are in _shifted too)
+        from flight.geodesy import horizontal_m
+
+        cp = camera_pose_of(pose)
+        tr = self.tracks
+        if tr.frame is None:
+            tr.frame = LocalFrame(pose.lat_deg, pose.lon_deg, 0.0)
+        frame = tr.frame
+        dets: list[Detection] = []
+        det_idx: list[int] = []
+        est: list[SiteEstimate | None] = [None] * len(sites)
+        for i, g in enumerate(sites):
+            h = self._ground(g.site.lat_deg, g.site.lon_deg, g.site.ground_alt_amsl_m)
+            sn, se, _ = frame.to_ned(g.site.lat_deg, g.site.lon_deg, 0.0)
+            sv = tr.single_view_ne(cp, g.center_px, h)
+            if sv is not None and math.hypot(sv[0] - sn, sv[1] - se) <= tr.params.assoc_radius_m:
+                dets.append(Detection(g.center_px, h))
+                det_idx.append(i)
+            else:
+                est[i] = tr.lookup(float(sn), float(se), cp, cov_pos_ne_m2)
+        for i, e in zip(det_idx, tr.update(cp, dets, cov_pos_ne_m2), strict=True):
+            est[i] = e
+        out = []
+        for g, e in zip(sites, est, strict=True):
+            if e is None:
+                la, lo = to_autopilot_frame(g.site.lat_deg, g.site.lon_deg, offset_ne_m)
+                ok = self._depth_ok(g.site.lat_deg, g.site.lon_deg) and g.site.reachable
+                out.append(replace(g, site=replace(g.site, lat_deg=la, lon_deg=lo,
+                                                   reachable=ok)))
+                continue
+            semi = e.ellipse.semi_major_m
+            vn, ve, _ = frame.to_ned(pose.lat_deg, pose.lon_deg, 0.0)
+            dn, de = e.point_ned_m[0] - vn, e.point_ned_m[1] - ve
+            ok = fits_margin(semi, g.site.free_margin_m, self.buffer_m)
+            ok = self._depth_ok(e.lat_deg, e.lon_deg) and ok
+            self.refused += int(g.site.reachable and not ok)
+            la, lo = to_autopilot_frame(e.lat_deg, e.lon_deg, offset_ne_m)
+            s2 = replace(g.site, lat_deg=la, lon_deg=lo, ellipse_95_m=semi,
+                         distance_m=horizontal_m(pose.lat_deg, pose.lon_deg, e.lat_deg,
+                                                 e.lon_deg),
+                         bearing_deg=math.degrees(math.atan2(de, dn)) % 360.0,
+                         reachable=g.site.reachable and ok,
+                         ground_alt_amsl_m=self._ground(e.lat_deg, e.lon_deg,
+                                                        g.site.ground_alt_amsl_m))
+            out.append(replace(g, site=s2))
+        return replace(res, sites=self._ranked(out))
+
+    def _shifted(self, res: Any, offset_ne_m: tuple[float, float]) -> Any:
+        out = []
+        for g in res.sites:
+            la, lo = to_autopilot_frame(g.site.lat_deg, g.site.lon_deg, offset_ne_m)
+            ok = self._depth_ok(g.site.lat_deg, g.site.lon_deg) and g.site.reachable
+            out.append(replace(g, site=replace(g.site, lat_deg=la, lon_deg=lo, reachable=ok)))
+        return replace(res, sites=self._ranked(out))
+
+    @staticmethod
+    def _ranked(out: list[Any]) -> tuple[Any, ...]:
+        order = sorted(range(len(out)), key=lambda i: not out[i].site.reachable)
+        return tuple(replace(out[i], site=replace(out[i].site, rank=r + 1))
+                     for r, i in enumerate(order))
+
+    @staticmethod
+    def fused_site(site: Any, offset_ne_m: tuple[float, float]) -> Any:
+        """A commanded (autopilot-frame) CandidateSite moved back into the fused frame the
+        finder geolocates in."""
+        la, lo = to_autopilot_frame(site.lat_deg, site.lon_deg,
+                                    (-offset_ne_m[0], -offset_ne_m[1]))
+        return replace(site, lat_deg=la, lon_deg=lo)
+
+    def refined(self, site: Any, pose: Any, fallback: tuple[float, float] | None,
+                cov_pos_ne_m2: npt.ArrayLike | None = None,
+                offset_ne_m: tuple[float, float] = (0.0, 0.0)) -> tuple[float, float] | None:
+        """The refined (lat, lon) of ``site`` (a commanded CandidateSite, autopilot frame)
+        from its track, else ``fallback`` (the finder's own, fused frame); in the autopilot's
+        frame."""
+        tr = self.tracks
+        e = None
+        if self.enabled and tr.frame is not None:
+            fs = self.fused_site(site, offset_ne_m)
+            sn, se, _ = tr.frame.to_ned(fs.lat_deg, fs.lon_deg, 0.0)
+            e = tr.lookup(float(sn), float(se), camera_pose_of(pose), cov_pos_ne_m2)
+        if e is not None:
+            return to_autopilot_frame(e.lat_deg, e.lon_deg, offset_ne_m)
+        if fallback is None:
+            return None
+        return to_autopilot_frame(fallback[0], fallback[1], offset_ne_m)

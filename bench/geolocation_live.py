@@ -318,6 +318,7 @@ def main() -> int:
     p95r = float(np.percentile(all_err["refined"], 95))
     cov = float(np.mean(np.array(m2) <= CHI2_2DOF_95))
     td = float(np.nanmedian(tds))
+    print(f"mean Mahalanobis^2 of the refined estimates (ideal 2): {np.mean(m2):.2f}")
     print(f"refined p50 {100 * (1 - p50['refined'] / p50['latest']):.0f} % below latest; "
           f"{len(all_err['refined'])} site observations, {len(SEEDS)} episodes, "
           f"{time.perf_counter() - w0:.0f} s wall")

@@ -12,13 +12,14 @@ error states) fed from the telemetry the companion has on the link:
 * GLOBAL_POSITION_INT position — the autopilot's GPS-aided estimate, i.e. the frame the
   autopilot flies its repositions in — as the GPS measurement while GPS_RAW_INT says the fix
   is good (``fix_type >= min_fix``; no GPS_RAW_INT yet counts as good);
-* GLOBAL_POSITION_INT velocity as a velocity measurement (``vel_sigma_mps``; inflated to
-  ``dr_vel_sigma_mps`` while GPS is lost: the autopilot's own dead reckoning);
+* GLOBAL_POSITION_INT velocity as a velocity measurement (``vel_sigma_mps``) with GPS; while
+  GPS is lost the autopilot's velocity is its own dead reckoning, correlated over the
+  outage — not an independent measurement — so it only drives the prediction;
 * the acceleration for the prediction from successive velocities (the link carries no IMU
   stream the tracker decodes; velocity differences stand in for the specific force);
 * the rangefinder (DISTANCE_SENSOR / RANGEFINDER) over the ground height the caller gives.
 
-Without GPS the filter predicts and takes velocity only: its position covariance grows (the
+Without GPS the filter only predicts: its position covariance grows (the
 site ellipses grow with it, and :mod:`companion.site_tracks` refuses sites whose ellipse no
 longer fits their margin). ``fuse=False`` keeps the raw GLOBAL_POSITION_INT samples with a
 covariance from ``eph`` (the pre-fusion behaviour).
@@ -54,7 +55,6 @@ class CaptureFusionParams:
     gps_v_sigma_m: its vertical counterpart, (0, 100] m.
     gps_tau_s: its correlation time, (0, 3600] s.
     vel_sigma_mps: velocity measurement noise with GPS, (0, 10] m/s.
-    dr_vel_sigma_mps: the same while GPS is lost (dead reckoning), (0, 10] m/s.
     accel_noise_mps2_rthz: process noise of the velocity-difference acceleration, (0, 10].
     min_fix: GPS_RAW_INT fix type below this = GPS lost, [1, 6].
     rangefinder_sigma_m: 1-sigma of a rangefinder height, (0, 10] m.
@@ -64,16 +64,15 @@ class CaptureFusionParams:
     gps_h_sigma_m: float = 1.0
     gps_v_sigma_m: float = 2.0
     gps_tau_s: float = 30.0
-    vel_sigma_mps: float = 0.1
-    dr_vel_sigma_mps: float = 0.5
-    accel_noise_mps2_rthz: float = 0.5
+    vel_sigma_mps: float = 0.05
+    accel_noise_mps2_rthz: float = 0.25
     min_fix: int = 3
     rangefinder_sigma_m: float = 0.1
 
     def __post_init__(self) -> None:
         for name, hi in (("gps_h_sigma_m", 100.0), ("gps_v_sigma_m", 100.0),
                          ("gps_tau_s", 3600.0), ("vel_sigma_mps", 10.0),
-                         ("dr_vel_sigma_mps", 10.0), ("accel_noise_mps2_rthz", 10.0),
+                         ("accel_noise_mps2_rthz", 10.0),
                          ("rangefinder_sigma_m", 10.0)):
             check_range(f"CaptureFusionParams.{name}", getattr(self, name), 0.0, hi,
                         lo_open=True)
@@ -181,8 +180,6 @@ class CapturePose:
         fus.predict_ned(t, acc)
         if gps_ok:
             fus.update_gps_ned(t, ned, v)
-        else:
-            fus.update_velocity(v, fp.dr_vel_sigma_mps, "dead-reckoning velocity")
         self._rangefinder(st)
         buf.push_fused(fus.state())
 

@@ -107,6 +107,8 @@ _SECTION_OF = {
     "SelectionConfig": "selection",
     "AutopilotConfig": "autopilot",
     "LogConfig": "log",
+    "FusionConfig": "fusion",  # issue 15
+    "TerrainConfig": "terrain",  # issue 15
 }
 
 

@@ -75,7 +75,7 @@ class TrackParams:
     min_ray_dt_s: float = 0.2
     max_age_s: float = 60.0
     max_tracks: int = 200
-    forget_tau_s: float = 30.0
+    forget_tau_s: float = 10.0
 
     def __post_init__(self) -> None:
         check_range("TrackParams.assoc_radius_m", self.assoc_radius_m, 0.0, 50.0, lo_open=True)
@@ -95,10 +95,13 @@ class TrackParams:
 @dataclass(frozen=True, slots=True)
 class Detection:
     """One site in one frame: its centre pixel (u, v) and its ground height (m AMSL: the flat
-    assumption's, or the DEM's under the site)."""
+    assumption's, or the DEM's under the site). ``alias_ne_m``: where the caller's own
+    (single-view, flat-ground) geolocation put it, in the tracker's frame — remembered so the
+    caller's later mention of that position finds this track (:meth:`SiteTracks.lookup`)."""
 
     center_px: tuple[float, float]
     ground_alt_amsl_m: float
+    alias_ne_m: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -131,6 +134,7 @@ class _Track:
     rejected: int
     last_ray_t: float
     last_seen_t: float
+    alias_ne: tuple[float, float] | None = None
 
 
 class SiteTracks:
@@ -189,6 +193,8 @@ class SiteTracks:
             if trk is None:
                 trk = self._new_track(g_down, t)
             used.add(trk.tid)
+            if det.alias_ne_m is not None:
+                trk.alias_ne = det.alias_ne_m
             self._add_ray(trk, o, d, s_ang2, t)
             trk.last_seen_t = t
             out.append(self._estimate(trk, o, cpos, t))
@@ -215,11 +221,37 @@ class SiteTracks:
         x0 = self._ground_point(o, d, ground_alt_amsl_m)
         return None if x0 is None else (float(x0[0]), float(x0[1]))
 
+    def terrain_point(self, pose: CameraPose, px: tuple[float, float], h0_amsl_m: float,
+                      height_fn: Callable[[float, float], float | None],
+                      iterations: int = 20, tol_m: float = 0.02) -> F64 | None:
+        """The pixel's ray from ``pose`` cut with the terrain ``height_fn(lat, lon)`` (m AMSL,
+        None = unknown) by fixed-point iteration from the height ``h0_amsl_m``: intersect with
+        the level plane at h, look the terrain up there, repeat (converges where the terrain
+        slope is below the ray's elevation; a half step damps the oscillation on steep
+        ground). NED point in ``frame`` or None."""
+        if self.frame is None:
+            self.frame = LocalFrame(pose.lat_deg, pose.lon_deg, 0.0)
+        o, d = self._ray(pose, px)
+        h = h0_amsl_m
+        x = None
+        for i in range(iterations):
+            x = self._ground_point(o, d, h)
+            if x is None:
+                return None
+            lat, lon, _ = self.frame.to_geodetic(x)
+            hn = height_fn(float(lat), float(lon))
+            if hn is None or not math.isfinite(hn):
+                return x if i else None
+            if abs(hn - h) < tol_m:
+                return self._ground_point(o, d, hn)
+            h = hn if i < 5 else 0.5 * (h + hn)
+        return x
+
     def lookup(self, north_m: float, east_m: float, pose: CameraPose,
                cov_pos_ne_m2: npt.ArrayLike | None = None) -> SiteEstimate | None:
         """The estimate of the track nearest (north, east) within ``assoc_radius_m`` (no ray
         added), its common-mode covariance taken at ``pose``."""
-        k = self._associate(np.array([north_m, east_m, 0.0]), set())
+        k = self._associate(np.array([north_m, east_m, 0.0]), set(), alias=True)
         if k is None or k.n == 0 or self.frame is None:
             return None
         o, _ = self._ray(pose, (self.cam.cx_px, self.cam.cy_px))
@@ -227,12 +259,14 @@ class SiteTracks:
                           else pose.cov_pos_ned_m2[:2, :2], dtype=np.float64).reshape(2, 2)
         return self._estimate(k, o, cpos, pose.t_s)
 
-    def _associate(self, x0: F64, used: set[int]) -> _Track | None:
+    def _associate(self, x0: F64, used: set[int], alias: bool = False) -> _Track | None:
         best, best_d = None, self.params.assoc_radius_m
         for k in self._tracks:
             if k.tid in used:
                 continue
             dd = float(np.hypot(k.x[0] - x0[0], k.x[1] - x0[1]))
+            if alias and k.alias_ne is not None:
+                dd = min(dd, math.hypot(k.alias_ne[0] - x0[0], k.alias_ne[1] - x0[1]))
             if dd <= best_d:
                 best, best_d = k, dd
         return best
@@ -339,8 +373,7 @@ class AppSiteTracks:
         """From ``[fusion]``; ``depth`` (a :class:`companion.depth.DemDepth` or None) gives
         the ground height under each site and its slope / roughness check."""
         f = cfg.fusion
-        p = TrackParams(assoc_radius_m=f.track_radius_m, pixel_sigma_px=f.pixel_sigma_px,
-                        forget_tau_s=f.gps_tau_s)
+        p = TrackParams(assoc_radius_m=f.track_radius_m, pixel_sigma_px=f.pixel_sigma_px)
         fp = max(cfg.vehicle.footprint_length_m, cfg.vehicle.footprint_width_m)
         check = None if depth is None else (
             lambda la, lo: depth.check_site(la, lo, fp))  # noqa: E731
@@ -384,11 +417,16 @@ class AppSiteTracks:
         det_idx: list[int] = []
         est: list[SiteEstimate | None] = [None] * len(sites)
         for i, g in enumerate(sites):
-            h = self._ground(g.site.lat_deg, g.site.lon_deg, g.site.ground_alt_amsl_m)
             sn, se, _ = frame.to_ned(g.site.lat_deg, g.site.lon_deg, 0.0)
-            sv = tr.single_view_ne(cp, g.center_px, h)
+            # detected in this frame: the finder's own (flat) view of the pixel lands on it
+            sv = tr.single_view_ne(cp, g.center_px, g.site.ground_alt_amsl_m)
             if sv is not None and math.hypot(sv[0] - sn, sv[1] - se) <= tr.params.assoc_radius_m:
-                dets.append(Detection(g.center_px, h))
+                h = g.site.ground_alt_amsl_m
+                if self.ground_alt_fn is not None:  # depth: the terrain under the ray
+                    x = tr.terrain_point(cp, g.center_px, h, self.ground_alt_fn)
+                    if x is not None:
+                        h = frame.alt0_m - float(x[2])
+                dets.append(Detection(g.center_px, h, (float(sn), float(se))))
                 det_idx.append(i)
             else:
                 est[i] = tr.lookup(float(sn), float(se), cp, cov_pos_ne_m2)

@@ -10,7 +10,8 @@ GLOBAL_POSITION_INT reports it) and the reported attitude off by 0.5 deg / 3 s
 into :class:`companion.capture_pose.CapturePose` (fusion + pose buffer), geolocation by
 :func:`companion.sites.geolocate_flat`, refinement by :class:`companion.site_tracks.SiteTracks`.
 
-The vehicle takes off to 30 m and searches for 40 s: legs at 4 m/s while the heading swings
+After PREFLIGHT_S = 120 s on the ground (GPS error stationary, fusion converged), the vehicle
+takes off to 30 m and searches for 40 s: legs at 4 m/s while the heading swings
 ±90 deg every 4 s (yaw rate limited to 30 deg/s). Ground sites are true points on a 12 m grid
 (jittered); a 1280x720, 80 deg nadir camera exposes at 5 Hz; each site in view is detected at
 its true projection from the *true* pose at exposure plus 1.5 px white noise; the frame is
@@ -66,6 +67,7 @@ SEEDS = [int(s) for s in os.environ.get("BENCH_SEEDS", "1001,1002,1003,1004,1005
 AGL_M = 30.0
 CAM_HZ = 5.0
 SEARCH_S = 40.0
+PREFLIGHT_S = 120.0
 PIXEL_SIGMA_PX = 1.5
 STAMP_SIGMA_S = 0.005
 CAM = CameraIntrinsics.from_fov(1280, 720, 80.0)
@@ -216,7 +218,10 @@ class Episode:
         for name, hz in STREAMS_HZ.items():
             self.link.command_long(M.MAV_CMD_SET_MESSAGE_INTERVAL,
                                    float(getattr(M, f"MAVLINK_MSG_ID_{name}")), 1e6 / hz)
-        self.step(1.5)
+        # on the ground for PREFLIGHT_S: the simulated GPS error starts at 0 at boot and is
+        # stationary only after a few correlation times (a real receiver's is at power-on);
+        # the fusion converges over the same time, as it does while a real vehicle waits
+        self.step(PREFLIGHT_S)
         self.link.command_long(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         self.link.command_long(M.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan,
                                self.ground_alt_m + AGL_M)

@@ -206,10 +206,7 @@ class Episode:
         lat, lon, _ = self.sim.frame.to_geodetic(n, e, 0.0)
         self.goto_ll(lat, lon, alt_agl, yaw_rad)
 
-    def goto_ll(self, lat: float, lon: float, alt_agl: float, yaw_rad: float | None,
-                absolute: bool = False) -> None:
-        if absolute:  # a fused-frame site: command it in the autopilot's frame
-            lat, lon = to_autopilot_frame(lat, lon, self.cap.frame_offset_ne_m())
+    def goto_ll(self, lat: float, lon: float, alt_agl: float, yaw_rad: float | None) -> None:
         self.link.command_int(M.MAV_CMD_DO_REPOSITION, M.MAV_FRAME_GLOBAL_INT, -1, 1, 0,
                               math.nan if yaw_rad is None else yaw_rad, int(round(lat * 1e7)),
                               int(round(lon * 1e7)), self.ground_alt_m + alt_agl)
@@ -254,21 +251,23 @@ class Episode:
         if best is None:
             return self._summary(math.nan, math.nan)
         for alt in (AGL_M, 15.0, 6.0, 2.0):
-            la, lo, _ = self.last_est[best]
-            self.goto_ll(la, lo, alt, None, absolute=True)
+            # the command: the track's (fused-frame) site in the autopilot's frame now; re-sent
+            # when it moves 0.2 m — a refined site or a drifting autopilot frame
+            sent: tuple[float, float] | None = None
             t1 = self.sim.t_s
             while self.sim.t_s - t1 < 40.0:
+                la, lo, _ = self.last_est[best]
+                cla, clo = to_autopilot_frame(la, lo, self.cap.frame_offset_ne_m())
+                if sent is None or math.hypot(*np.subtract(self._ne(cla, clo),
+                                                           self._ne(*sent))) > 0.2:
+                    sent = (cla, clo)
+                    self.goto_ll(cla, clo, alt, None)
                 self.step(0.1)
-                la2, lo2, _ = self.last_est[best]
-                if math.hypot(*np.subtract(self._ne(la2, lo2), self._ne(la, lo))) > 0.2:
-                    la, lo = la2, lo2
-                    self.goto_ll(la, lo, alt, None, absolute=True)
                 tr = self.sim.truth
                 p = self.tracker.state.position
                 if p is None:
                     continue
-                cla, clo = to_autopilot_frame(la, lo, self.cap.frame_offset_ne_m())
-                off = math.hypot(*np.subtract(self._ne(p.lat_deg, p.lon_deg), self._ne(cla, clo)))
+                off = math.hypot(*np.subtract(self._ne(p.lat_deg, p.lon_deg), self._ne(*sent)))
                 if abs(tr.height_agl_m - alt) < 0.3 and off < 0.3 and \
                         math.hypot(*tr.vel_ned_mps[:2]) < 0.3:
                     break

@@ -366,19 +366,61 @@ class AppSiteTracks:
         self.site_check_fn = site_check_fn  # depth: None = fit, else why not
         self.refused = 0  # sites marked not reachable for an ellipse larger than their margin
         self.refused_depth: dict[str, int] = {}  # reason -> count
+        self.depth: Any = None
+        self.capture: Any = None
 
     @classmethod
-    def from_config(cls, cfg: Any, cam: CameraIntrinsics, mount: Mount, depth: Any = None
+    def from_config(cls, cfg: Any, cam: CameraIntrinsics, mount: Mount, depth: Any = "load"
                     ) -> AppSiteTracks:
-        """From ``[fusion]``; ``depth`` (a :class:`companion.depth.DemDepth` or None) gives
-        the ground height under each site and its slope / roughness check."""
+        """From ``[fusion]``; ``depth`` (a :class:`companion.depth.DemDepth`, None, or "load":
+        ``[terrain] dem_file``, a bad file raising ConfigError) gives the ground height under
+        each site and its slope / roughness / step checks."""
+        if isinstance(depth, str):
+            from companion.depth import load_depth
+
+            depth = load_depth(cfg)
         f = cfg.fusion
         p = TrackParams(assoc_radius_m=f.track_radius_m, pixel_sigma_px=f.pixel_sigma_px)
         fp = max(cfg.vehicle.footprint_length_m, cfg.vehicle.footprint_width_m)
         check = None if depth is None else (
             lambda la, lo: depth.check_site(la, lo, fp))  # noqa: E731
-        return cls(cam, mount, p, cfg.selection.buffer_m, f.refine_sites,
-                   None if depth is None else depth.height_at, check)
+        out = cls(cam, mount, p, cfg.selection.buffer_m, f.refine_sites,
+                  None if depth is None else depth.height_at, check)
+        out.depth = depth
+        return out
+
+    def bind(self, capture: Any) -> AppSiteTracks:
+        """Take the fused position covariance and the autopilot's frame offset from
+        ``capture`` (a :class:`companion.capture_pose.CapturePose`) in the ``*_frame`` calls."""
+        self.capture = capture
+        return self
+
+    def depth_note(self) -> str:
+        """What the decision has for depth (said once at start)."""
+        if self.depth is None:
+            return "FL: no depth (no DEM): flat ground assumed"
+        return str(self.depth.describe())
+
+    def _fusion(self) -> tuple[Any, tuple[float, float]]:
+        c = self.capture
+        if c is None:
+            return None, (0.0, 0.0)
+        return c.position_cov_ne_m2(), c.frame_offset_ne_m()
+
+    def apply_frame(self, res: Any, pose: Any) -> Any:
+        """:meth:`apply` with the bound capture pose's covariance and frame offset."""
+        cov, off = self._fusion()
+        return self.apply(res, pose, cov, off)
+
+    def refined_frame(self, site: Any, pose: Any, fallback: tuple[float, float] | None
+                      ) -> tuple[float, float] | None:
+        """:meth:`refined` with the bound capture pose's covariance and frame offset."""
+        cov, off = self._fusion()
+        return self.refined(site, pose, fallback, cov, off)
+
+    def fused_frame(self, site: Any) -> Any:
+        """:meth:`fused_site` with the bound capture pose's frame offset."""
+        return self.fused_site(site, self._fusion()[1])
 
     def _depth_ok(self, lat: float, lon: float) -> bool:
         if self.site_check_fn is None:

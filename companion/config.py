@@ -266,8 +266,10 @@ class FusionConfig(_Section):
                               "autopilot's GPS-aided position (1-sigma)")
     gps_tau_s: float = _f(30.0, 0.1, 3600.0, "s", "its correlation time")
     pixel_sigma_px: float = _f(1.5, 0.1, 50.0, "px", "1-sigma of a site centre in the image")
-    track_radius_m: float = _f(3.0, 0.1, 50.0, "m", "a detection this close to a track's "
-                               "point on the ground is that track")
+    track_radius_m: float = _f(1.5, 0.1, 50.0, "m", "a detection this close to a track's "
+                               "point on the ground is that track (at most "
+                               "selection.memory_radius_m: sites the finder tells apart stay "
+                               "apart)")
 
 
 @dataclass(frozen=True, slots=True)

@@ -61,11 +61,13 @@ class TrackParams:
     min_ray_dt_s: rays of one track closer in time than this are not added, [0, 10] s.
     max_age_s: a track unseen this long ends, (0, 3600] s.
     max_tracks: tracks kept at most (oldest dropped), [1, 10000].
-    forget_tau_s: the rays' information decays with this time constant (the autopilot's
-      frame drifts with its GPS error: older views describe an older frame), (0, 1e6] s.
+    forget_tau_s: the rays' information decays with this time constant (older views carry
+      an older fused-position error), (0, 1e6] s.
+    alias_radius_m: a track's caller position (its alias) follows a new detection's only
+      within this (the caller's own "same site" radius), (0, 50] m.
     """
 
-    assoc_radius_m: float = 3.0
+    assoc_radius_m: float = 1.5
     gate_probability: float = 0.999
     pixel_sigma_px: float = 1.5
     att_white_sigma_rad: float = math.radians(0.35)
@@ -76,6 +78,7 @@ class TrackParams:
     max_age_s: float = 60.0
     max_tracks: int = 200
     forget_tau_s: float = 10.0
+    alias_radius_m: float = 1.5
 
     def __post_init__(self) -> None:
         check_range("TrackParams.assoc_radius_m", self.assoc_radius_m, 0.0, 50.0, lo_open=True)
@@ -90,6 +93,7 @@ class TrackParams:
         check_range("TrackParams.max_age_s", self.max_age_s, 0.0, 3600.0, lo_open=True)
         check_range("TrackParams.max_tracks", self.max_tracks, 1, 10000)
         check_range("TrackParams.forget_tau_s", self.forget_tau_s, 0.0, 1e6, lo_open=True)
+        check_range("TrackParams.alias_radius_m", self.alias_radius_m, 0.0, 50.0, lo_open=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -193,8 +197,10 @@ class SiteTracks:
             if trk is None:
                 trk = self._new_track(g_down, t)
             used.add(trk.tid)
-            if det.alias_ne_m is not None:
-                trk.alias_ne = det.alias_ne_m
+            a = det.alias_ne_m
+            if a is not None and (trk.alias_ne is None or math.hypot(
+                    a[0] - trk.alias_ne[0], a[1] - trk.alias_ne[1]) <= p.alias_radius_m):
+                trk.alias_ne = a  # the caller's site moved a little (its own smoothing)
             self._add_ray(trk, o, d, s_ang2, t)
             trk.last_seen_t = t
             out.append(self._estimate(trk, o, cpos, t))
@@ -258,6 +264,12 @@ class SiteTracks:
         cpos = np.asarray(cov_pos_ne_m2 if cov_pos_ne_m2 is not None
                           else pose.cov_pos_ned_m2[:2, :2], dtype=np.float64).reshape(2, 2)
         return self._estimate(k, o, cpos, pose.t_s)
+
+    def alias_of(self, north_m: float, east_m: float) -> tuple[float, float] | None:
+        """The caller's own position (``Detection.alias_ne_m``) of the track nearest
+        (north, east) within ``assoc_radius_m``."""
+        k = self._associate(np.array([north_m, east_m, 0.0]), set(), alias=True)
+        return None if k is None else k.alias_ne
 
     def _associate(self, x0: F64, used: set[int], alias: bool = False) -> _Track | None:
         best, best_d = None, self.params.assoc_radius_m
@@ -380,7 +392,9 @@ class AppSiteTracks:
 
             depth = load_depth(cfg)
         f = cfg.fusion
-        p = TrackParams(assoc_radius_m=f.track_radius_m, pixel_sigma_px=f.pixel_sigma_px)
+        p = TrackParams(assoc_radius_m=min(f.track_radius_m, cfg.selection.memory_radius_m),
+                        pixel_sigma_px=f.pixel_sigma_px,
+                        alias_radius_m=cfg.selection.memory_radius_m)
         fp = max(cfg.vehicle.footprint_length_m, cfg.vehicle.footprint_width_m)
         check = None if depth is None else (
             lambda la, lo: depth.check_site(la, lo, fp))  # noqa: E731
@@ -419,8 +433,19 @@ class AppSiteTracks:
         return self.refined(site, pose, fallback, cov, off)
 
     def fused_frame(self, site: Any) -> Any:
-        """:meth:`fused_site` with the bound capture pose's frame offset."""
-        return self.fused_site(site, self._fusion()[1])
+        """The site as the finder knows it: :meth:`fused_site` with the bound capture pose's
+        frame offset, then — when a track holds it — the finder's own last position of it
+        (its site memory is keyed by that, not by the refined point)."""
+        fs = self.fused_site(site, self._fusion()[1])
+        tr = self.tracks
+        if not self.enabled or tr.frame is None:
+            return fs
+        sn, se, _ = tr.frame.to_ned(fs.lat_deg, fs.lon_deg, 0.0)
+        alias = tr.alias_of(float(sn), float(se))
+        if alias is None:
+            return fs
+        la, lo, _ = tr.frame.to_geodetic((alias[0], alias[1], 0.0))
+        return replace(fs, lat_deg=float(la), lon_deg=float(lo))
 
     def _depth_ok(self, lat: float, lon: float) -> bool:
         if self.site_check_fn is None:

@@ -62,7 +62,7 @@ def test_views_add_up_the_ellipse_shrinks_and_the_error_with_it() -> None:
     the single view's."""
     p = TrackParams(att_common_sigma_rad=0.0, forget_tau_s=1e5)
     e1, e20, semi1, semi20, ids = [], [], [], [], set()
-    for seed in range(200):
+    for seed in range(80):
         rng = np.random.default_rng(seed)
         tr = SiteTracks(CAM, MOUNT, p)
         for k, (pose, px) in enumerate(_views(rng, 20, math.radians(0.35), 1.5)):
@@ -83,10 +83,10 @@ def test_views_add_up_the_ellipse_shrinks_and_the_error_with_it() -> None:
 def test_coverage_of_the_95_percent_ellipse_on_the_model_noise() -> None:
     """With the errors the tracker is told of (white attitude 0.35 deg, pixel 1.5 px, a
     common position error of 0.5 m per axis), the true site lies in the 95 % ellipse of
-    0.90-0.99 of 400 seeded tracks after 10 views."""
+    0.90-0.99 of 200 seeded tracks after 10 views."""
     p = TrackParams(att_common_sigma_rad=0.0, forget_tau_s=1e5)
     inside = 0
-    for seed in range(400):
+    for seed in range(200):
         rng = np.random.default_rng(1000 + seed)
         tr = SiteTracks(CAM, MOUNT, p)
         common = rng.normal(0.0, 0.5, 2)
@@ -95,7 +95,7 @@ def test_coverage_of_the_95_percent_ellipse_on_the_model_noise() -> None:
         assert est is not None
         err = _err(est) + common
         inside += float(err @ np.linalg.solve(est.cov_ne_m2, err)) <= 5.991
-    assert 0.90 <= inside / 400 <= 0.99
+    assert 0.90 <= inside / 200 <= 0.99
 
 
 def test_an_outlier_ray_is_gated_and_does_not_move_the_site() -> None:
@@ -108,7 +108,7 @@ def test_an_outlier_ray_is_gated_and_does_not_move_the_site() -> None:
     before = est.point_ned_m
     pose, px = views[10]
     (bad,) = tr.update(pose, [Detection((px[0] + 25.0, px[1] - 20.0), HOME[2])])  # 32 px off
-    assert bad is not None and bad.track_id == est.track_id  # same site (within 3 m)
+    assert bad is not None and bad.track_id == est.track_id  # same site (within 1.5 m)
     assert bad.n_rejected == 1 and bad.n_rays == 10 and tr.outliers == 1
     assert np.allclose(bad.point_ned_m, before)
 

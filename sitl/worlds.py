@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from sitl.realworld import LAYOUTS, WORLD_GSD_M, compose, data_dir
 from sitl.world import World, generate_world
 
 REAL_SPLITS = ("tune", "report")
@@ -70,8 +71,6 @@ def check_world_name(name: str) -> None:
     """:func:`parse_world_name` and the data it needs is there (ValueError naming the file)."""
     kind, arg = parse_world_name(name)
     if kind == "real":
-        from sitl.realworld import data_dir
-
         if not data_dir().is_dir():
             raise ValueError(f"world {name!r}: needs the aerial orthophotos in {data_dir()} "
                              "(not there)")
@@ -99,8 +98,6 @@ def named_world(name: str, seed: int, home: tuple[float, float, float]) -> World
 
 
 def _real_world(split: str, seed: int, home: tuple[float, float, float]) -> World:
-    from sitl.realworld import LAYOUTS, WORLD_GSD_M, compose
-
     tiles = [compose(lay, seed, split) for lay in LAYOUTS]
     rng = np.random.default_rng([seed, 9127, REAL_SPLITS.index(split)])
     cols, rows = REAL_TILES

@@ -28,7 +28,7 @@ from typing import Any
 import pymap3d
 
 from companion.camera_source import Frame, FrameSource
-from companion.capture_pose import CapturePose
+from companion.capture_pose import CaptureFusionParams, CapturePose
 from companion.config import AppConfig
 from companion.decision.model import (
     MAV_SEVERITY_CRITICAL,
@@ -93,10 +93,11 @@ class FramePoses:
     samples (:mod:`companion.capture_pose`), else the latest attitude with the position
     extrapolated by the velocity (``camera.capture_pose = false``, or no bracket)."""
 
-    def __init__(self, tracker: StateTracker | None, use_capture_pose: bool) -> None:
+    def __init__(self, tracker: StateTracker | None, use_capture_pose: bool,
+                 fusion: CaptureFusionParams | None = None) -> None:
         self.tracker = tracker
         self.use_capture_pose = use_capture_pose
-        self.capture = CapturePose()
+        self.capture = CapturePose(fusion=fusion)  # issue 15: position from the fusion filter
         if tracker is not None and hasattr(tracker, "add_update_listener"):
             tracker.add_update_listener(lambda _t: self.capture.observe(tracker.state))
 
@@ -204,6 +205,7 @@ class VisionWorker:
         self.task: asyncio.Task[None] | None = None
         self.pending: RequestSelection | None = None
         self.on_error = on_error
+        self.tracks: Any = None  # issue 15: companion.site_tracks.AppSiteTracks (app sets it)
 
     # ------------------------------------------------------------------ jobs
     def busy(self) -> bool:
@@ -327,6 +329,7 @@ class VisionWorker:
         snap = self.snapshot()
         res = await self.compute(functools.partial(
             self.finder.find, frame.image_bgr, pose, snap.reach.reaches, overlay=False))
+        res = self.tracks.apply_frame(res, pose) if self.tracks else res  # issue 15
         self.recorder.wall(res.wall_s)
         if res.usable:
             self.preselect = (frame.t_s, res)
@@ -351,6 +354,7 @@ class VisionWorker:
         res = await self.compute(functools.partial(
             self.finder.find, frame.image_bgr, pose, snap.reach.reaches, urgent=urgent,
             prefer_ne_m=prefer, clearance_m=clearance))
+        res = self.tracks.apply_frame(res, pose) if self.tracks else res  # issue 15
         self.recorder.record(res, Purpose.SELECT)
         reason = res.reason if not res.sites else ""
         if urgent and res.sites and not any(s.site.reachable for s in res.sites):
@@ -369,9 +373,13 @@ class VisionWorker:
         """One frame of a verification / re-check / watch; True when the job is done."""
         assert req.site is not None
         site = req.site
+        fsite = self.tracks.fused_frame(site) if self.tracks else site  # issue 15: fused frame
         out = await self.compute(functools.partial(self.finder.verify, frame.image_bgr, pose,
-                                                   site))
+                                                   fsite))
         ok, detail, res, refined = out
+        if self.tracks:  # issue 15: the track's refined position, in the autopilot's frame
+            res = self.tracks.apply_frame(res, pose)
+            refined = self.tracks.refined_frame(site, pose, refined) if refined else refined
         if res.sites or res.overlay_bgr is not None:
             self.recorder.record(res, req.purpose, site_rank=site.rank, ok=ok, detail=detail)
         self.journal.write("verify", self.now(), purpose=req.purpose, ok=ok, detail=detail,

@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion.campaign import results
@@ -115,6 +116,65 @@ def test_shipped_fault_spec_and_overrides() -> None:
             bad.unlink()
 
 
+def test_spec_world_dimension_and_named_worlds(aerial_data) -> None:
+    from sitl import worlds
+    from sitl.sim import SimConfig
+    from sitl.world import SAFE_CLASSES
+    from sitl.worlds import named_world
+
+    c = load_spec(ROOT / "campaigns" / "worlds.toml", ["campaign.seeds=[1]"])
+    assert sorted({r["world"] for r in c.runs}) == ["dem:opengeos_dtm", "procedural",
+                                                     "real:report"]
+    assert len(c.runs) == 3 * 3 * 2 and len(set(c.run_ids)) == len(c.runs)
+    with pytest.raises(SpecError, match=r"no DEM .*nope\.tif; there: \['opengeos_dsm'"):
+        parse_spec(_spec(fixed={"world": "dem:nope"}), "t.toml")
+    with pytest.raises(SpecError, match="'real:x' unknown"):
+        parse_spec(_spec(grid={"world": ["procedural", "real:x"]}), "t.toml")
+    home = SimConfig(autopilot="ardupilot", seed=1).home
+    real = named_world("real:report", 3, home)
+    worlds._CACHE.clear()  # built again from the data, not the worker's copy
+    again = named_world("real:report", 3, home)
+    assert (real.image_bgr == again.image_bgr).all() and (real.labels == again.labels).all()
+    assert real.image_bgr.shape == (8 * 360, 5 * 640, 3) and real.m_per_px == 0.1
+    safe = np.isin(real.labels, list(SAFE_CLASSES)).mean()
+    assert 0.2 < safe < 0.95  # real hazards and real safe ground
+    dem = named_world("dem:opengeos_dtm", 1, home)
+    assert dem.elevation_m is not None
+    assert dem.elevation_at(home[0], home[1]) == pytest.approx(home[2], abs=1e-3)
+    relief = float(dem.elevation_m.max() - dem.elevation_m.min())
+    assert 1.0 < relief < 15.3  # the DTM spans 6.9-22.1 m
+
+
+@pytest.mark.slow
+@pytest.mark.campaign
+def test_runs_on_real_texture_and_dem_worlds(aerial_data, tmp_path) -> None:
+    from companion.campaign.execute import execute
+
+    c = parse_spec({"campaign": {"name": "w", "scenarios": ["motor_failure"], "seeds": [1],
+                                 "camera": [480, 270]},
+                    "fixed": {"failure_agl_m": 12.0, "max_sim_s": 40.0, "world_seed": 2},
+                    "grid": {"world": ["real:report", "dem:opengeos_dtm"]}})
+    rows = [execute(p, str(tmp_path / "a")) for p in c.runs]
+    assert [r["status"] for r in rows] == ["done", "done"], [r["traceback"] for r in rows]
+    assert all(r["landing"] and r["touchdown_class"] for r in rows)
+    assert rows[0]["trace_sha"] != rows[1]["trace_sha"]
+    # the DEM run flew over its terrain: it came to rest at the ground height there (the
+    # vehicle's own relative altitude in the tlog), not at the home's altitude
+    from pymavlink import mavutil
+
+    from sitl.sim import SimConfig
+    from sitl.worlds import named_world
+
+    home = SimConfig(autopilot="ardupilot", seed=1).home
+    dem = named_world("dem:opengeos_dtm", 2, home)
+    ground_m = dem.elevation_at(rows[1]["touchdown_lat_deg"], rows[1]["touchdown_lon_deg"]) - home[2]
+    tlog = mavutil.mavlink_connection(str(Path(rows[1]["log_dir"]) / "link.tlog"))
+    rel = []
+    while (m := tlog.recv_match(type="GLOBAL_POSITION_INT")) is not None:
+        rel.append(m.relative_alt / 1000.0)
+    assert abs(ground_m) > 0.5 and rel[-1] == pytest.approx(ground_m, abs=0.3)
+
+
 def test_wilson_interval() -> None:
     lo, hi = wilson(5, 10)
     assert lo == pytest.approx(0.2366, abs=1e-4) and hi == pytest.approx(0.7634, abs=1e-4)
@@ -134,13 +194,47 @@ def _fake_runs(behaviours):
     return runs
 
 
+def test_scheduler_keeps_each_world_on_one_worker_and_steals_at_the_end() -> None:
+    from companion.campaign.schedule import Scheduler, WorkerCache, world_key
+
+    runs = []
+    for seed in (1, 2, 3):
+        for scen in ("pilot_override", "battery_critical", "gps_loss", "motor_failure"):
+            p = {"scenario": scen, "autopilot": "ardupilot", "seed": seed, "combined": []}
+            p["run_id"] = run_id(p)
+            runs.append(p)
+    q = Scheduler(runs)
+    assert len(q) == 12
+    workers = [WorkerCache(), WorkerCache()]
+    gens = [0, 0]
+    got: list[list[dict]] = [[], []]
+    i = 0
+    while q:
+        w = workers[i]
+        before = list(w.keys)
+        r = q.take(w, [workers[1 - i]])
+        gens[i] += world_key(r) not in before
+        got[i].append(r)
+        i = 1 - i
+    assert sorted(r["run_id"] for g in got for r in g) == sorted(r["run_id"] for r in runs)
+    # 3 worlds over 2 workers: one each, the third by one worker and stolen by the other at
+    # the end (spec order handed out alternately made each worker generate all 3)
+    assert gens == [2, 2]
+    assert {r["seed"] for r in got[0][:4]} == {1} and {r["seed"] for r in got[1][:4]} == {2}
+    # the landing scenarios (the longer runs) first in each world, else the spec order
+    assert [r["scenario"] for r in got[0][:4]] == ["battery_critical", "motor_failure",
+                                                  "pilot_override", "gps_loss"]
+
+
 def test_hang_and_crash_are_rows_and_the_campaign_goes_on(tmp_path) -> None:
     from tests.campaign_fakes import fake_run
 
     runs = _fake_runs(["ok", "hang", "ok", "die", "raise", "ok", "ok", "ok"])
     t0 = time.perf_counter()
     s = run_local(runs, tmp_path, workers=2, timeout_s=12.0, target=fake_run)
-    assert time.perf_counter() - t0 < 60
+    # the hang (a 3600 s sleep) was cut at its limit; a generous bound: a loaded machine
+    # (make test spreads the suite over the cores beside other sessions) starts workers slowly
+    assert time.perf_counter() - t0 < 300
     assert s.finished == 8 and not s.interrupted
     rows = {r["run_id"]: r for r in results.read_rows(tmp_path)}
     assert len(rows) == 8
@@ -173,7 +267,7 @@ def test_ctrl_c_stops_cleanly_and_keeps_finished_rows(tmp_path) -> None:
         "print('interrupted', s.interrupted, s.finished)\n")
     p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True, cwd=ROOT, preexec_fn=sigint_default)
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 240  # a loaded machine starts the workers slowly
     # wait until a few runs finished (progress lines on stderr), then Ctrl-C
     seen = 0
     assert p.stderr is not None
@@ -200,6 +294,7 @@ def fault_campaign(tmp_path_factory):
     return camp, d, s, time.perf_counter() - t0
 
 
+@pytest.mark.slow
 @pytest.mark.campaign
 def test_fault_campaign_on_local_processes(fault_campaign) -> None:
     camp, d, s, _wall = fault_campaign
@@ -227,29 +322,29 @@ def test_fault_campaign_on_local_processes(fault_campaign) -> None:
     assert not math.isnan(h["safe_rate"]) and h["landings"] >= 30
 
 
+@pytest.mark.slow
 @pytest.mark.campaign
 def test_fault_campaign_on_a_local_ray_cluster_matches(fault_campaign, tmp_path) -> None:
     pytest.importorskip("ray")
     from companion.campaign import ray_runner
 
     camp, d, _s, _wall = fault_campaign
-    # the same parameters: 22 runs of the campaign, one per fault x autopilot where possible
-    seen: set[tuple[str, str]] = set()
-    subset = []
-    for r in camp.runs:
-        key = (r["scenario"] + "+".join(r["combined"]) + str(r["packet_loss_pct"]),
-               r["autopilot"])
-        if key not in seen:
-            seen.add(key)
-            subset.append(r)
-    assert len(subset) >= 20
+    # the same parameters: 22 runs of the campaign, one per fault x autopilot, the seed with
+    # the shortest flight in the local table (the Ray pass costs a third of the local one)
+    local_rows = results.read_rows(d)
+    best: dict[tuple[str, str], dict] = {}
+    for r in sorted(local_rows, key=lambda r: (r["sim_s"], r["run_id"])):
+        best.setdefault((r["fault"], r["autopilot"]), r)
+    want = {r["run_id"] for r in best.values()}
+    subset = [r for r in camp.runs if r["run_id"] in want]
+    assert len(subset) == len(best) == 22
     ray = ray_runner.init(None, num_cpus=2)
     try:
         s = ray_runner.run_ray(subset, tmp_path, timeout_s=camp.timeout_s)
     finally:
         ray.shutdown()
     assert s.finished == len(subset)
-    local = {r["run_id"]: r for r in results.read_rows(d)}
+    local = {r["run_id"]: r for r in local_rows}
     on_ray = results.read_rows(tmp_path)
     assert {r["run_id"] for r in on_ray} == {r["run_id"] for r in subset}
     # other processes (another hash seed, another host name space): bit-for-bit the same run
@@ -282,6 +377,7 @@ class _Plots(html.parser.HTMLParser):
             self._cur = None
 
 
+@pytest.mark.slow
 @pytest.mark.campaign
 def test_campaign_report_renders_with_its_plots(fault_campaign, tmp_path) -> None:
     _camp, d, _s, _wall = fault_campaign

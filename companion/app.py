@@ -44,6 +44,7 @@ from typing import Any
 from companion import statemachine as sm
 from companion.camera_setup import camera_from_config
 from companion.camera_source import FrameSource
+from companion.capture_pose import CaptureFusionParams
 from companion.config import AppConfig
 from companion.controllability import ControllabilityParams, ResponseCheck, assess
 from companion.executor import COMMAND_KINDS, CommandExecutor, Motion
@@ -61,6 +62,7 @@ from companion.policies import (
 )
 from companion.reach import DriftPrediction
 from companion.reachable import ReachSnapshot
+from companion.site_tracks import AppSiteTracks
 from companion.sites import SiteFinder
 from companion.stats import AppStats, touchdown_data, track_data
 from companion.thrust_loss import ThrustLossGuidance
@@ -143,11 +145,15 @@ class ForcedLandingApp:
         self.executor = CommandExecutor(adapter, cfg.autopilot, journal, self.now, self.post)
         self.recorder = SelectionRecorder(journal, self.stats, self.now)
         self.vision = VisionWorker(
-            cfg, camera, self.finder, FramePoses(self.tracker, cfg.camera.capture_pose),
+            cfg, camera, self.finder, FramePoses(self.tracker, cfg.camera.capture_pose,
+                                                 CaptureFusionParams.from_config(cfg)),
             self.recorder, journal, now=self.now, post=self.post, status=self._status,
             compute=self._compute, snapshot=self.vision_snapshot,
             reverify_agl_m=self.params.reverify_agl_m[0], stopped=self._stop.is_set,
             on_error=self._error)
+        # issue 15: one track per ground site over frames, fused capture-time poses, depth
+        self.vision.tracks = AppSiteTracks.from_config(
+            cfg, self.intrinsics, self.mount).bind(self.vision.poses.capture)
         self.glide = attach_glide(self)  # fixed-wing glide supervisor hook (issue 17)
 
     @property
@@ -171,6 +177,7 @@ class ForcedLandingApp:
         self.journal.write("start", self.now(), config_vehicle=self.cfg.vehicle,
                            autopilot=self.tracker.state.autopilot,
                            table=sm.describe_table())
+        self.journal.write("note", self.now(), text=self.vision.tracks.depth_note())  # issue 15
         specs: list[tuple[str, Callable[[], Awaitable[None]]]] = [
             ("control", self._control), ("modes", self._modes), ("gcs", self._gcs),
             ("operator", self._operator_cmds)]

@@ -108,6 +108,8 @@ _SECTION_OF = {
     "AutopilotConfig": "autopilot",
     "LogConfig": "log",
     "FixedWingConfig": "fixed_wing",
+    "FusionConfig": "fusion",  # issue 15
+    "TerrainConfig": "terrain",  # issue 15
 }
 
 
@@ -230,9 +232,20 @@ class SelectionConfig(_Section):
                                  "a site not seen for this long is forgotten")
     distance_scale_m: float = _f(50.0, 1.0, 10000.0, "m",
                                  "ranking: score / (1 + distance / this) — nearer is better")
+    margin_ref_m: float = _f(3.0, 0.1, 1000.0, "m",
+                             "ranking: free margin around a site that earns full credit; "
+                             "score x (1 + margin_weight x min(margin, this) / this), so a site "
+                             "with more room wins over a slightly nearer one (both reachable)")
+    margin_weight: float = _f(1.0, 0.0, 10.0, "", "weight of the free-margin credit")
+    occupied_radius_m: float = _f(4.0, 0.0, 100.0, "m",
+                                  "a remembered site this close to one found occupied in the "
+                                  "latest frame is no candidate either (a parked car, a person "
+                                  "walking, a vehicle moving among the sites)")
     surroundings: bool = _f(False, doc="judge each site by what lies around it (hazards in "
                             "the ring, margins by class, roofs; vision.surroundings, issue 16); "
-                            "off until the app's re-plan sequences are checked with it")
+                            "off: it pays on the real-texture worlds (eval-sites) but in the "
+                            "scenario suite it found no site on px4 seed 17 (battery_cold, "
+                            "autopilot_land fell back to landing in place) where off landed safe")
     lowalt_verify_agl_m: float = _f(10.0, 0.0, 200.0, "m",
                                     "below this a site re-check looks at the frame at the "
                                     "resolution the site was confirmed with from higher up "
@@ -250,6 +263,37 @@ class AutopilotConfig(_Section):
     command_retries: int = _f(3, 0, 10, "", "resend count when no ACK arrives")
     take_over_failsafe: bool = _f(True, doc="take over the autopilot's own LAND/RTL failsafe")
     control_hz: float = _f(10.0, 1.0, 50.0, "Hz", "state-machine tick rate")
+
+
+@dataclass(frozen=True, slots=True)
+class FusionConfig(_Section):
+    """Capture-time pose fusion and site refinement over frames (issue 15)."""
+
+    enabled: bool = _f(True, doc="position at capture time from the fusion filter "
+                       "(flight.fusion, covariance grows without GPS); false: raw samples")
+    refine_sites: bool = _f(True, doc="one track per ground site over frames: position from "
+                            "the multi-ray intersection, 95 % ellipse shrinking with views; "
+                            "sites whose ellipse exceeds their margin are not flown to")
+    gps_h_sigma_m: float = _f(1.0, 0.01, 100.0, "m", "correlated horizontal error of the "
+                              "autopilot's GPS-aided position (1-sigma)")
+    gps_tau_s: float = _f(30.0, 0.1, 3600.0, "s", "its correlation time")
+    pixel_sigma_px: float = _f(1.5, 0.1, 50.0, "px", "1-sigma of a site centre in the image")
+    track_radius_m: float = _f(1.5, 0.1, 50.0, "m", "a detection this close to a track's "
+                               "point on the ground is that track (at most "
+                               "selection.memory_radius_m: sites the finder tells apart stay "
+                               "apart)")
+
+
+@dataclass(frozen=True, slots=True)
+class TerrainConfig(_Section):
+    """Depth evidence: a DEM (GeoTIFF) under the flight area (issue 15)."""
+
+    dem_file: str = _f("", doc="GeoTIFF DEM (heights m AMSL), read once at start in tiles "
+                       "('' = no DEM: flat ground at the home/rangefinder height)")
+    dem_sigma_m: float = _f(0.5, 0.0, 100.0, "m", "1-sigma of a DEM height")
+    max_slope_deg: float = _f(12.0, 1.0, 45.0, "deg", "steepest ground a site may have")
+    max_roughness_m: float = _f(0.15, 0.01, 5.0, "m", "largest height deviation from the "
+                                "site's fitted plane")
 
 
 @dataclass(frozen=True, slots=True)
@@ -300,6 +344,8 @@ class AppConfig:
     autopilot: AutopilotConfig = field(default_factory=AutopilotConfig)
     log: LogConfig = field(default_factory=LogConfig)
     fixed_wing: FixedWingConfig = field(default_factory=FixedWingConfig)
+    fusion: FusionConfig = field(default_factory=FusionConfig)  # issue 15
+    terrain: TerrainConfig = field(default_factory=TerrainConfig)  # issue 15
 
     def __post_init__(self) -> None:
         t = self.triggers
@@ -330,6 +376,8 @@ _SECTIONS: dict[str, type] = {
     "autopilot": AutopilotConfig,
     "log": LogConfig,
     "fixed_wing": FixedWingConfig,
+    "fusion": FusionConfig,
+    "terrain": TerrainConfig,
 }
 
 

@@ -100,7 +100,7 @@ class DemDepth:
 
             xs, ys = transform("EPSG:4326", self.ds.crs, [lon_deg], [lat_deg])
             x, y = xs[0], ys[0]
-        col, row = ~self.ds.transform * (x, y)
+        col, row = ~self.ds.transform @ (x, y)
         return float(row) - 0.5, float(col) - 0.5  # cell centres at integer row/col
 
     def height_at(self, lat_deg: float, lon_deg: float) -> float | None:

@@ -2,7 +2,8 @@
 wall-clock limit, resumable, with a progress line on stderr.
 
 Workers are long-lived processes (``spawn``: a clean interpreter, no state inherited from the
-parent) fed one run at a time through a pipe; the parent keeps the deadline of each. A run past
+parent) fed one run at a time through a pipe once it has said READY (imports done); the parent keeps
+the deadline of each, counted from the run's dispatch. A run past
 ``timeout_s`` has its worker killed and is recorded as ``hang``; a worker that dies (segfault,
 OOM kill) records its run as ``crash`` with the exit code; either way a fresh worker takes the
 next run. Rows are appended in batches (:func:`results.write_part`); Ctrl-C stops the workers
@@ -140,12 +141,13 @@ def _worker(conn: Connection, log_root: str, target: Callable[..., dict[str, Any
     root = logging.getLogger()
     root.setLevel(logging.ERROR)
     root.addHandler(logging.NullHandler())
+    # the imports (~2 s of CPU, far more on a loaded machine) before the first run: a run's
+    # wall-clock limit counts from the worker's READY, so it measures the run, not the start
+    import companion.scenarios  # noqa: F401
     from companion.campaign.execute import execute
 
-    if target is None:  # the imports (~2 s of CPU) before the first run, not in its wall time
-        import companion.scenarios  # noqa: F401
-
     run = execute if target is None else target
+    conn.send(READY)
     while True:
         try:
             params = conn.recv()
@@ -156,6 +158,9 @@ def _worker(conn: Connection, log_root: str, target: Callable[..., dict[str, Any
         conn.send(run(params, log_root))
 
 
+READY = "ready"  # a worker's first message: imports done, give it a run
+
+
 @dataclass
 class _Slot:
     proc: Any
@@ -164,6 +169,8 @@ class _Slot:
     deadline: float = 0.0
     started: float = 0.0
     worlds: WorkerCache = field(default_factory=WorkerCache)  # the worlds its process holds
+    ready: bool = False  # sent READY (imports done)
+    born: float = field(default_factory=time.perf_counter)
 
 
 class LocalPool:
@@ -175,6 +182,7 @@ class LocalPool:
         self.target = target
         self.log_root = log_root
         self.timeout_s = timeout_s
+        self.starts_failed = 0
         self.slots = [self._start() for _ in range(max(1, workers))]
 
     def _start(self) -> _Slot:
@@ -206,17 +214,22 @@ class LocalPool:
         queue = Scheduler(todo)
         while queue or any(s.params is not None for s in self.slots):
             for s in self.slots:
-                if s.params is None and queue:
+                if s.params is None and s.ready and queue:
                     s.params = queue.take(s.worlds, [o.worlds for o in self.slots if o is not s])
                     s.started = time.perf_counter()
                     s.deadline = s.started + self.timeout_s
                     s.conn.send(s.params)
             busy = [s for s in self.slots if s.params is not None]
+            starting = [s for s in self.slots if not s.ready]
             now = time.perf_counter()
-            timeout = max(0.0, min(s.deadline for s in busy) - now) if busy else 0.0
-            ready = wait([s.conn for s in busy] + [s.proc.sentinel for s in busy],
+            timeout = max(0.0, min(s.deadline for s in busy) - now) if busy else 1.0
+            ready = wait([s.conn for s in busy + starting]
+                         + [s.proc.sentinel for s in busy + starting],
                          timeout=min(timeout, 1.0))
             for i, s in enumerate(self.slots):
+                if not s.ready:
+                    self._check_start(i, ready)
+                    continue
                 if s.params is None:
                     continue
                 params = s.params
@@ -243,6 +256,29 @@ class LocalPool:
                                       str(Path(self.log_root) / params["run_id"]),
                                       time.perf_counter() - s.started))
                     self._replace(i)
+
+    def _check_start(self, i: int, ready: list[Any]) -> None:
+        """A starting worker: READY received, or it died / took past ``timeout_s`` to start
+        (replaced; no run was given to it)."""
+        s = self.slots[i]
+        if s.conn in ready:
+            try:
+                msg = s.conn.recv()
+            except (EOFError, OSError):
+                msg = None
+            if msg == READY:
+                s.ready = True
+                return
+        elif s.proc.is_alive() and time.perf_counter() - s.born <= self.timeout_s:
+            return
+        self.starts_failed += 1
+        log.error("campaign worker pid %s did not start (%s); %d failed starts", s.proc.pid,
+                  f"exit code {s.proc.exitcode}" if not s.proc.is_alive() else "too slow",
+                  self.starts_failed)
+        if self.starts_failed > 3 * len(self.slots):
+            raise RuntimeError(f"campaign workers do not start: {self.starts_failed} failed "
+                               "starts (see the log)")
+        self._replace(i)
 
     def close(self) -> None:
         for s in self.slots:

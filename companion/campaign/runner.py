@@ -258,8 +258,8 @@ class LocalPool:
                     self._replace(i)
 
     def _check_start(self, i: int, ready: list[Any]) -> None:
-        """A starting worker: READY received, or it died / took past ``timeout_s`` to start
-        (replaced; no run was given to it)."""
+        """A starting worker: READY received, or it died / took past max(timeout_s, 300 s) to
+        start (replaced; no run was given to it)."""
         s = self.slots[i]
         if s.conn in ready:
             try:
@@ -269,7 +269,7 @@ class LocalPool:
             if msg == READY:
                 s.ready = True
                 return
-        elif s.proc.is_alive() and time.perf_counter() - s.born <= self.timeout_s:
+        elif s.proc.is_alive() and time.perf_counter() - s.born <= max(self.timeout_s, 300.0):
             return
         self.starts_failed += 1
         log.error("campaign worker pid %s did not start (%s); %d failed starts", s.proc.pid,

@@ -431,7 +431,8 @@ class AppSiteTracks:
         fp = max(cfg.vehicle.footprint_length_m, cfg.vehicle.footprint_width_m)
         check = None if depth is None else (
             lambda la, lo: depth.check_site(la, lo, fp))  # noqa: E731
-        out = cls(cam, mount, p, cfg.selection.buffer_m, f.refine_sites,
+        # a DEM's checks run on the tracks: a configured DEM turns them on
+        out = cls(cam, mount, p, cfg.selection.buffer_m, f.refine_sites or depth is not None,
                   None if depth is None else depth.height_at, check)
         out.depth = depth
         return out

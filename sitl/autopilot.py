@@ -1,6 +1,7 @@
 """Firmware base shared by the ArduPilot and PX4 flavours: MAVLink 2 framing and signing,
-message dispatch, parameters, message streams, sensor/estimator state and the generic
-message builders. Flavours (:mod:`sitl.ardupilot`, :mod:`sitl.px4`) add HEARTBEAT encoding,
+message dispatch, parameters, message streams, failure hooks and sensor/estimator state; the
+mission protocol (:mod:`sitl.mission`) and the generic message builders (:mod:`sitl.telemetry`)
+are mixed in. Flavours (:mod:`sitl.ardupilot`, :mod:`sitl.px4`) add HEARTBEAT encoding,
 modes, command semantics, ACKs and failsafes with their texts.
 
 Robustness: every received byte goes through pymavlink's robust parser; bad CRCs, unknown
@@ -18,18 +19,21 @@ import random
 import struct
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import all as mavlink
 
 from sitl.failures import Failure
+from sitl.mission import MissionItem, _MissionProtocol
+from sitl.telemetry import _TelemetryBuilders
 from sitl.vehicle import CopterSetpoint
 
 if TYPE_CHECKING:
     from sitl.sim import Simulator
 
 log = logging.getLogger(__name__)
+
+__all__ = ["CMD_NAMES", "PREARM_BIT", "Firmware", "M", "MissionItem"]
 
 M = mavlink
 CMD_NAMES = {v: k for k, v in vars(mavlink).items() if k.startswith("MAV_CMD_") and
@@ -62,25 +66,9 @@ class _Sink:
         pass
 
 
-@dataclass(frozen=True, slots=True)
-class MissionItem:
-    """One stored mission item (MISSION_ITEM_INT fields; lat/lon in degrees, alt in m in the
-    item's own ``frame``)."""
-
-    seq: int
-    frame: int
-    command: int
-    params: tuple[float, float, float, float]
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
 
 
-def _wrap_pi(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
-class Firmware:
+class Firmware(_MissionProtocol, _TelemetryBuilders):
     """Base class. Subclasses set ``MAV_AUTOPILOT``, streams, modes and command handlers."""
 
     MAV_AUTOPILOT = M.MAV_AUTOPILOT_GENERIC
@@ -291,158 +279,6 @@ class Firmware:
 
     def on_param_changed(self, name: str, value: float) -> None:
         pass
-
-    # ------------------------------------------------------------------ mission protocol
-
-    def _mission_ack(self, msg: Any, result: int, mission_type: int = 0) -> None:
-        self.send(self.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
-                                              result, mission_type))
-
-    def on_msg_MISSION_REQUEST_LIST(self, msg: Any) -> None:
-        if not self._addressed_to_me(msg):
-            return
-        mtype = getattr(msg, "mission_type", 0)
-        n = len(self.mission) if mtype == 0 else 0
-        self.send(self.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), n,
-                                                mtype))
-
-    def _send_item(self, msg: Any, seq: int) -> None:
-        if not 0 <= seq < len(self.mission):
-            self._mission_ack(msg, M.MAV_MISSION_INVALID_SEQUENCE)
-            return
-        it = self.mission[seq]
-        self.send(self.mav.mission_item_int_encode(
-            msg.get_srcSystem(), msg.get_srcComponent(), seq, it.frame, it.command,
-            int(seq == self.mission_current), 1, *it.params, int(round(it.lat_deg * 1e7)),
-            int(round(it.lon_deg * 1e7)), it.alt_m, 0))
-
-    def on_msg_MISSION_REQUEST_INT(self, msg: Any) -> None:
-        if self._addressed_to_me(msg) and getattr(msg, "mission_type", 0) == 0:
-            self._send_item(msg, msg.seq)
-
-    def on_msg_MISSION_REQUEST(self, msg: Any) -> None:
-        self.on_msg_MISSION_REQUEST_INT(msg)
-
-    def on_msg_MISSION_COUNT(self, msg: Any) -> None:
-        if not self._addressed_to_me(msg):
-            return
-        mtype = getattr(msg, "mission_type", 0)
-        if mtype != 0 or msg.count == 0:
-            if mtype == 0:
-                self.mission = []
-                self.mission_current = 0
-            self._mission_ack(msg, M.MAV_MISSION_ACCEPTED, mtype)
-            return
-        self._upload = (msg.count, [], msg.get_srcSystem(), msg.get_srcComponent())
-        self._mission_request(msg.get_srcSystem(), msg.get_srcComponent(), 0)
-
-    def on_msg_MISSION_ITEM_INT(self, msg: Any, scale: float = 1e-7) -> None:
-        if not self._addressed_to_me(msg) or self._upload is None:
-            return
-        count, items, sysid, compid = self._upload
-        if msg.seq != len(items):  # out of order: ask again for the one we need
-            self._mission_request(sysid, compid, len(items))
-            return
-        items.append(MissionItem(msg.seq, msg.frame, msg.command,
-                                 (msg.param1, msg.param2, msg.param3, msg.param4),
-                                 msg.x * scale, msg.y * scale, msg.z))
-        if len(items) < count:
-            self._mission_request(sysid, compid, len(items))
-            return
-        self._upload = None
-        self.mission = items
-        self.mission_current = min(self.mission_current, len(items) - 1)
-        self._mission_ack(msg, M.MAV_MISSION_ACCEPTED)
-        self.on_mission_received()
-
-    # ArduPlane 4.7 asks for items with MISSION_REQUEST (id 40), the others with _INT
-    MISSION_REQUEST_LEGACY = False
-
-    def _mission_request(self, sysid: int, compid: int, seq: int) -> None:
-        enc = (self.mav.mission_request_encode if self.MISSION_REQUEST_LEGACY
-               else self.mav.mission_request_int_encode)
-        self.send(enc(sysid, compid, seq, 0))
-
-    def on_mission_received(self) -> None:
-        pass
-
-    def on_msg_MISSION_ITEM(self, msg: Any) -> None:
-        self.on_msg_MISSION_ITEM_INT(msg, scale=1.0)
-
-    def on_msg_MISSION_CLEAR_ALL(self, msg: Any) -> None:
-        if self._addressed_to_me(msg):
-            if getattr(msg, "mission_type", 0) == 0:
-                self.mission = []
-                self.mission_current = 0
-            self._mission_ack(msg, M.MAV_MISSION_ACCEPTED, getattr(msg, "mission_type", 0))
-
-    def on_msg_MISSION_SET_CURRENT(self, msg: Any) -> None:
-        if self._addressed_to_me(msg) and 0 <= msg.seq < len(self.mission):
-            self.mission_current = msg.seq
-            self.emit_once("MISSION_CURRENT")
-
-    def set_mission_current(self, seq: float) -> int:
-        if not math.isfinite(seq) or not 0 <= int(seq) < len(self.mission):
-            return M.MAV_RESULT_DENIED
-        self.mission_current = int(seq)
-        return M.MAV_RESULT_ACCEPTED
-
-    def item_ned(self, it: MissionItem) -> tuple[float, float, float]:
-        """NED of a mission item; lat/lon 0 means "here", alt per the item's frame."""
-        cur = self.est_pos_ned()
-        if it.lat_deg == 0 and it.lon_deg == 0:
-            n, e = cur[0], cur[1]
-        else:
-            n, e, _ = self.geo_to_ned(it.lat_deg, it.lon_deg, 0.0)
-        if it.frame in (M.MAV_FRAME_GLOBAL, M.MAV_FRAME_GLOBAL_INT):
-            d = self.sim.frame.alt0 - it.alt_m
-        elif it.frame in (M.MAV_FRAME_GLOBAL_TERRAIN_ALT, M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):
-            d = self.sim.ground_d_m(n, e) - it.alt_m
-        else:
-            d = self.home_ned[2] - it.alt_m
-        return (n, e, d)
-
-    def mission_setpoint(self, pos: tuple[float, float, float], sp: CopterSetpoint,
-                         land_speed: Callable[[float], float]) -> CopterSetpoint | str:
-        """Multicopter AUTO: fly the stored items from ``mission_current`` (WAYPOINT, TAKEOFF,
-        LAND at the item's lat/lon or here when 0/0, RETURN_TO_LAUNCH; other items skipped).
-        Returns the set-point, or "RTL" / "DONE" for the flavour to act on."""
-        while self.mission_current < len(self.mission):
-            it = self.mission[self.mission_current]
-            if self.mission_current == 0 and self.MISSION_ITEM0_IS_HOME:
-                self.mission_current = 1
-                continue
-            if it.command == M.MAV_CMD_NAV_WAYPOINT:
-                tgt = self.item_ned(it)
-                if math.dist(pos, tgt) < 2.0:
-                    self.mission_current += 1
-                    continue
-                sp.pos_ned_m = tgt
-                return sp
-            if it.command == M.MAV_CMD_NAV_TAKEOFF:
-                d = self.item_ned(it)[2]
-                if abs(pos[2] - d) < 0.5 or pos[2] < d:
-                    self.mission_current += 1
-                    continue
-                base = sp.pos_ned_m or pos
-                sp.pos_ned_m = (base[0], base[1], d)
-                return sp
-            if it.command == M.MAV_CMD_NAV_LAND:
-                n, e, _ = self.item_ned(it)
-                if math.hypot(pos[0] - n, pos[1] - e) > 1.0 and not self.sim.truth.on_ground:
-                    sp.pos_ned_m = (n, e, pos[2])
-                    return sp
-                return CopterSetpoint("land", (n, e, pos[2]), descent_mps=land_speed(pos[2]),
-                                      accel_h_mps2=sp.accel_h_mps2)
-            if it.command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-                return "RTL"
-            self.mission_current += 1
-        return "DONE"
-
-    MISSION_ITEM0_IS_HOME = False
-
-    def build_MISSION_CURRENT(self) -> Any:
-        return self.mav.mission_current_encode(self.mission_current, len(self.mission))
 
     def on_msg_TIMESYNC(self, msg: Any) -> None:
         if msg.tc1 == 0:
@@ -690,146 +526,3 @@ class Firmware:
             return s.copter.s.throttle
         assert s.plane is not None
         return s.plane.throttle
-
-    # ------------------------------------------------------------------ common builders
-
-    def build_GLOBAL_POSITION_INT(self) -> Any:
-        n, e, d = self.est_pos_ned()
-        lat, lon, alt = self.ned_to_geo(n, e, d)
-        v = self.truth_vel()
-        return self.mav.global_position_int_encode(
-            self.time_boot_ms, int(round(lat * 1e7)), int(round(lon * 1e7)), int(alt * 1000),
-            int((self.home_ned[2] - d) * 1000), int(v[0] * 100), int(v[1] * 100),
-            int(v[2] * 100), int(self.heading_deg() * 100) % 36000)
-
-    def build_LOCAL_POSITION_NED(self) -> Any:
-        n, e, d = self.est_pos_ned()
-        v = self.truth_vel()
-        return self.mav.local_position_ned_encode(self.time_boot_ms, n, e, d, v[0], v[1], v[2])
-
-    def build_ATTITUDE(self) -> Any:
-        r, p, y = self.attitude()
-        yr = self.sim.copter.s.yaw_rate_rad_s if self.sim.copter is not None else 0.0
-        return self.mav.attitude_encode(self.time_boot_ms, r, p, _wrap_pi(y), 0.0, 0.0, yr)
-
-    def quaternion(self) -> list[float]:
-        r, p, y = self.attitude()
-        cr, sr = math.cos(r / 2), math.sin(r / 2)
-        cp, sp = math.cos(p / 2), math.sin(p / 2)
-        cy, sy = math.cos(y / 2), math.sin(y / 2)
-        return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
-
-    def build_ATTITUDE_QUATERNION(self) -> Any:
-        q = self.quaternion()
-        yr = self.sim.copter.s.yaw_rate_rad_s if self.sim.copter is not None else 0.0
-        return self.mav.attitude_quaternion_encode(self.time_boot_ms, q[0], q[1], q[2], q[3],
-                                                   0.0, 0.0, yr, [0.0, 0.0, 0.0, 0.0])
-
-    def gps_geo(self) -> tuple[float, float, float]:
-        tr = self.truth_pos()
-        return self.ned_to_geo(tr[0] + self.glitch_ne[0] + self.gps_noise_ne[0],
-                               tr[1] + self.glitch_ne[1] + self.gps_noise_ne[1], tr[2])
-
-    def build_GPS_RAW_INT(self) -> Any:
-        v = self.truth_vel()
-        if self.gps_fix >= 2:
-            lat, lon, alt = self.gps_geo()
-            spd = math.hypot(v[0], v[1])
-            cog = int(math.degrees(math.atan2(v[1], v[0])) % 360 * 100) if spd > 0.2 else 0
-            return self.mav.gps_raw_int_encode(
-                self.time_usec, self.gps_fix, int(round(lat * 1e7)), int(round(lon * 1e7)),
-                int(alt * 1000), 121, 200, int(spd * 100), cog, self.gps_sats, int(alt * 1000),
-                300, 300, 0, 0, 0)
-        return self.mav.gps_raw_int_encode(self.time_usec, self.gps_fix, 0, 0, 0, 9999, 9999, 0,
-                                           0, self.gps_sats, 0, 0, 0, 0, 0, 0)
-
-    def build_SYSTEM_TIME(self) -> Any:
-        return self.mav.system_time_encode(int((self.boot_unix_s + self.t) * 1e6),
-                                           self.time_boot_ms)
-
-    def build_HOME_POSITION(self) -> Any:
-        lat, lon, alt = self.home_geo
-        n, e, d = self.home_ned
-        return self.mav.home_position_encode(int(round(lat * 1e7)), int(round(lon * 1e7)),
-                                             int(alt * 1000), n, e, d, self.home_q(), 0.0, 0.0,
-                                             0.0, self.time_usec)
-
-    def home_q(self) -> list[float]:
-        nan = float("nan")
-        return [nan, nan, nan, nan]
-
-    def build_EXTENDED_SYS_STATE(self) -> Any:
-        return self.mav.extended_sys_state_encode(0, self.landed_state())
-
-    def landed_state(self) -> int:
-        return M.MAV_LANDED_STATE_ON_GROUND if self.landed else M.MAV_LANDED_STATE_IN_AIR
-
-    def agl_m(self) -> float:
-        tr = self.truth_pos()
-        ground = self.sim.ground_d_m(tr[0], tr[1])
-        return max(0.0, ground - tr[2])
-
-    def build_DISTANCE_SENSOR(self) -> Any:
-        r, p, _ = self.attitude()
-        agl = self.agl_m() / max(0.2, math.cos(r) * math.cos(p))
-        cm = int(min(agl, 100.0) * 100)
-        return self.mav.distance_sensor_encode(self.time_boot_ms, 10, 10000, cm, 0, 0,
-                                               M.MAV_SENSOR_ROTATION_PITCH_270, 0)
-
-    def accel_body(self) -> tuple[float, float, float]:
-        s = self.sim
-        if s.copter is not None and not s.copter.s.on_ground:
-            a = s.copter.s.acc_ned_mps2
-            r, p, y = self.attitude()
-            # specific force in NED then rotated to body (small-angle adequate)
-            f = (a[0], a[1], a[2] - 9.80665)
-            cy, sy = math.cos(y), math.sin(y)
-            fx = f[0] * cy + f[1] * sy
-            fy = -f[0] * sy + f[1] * cy
-            cp, sp_ = math.cos(p), math.sin(p)
-            cr, sr = math.cos(r), math.sin(r)
-            bx = fx * cp - f[2] * sp_
-            bz0 = fx * sp_ + f[2] * cp
-            by = fy * cr + bz0 * sr
-            bz = -fy * sr + bz0 * cr
-            return bx, by, bz
-        return 0.0, 0.0, -9.80665
-
-    def build_HIGHRES_IMU(self) -> Any:
-        ax, ay, az = self.accel_body()
-        alt = self.ned_to_geo(*self.est_pos_ned())[2]
-        return self.mav.highres_imu_encode(self.time_usec, ax, ay, az, 0.0, 0.0, 0.0, 0.2, 0.05,
-                                           -0.4, 1013.25 - alt * 0.12, 0.0, alt, 25.0, 0x1FFF, 0)
-
-    def build_SCALED_IMU(self) -> Any:
-        ax, ay, az = self.accel_body()
-        return self.mav.scaled_imu_encode(self.time_boot_ms, int(ax / 9.80665 * 1000),
-                                          int(ay / 9.80665 * 1000), int(az / 9.80665 * 1000),
-                                          0, 0, 0, 224, 80, -528, 2753)
-
-    def build_RAW_IMU(self) -> Any:
-        ax, ay, az = self.accel_body()
-        return self.mav.raw_imu_encode(self.time_usec, int(ax / 9.80665 * 1000),
-                                       int(ay / 9.80665 * 1000), int(az / 9.80665 * 1000),
-                                       0, 0, 0, 224, 80, -528, 0, 2753)
-
-    def build_SCALED_PRESSURE(self) -> Any:
-        alt = self.ned_to_geo(*self.truth_pos())[2]
-        press = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
-        return self.mav.scaled_pressure_encode(self.time_boot_ms, press, 0.0, 2500, 0)
-
-    def servo_pwm(self) -> list[int]:
-        s = self.sim
-        if s.copter is not None:
-            if not self.armed:
-                return [1000, 1000, 1000, 1000]
-            return [int(1000 + 950 * min(1.0, o)) for o in s.copter.s.motor_out]
-        return [1500, 1500, int(1000 + 1000 * self.throttle()), 1500]
-
-    def build_SERVO_OUTPUT_RAW(self) -> Any:
-        pwm = self.servo_pwm() + [0] * 12
-        return self.mav.servo_output_raw_encode(self.time_usec & 0xFFFFFFFF, 0, *pwm[:16])
-
-    def build_TIMESYNC(self) -> Any:
-        return self.mav.timesync_encode(0, self.time_usec * 1000)

@@ -16,45 +16,21 @@ import struct
 from typing import Any
 
 from sitl.autopilot import Firmware, M
+from sitl.px4_commands import _PX4Commands
+from sitl.px4_failsafes import _PX4Failsafes
+from sitl.px4_modes import (
+    AUTO_SUB,
+    DEFAULT_STREAMS,
+    MAIN,
+    STANDARD_MODE,
+    custom_mode,
+    mode_from_custom,
+)
 from sitl.vehicle import CopterSetpoint
 
-MAIN = {"MANUAL": 1, "ALTCTL": 2, "POSCTL": 3, "AUTO": 4, "ACRO": 5, "OFFBOARD": 6,
-        "STABILIZED": 7}
-AUTO_SUB = {"READY": 1, "TAKEOFF": 2, "LOITER": 3, "MISSION": 4, "RTL": 5, "LAND": 6,
-            "FOLLOW_TARGET": 8, "PRECLAND": 9}
-STANDARD_MODE = {"AUTO.LOITER": 0, "AUTO.TAKEOFF": 8, "AUTO.LAND": 7, "POSCTL": 1,
-                 "AUTO.RTL": 2, "OFFBOARD": 0, "AUTO.MISSION": 6}
+__all__ = ["AUTO_SUB", "DEFAULT_STREAMS", "MAIN", "PX4", "STANDARD_MODE", "custom_mode",
+           "mode_from_custom"]
 
-
-def custom_mode(name: str) -> int:
-    if name.startswith("AUTO."):
-        return (MAIN["AUTO"] << 16) | (AUTO_SUB[name[5:]] << 24)
-    return MAIN[name] << 16
-
-
-def mode_from_custom(main: int, sub: int) -> str | None:
-    for k, v in MAIN.items():
-        if v == main:
-            if k == "AUTO":
-                for sk, sv in AUTO_SUB.items():
-                    if sv == sub:
-                        return "AUTO." + sk
-                return None
-            return k
-    return None
-
-
-# Onboard-mode default streams of PX4 v1.16 (Hz), measured on a fresh boot
-DEFAULT_STREAMS = {
-    "ATTITUDE": 100.0, "ATTITUDE_QUATERNION": 50.0, "GLOBAL_POSITION_INT": 50.0,
-    "HIGHRES_IMU": 50.0, "LOCAL_POSITION_NED": 30.0, "ODOMETRY": 30.0, "ALTITUDE": 10.0,
-    "ATTITUDE_TARGET": 10.0, "POSITION_TARGET_LOCAL_NED": 10.0, "PING": 1.0,
-    "DISTANCE_SENSOR": 10.0, "SERVO_OUTPUT_RAW": 10.0, "TIMESYNC": 10.0, "VFR_HUD": 10.0,
-    "GPS_RAW_INT": 8.0, "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 5.0, "ESTIMATOR_STATUS": 1.0,
-    "MISSION_CURRENT": 1.0, "SCALED_PRESSURE": 1.0, "SYSTEM_TIME": 1.0, "BATTERY_STATUS": 0.5,
-    "CURRENT_MODE": 0.5, "HOME_POSITION": 0.5, "VIBRATION": 0.5,
-    "POSITION_TARGET_GLOBAL_INT": 10.0,
-}
 _SYS_PRESENT = 50348079
 _SYS_ENABLED = 50413615
 _SYS_HEALTH = 320915519
@@ -74,7 +50,11 @@ class _PilotGcs:
         return self._ids[1]
 
 
-class PX4(Firmware):
+class PX4(_PX4Commands, _PX4Failsafes, Firmware):
+    """The PX4 flavour: identity, parameters (ints bytewise), modes, set-point input,
+    guidance and builders here; commands in :mod:`sitl.px4_commands`, failsafes in
+    :mod:`sitl.px4_failsafes`, mode tables in :mod:`sitl.px4_modes`."""
+
     MAV_AUTOPILOT = M.MAV_AUTOPILOT_PX4
     MAV_TYPE = M.MAV_TYPE_QUADROTOR
     GPS_FIX_OK = 3
@@ -87,8 +67,6 @@ class PX4(Firmware):
         self.mode_name = "AUTO.LOITER"
         self.intended = "AUTO.LOITER"
         self._pending_mode: tuple[float, str] | None = None
-        self.failsafe_active = False
-        self.had_failsafe = False
         self._hb_next = 0.0
         self.goto: tuple[float, float, float] | None = None
         self.goto_yaw: float | None = None
@@ -101,19 +79,6 @@ class PX4(Firmware):
         self._landed_t: float | None = None
         self._landing_reported = False
         self.target_geo: tuple[float, float, float] | None = None
-        # battery failsafe state
-        self._batt_fail_t: float | None = None
-        self._batt_level = 0  # 0 ok, 1 low, 2 critical, 3 emergency
-        self._batt_est = 1.0
-        self._timeline: list[tuple[float, str, Any]] = []
-        self._fs_hold_end: float | None = None
-        self._fs_user_override = False
-        self._fs_action_active = False
-        self._of_loss_fs = False
-        self._dl_fs = False
-        self._rc_fs = False
-        self._rc_lost_t: float | None = None
-        self._pos_fs = False
         defaults: dict[str, tuple[float, bool]] = {
             "SYS_FAILURE_EN": (1, True), "COM_LOW_BAT_ACT": (3, True),
             "COM_FAIL_ACT_T": (5.0, False), "BAT_LOW_THR": (0.15, False),
@@ -237,18 +202,6 @@ class PX4(Firmware):
             return self.pos_ok
         return True
 
-    def user_takes_over(self) -> None:
-        """A user command during a failsafe action ends that action (PX4 user override)."""
-        if self._fs_action_active:
-            self._fs_action_active = False
-            self._fs_user_override = True
-            self.failsafe_active = False
-        if self._of_loss_fs:
-            self._of_loss_fs = False
-            self.failsafe_active = False
-        if self._rc_fs:  # stays latched (no second RC-loss action) until RC is back
-            self.failsafe_active = False
-
     # ------------------------------------------------------------ input
 
     pilot_rc = False  # a pilot's sticks are live (rc_mode failure): manual input present
@@ -349,337 +302,6 @@ class PX4(Firmware):
             self.pilot_gcs = (msg.get_srcSystem(), msg.get_srcComponent())
         if self._dl_fs:
             self._dl_fs = False
-
-    # ------------------------------------------------------------ commands
-
-    def handle_command(self, command: int, params: list[float], msg: Any, is_int: bool,
-                       frame: int | None) -> None:
-        c = M
-        if command == c.MAV_CMD_DO_SET_MODE:
-            self._do_set_mode(int(params[1]) if math.isfinite(params[1]) else 0,
-                              int(params[2]) if math.isfinite(params[2]) else 0, msg, command)
-            return
-        result = self._command(command, params, msg, is_int, frame)
-        if result is not None:
-            self.ack(command, result, msg)
-
-    def _msg_name(self, msg_id: int) -> str | None:
-        cls = M.mavlink_map.get(msg_id)
-        return None if cls is None else str(cls.msgname)
-
-    def _command(self, command: int, params: list[float], msg: Any, is_int: bool,
-                 frame: int | None) -> int | None:
-        c = M
-        if command == c.MAV_CMD_SET_MESSAGE_INTERVAL:
-            name = self._msg_name(int(params[0])) if math.isfinite(params[0]) else None
-            if name is None:
-                return c.MAV_RESULT_DENIED
-            iv = params[1]
-            if iv == 0:
-                hz = DEFAULT_STREAMS.get(name)
-                self.set_interval(name, None if hz is None else 1.0 / hz)
-            else:
-                self.set_interval(name, None if iv < 0 else iv / 1e6)
-            return c.MAV_RESULT_ACCEPTED
-        if command in (c.MAV_CMD_REQUEST_MESSAGE, c.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-                       c.MAV_CMD_GET_HOME_POSITION):
-            if command == c.MAV_CMD_REQUEST_MESSAGE:
-                name = self._msg_name(int(params[0])) if math.isfinite(params[0]) else None
-            elif command == c.MAV_CMD_GET_HOME_POSITION:
-                name = "HOME_POSITION"
-            else:
-                name = "AUTOPILOT_VERSION"
-            if name is None or not hasattr(self, "build_" + name):
-                return c.MAV_RESULT_UNSUPPORTED
-            self.ack(command, c.MAV_RESULT_ACCEPTED, msg)
-            self.emit_once(name)
-            return None
-        if command == c.MAV_CMD_COMPONENT_ARM_DISARM:
-            return self._cmd_arm(params)
-        if command == c.MAV_CMD_NAV_TAKEOFF:
-            if not self.armed:
-                return c.MAV_RESULT_TEMPORARILY_REJECTED
-            alt = params[6]
-            if not math.isfinite(alt):
-                d = self.home_ned[2] - self.p("MIS_TAKEOFF_ALT")
-            else:
-                d = self.sim.frame.alt0 - alt
-            self._start_takeoff(d)
-            return c.MAV_RESULT_ACCEPTED
-        if command == c.MAV_CMD_DO_REPOSITION:
-            return self._cmd_reposition(params, is_int)
-        if command == c.MAV_CMD_NAV_LAND:
-            if self.intended not in ("AUTO.LAND", "AUTO.TAKEOFF"):
-                self._mode_before_land = self.intended
-            self.user_takes_over()
-            self.statustext(M.MAV_SEVERITY_INFO, "Landing at current position")
-            self._start_land(delay_s=0.5)
-            return c.MAV_RESULT_ACCEPTED
-        if command == c.MAV_CMD_DO_SET_MISSION_CURRENT:
-            return self.set_mission_current(params[0])
-        if command == c.MAV_CMD_MISSION_START:
-            if not self.mode_available("AUTO.MISSION") or not self.armed:
-                return c.MAV_RESULT_DENIED
-            self.user_takes_over()
-            self.schedule_mode("AUTO.MISSION", 0.2)
-            return c.MAV_RESULT_ACCEPTED
-        if command == c.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            self.user_takes_over()
-            self.schedule_mode("AUTO.RTL", 0.2)
-            return c.MAV_RESULT_ACCEPTED
-        if command == c.MAV_CMD_INJECT_FAILURE:
-            if int(self.p("SYS_FAILURE_EN")) == 0:
-                return c.MAV_RESULT_DENIED
-            unit, ftype = int(params[0]), int(params[1])
-            if unit == c.FAILURE_UNIT_SYSTEM_BATTERY and ftype == c.FAILURE_TYPE_OFF:
-                self.battery_off()
-            elif unit == c.FAILURE_UNIT_SENSOR_GPS and ftype == c.FAILURE_TYPE_OFF:
-                self.gps_enabled = False
-                self.gps_lost_t = self.t
-            elif unit == c.FAILURE_UNIT_SENSOR_GPS and ftype == c.FAILURE_TYPE_OK:
-                self.gps_enabled = True
-                self.gps_lost_t = None
-            return c.MAV_RESULT_ACCEPTED
-        return c.MAV_RESULT_UNSUPPORTED
-
-    def _cmd_arm(self, params: list[float]) -> int:
-        if params[0] == 1.0:
-            if self.armed:
-                return M.MAV_RESULT_ACCEPTED
-            if not self.ekf_ready or self.gps_fix < 3 or self._batt_level >= 2:
-                self.statustext(M.MAV_SEVERITY_CRITICAL,
-                                "Arming denied: Resolve system health failures first")
-                return M.MAV_RESULT_TEMPORARILY_REJECTED
-            self.armed = True
-            self.had_failsafe = False
-            self.statustext(M.MAV_SEVERITY_INFO, "Armed by external command")
-            self.hold_pos = self.est_pos_ned()
-            self._takeoff_reported = False
-            return M.MAV_RESULT_ACCEPTED
-        if params[0] == 0.0:
-            if not self.armed:
-                return M.MAV_RESULT_ACCEPTED
-            if not self.landed and int(params[1]) != 21196:
-                return M.MAV_RESULT_TEMPORARILY_REJECTED
-            self._disarm("Disarmed by external command")
-            return M.MAV_RESULT_ACCEPTED
-        return M.MAV_RESULT_DENIED
-
-    def _disarm(self, text: str) -> None:
-        self.armed = False
-        self.statustext(M.MAV_SEVERITY_INFO, text)
-        self.takeoff_d = None
-        self.goto = None
-        # after the disarm PX4 shows the mode the user had before landing (as recorded)
-        back = self._mode_before_land or self.intended
-        if back in ("AUTO.LAND", "AUTO.TAKEOFF", "AUTO.RTL"):
-            back = "AUTO.LOITER"
-        self.mode_name = self.intended = back
-        self._mode_before_land = None
-        self.failsafe_active = False
-        self._fs_action_active = False
-        self._of_loss_fs = False
-        # PX4 moves home to where it disarmed
-        pos = self.est_pos_ned()
-        self.home_ned = pos
-        self.home_geo = self.ned_to_geo(*pos)
-
-    def _start_takeoff(self, target_d: float) -> None:
-        self.takeoff_d = target_d
-        self.schedule_mode("AUTO.TAKEOFF", 1.0)
-
-    def _takeoff_pending(self) -> bool:
-        """A takeoff is flying or about to start (its AUTO.TAKEOFF switch is scheduled): the
-        vehicle may sit on the ground armed without that being a landing."""
-        if self.takeoff_d is None:
-            return False
-        pend = self._pending_mode
-        return self.mode_name == "AUTO.TAKEOFF" or (pend is not None and pend[1] == "AUTO.TAKEOFF")
-
-    def _start_land(self, delay_s: float = 0.0) -> None:
-        if delay_s > 0:
-            self.schedule_mode("AUTO.LAND", delay_s)
-        else:
-            self.set_mode_now("AUTO.LAND")
-
-    def _cmd_reposition(self, params: list[float], is_int: bool) -> int:
-        if not self.pos_ok:
-            return M.MAV_RESULT_FAILED
-        cur = self.est_pos_ned()
-        if is_int:
-            lat, lon = params[4] / 1e7, params[5] / 1e7
-            valid = not (params[4] == 0 and params[5] == 0)
-        else:
-            lat, lon = params[4], params[5]
-            valid = math.isfinite(lat) and math.isfinite(lon)
-        if valid:
-            if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-                return M.MAV_RESULT_DENIED
-            n, e, _ = self.geo_to_ned(lat, lon, 0.0)
-        else:
-            n, e = cur[0], cur[1]
-        z = params[6]
-        d = self.sim.frame.alt0 - z if math.isfinite(z) else cur[2]  # z is AMSL, any frame
-        flags = int(params[1]) if math.isfinite(params[1]) else 0
-        if self.armed and not self.landed:
-            self.user_takes_over()
-            if self.mode_name != "AUTO.LOITER":
-                self.schedule_mode("AUTO.LOITER", 1.0 if self.mode_name == "AUTO.LAND" else 0.2)
-                self._keep_goto = True
-            self.goto = (n, e, d)
-            self.goto_yaw = params[3] if math.isfinite(params[3]) else None
-            self.target_geo = self.ned_to_geo(n, e, d)
-        return M.MAV_RESULT_ACCEPTED if flags & 1 else M.MAV_RESULT_UNSUPPORTED
-
-    # ------------------------------------------------------------ battery failsafe
-
-    def battery_off(self) -> None:
-        b = self.sim.battery
-        b.forced_voltage_v = b.params.cells * b.params.v_empty_cell
-        self._batt_fail_t = self.t
-
-    def battery_remaining(self) -> float:
-        """PX4's filtered state-of-charge estimate (falls fast after a battery failure)."""
-        r = self.sim.battery.remaining_frac
-        if self._batt_fail_t is not None:
-            age = self.t - self._batt_fail_t
-            if age < 1.31:
-                r = min(r, math.exp(-age / 0.68))
-            else:
-                r = min(r, 0.146 * math.exp(-(age - 1.31) / 1.3))
-        return r
-
-    def _say_later(self, delay_s: float, severity: int, text: str) -> None:
-        self._timeline.append((self.t + delay_s, "text", (severity, text)))
-
-    def check_battery(self) -> None:
-        r = self.battery_remaining()
-        self._batt_est = r
-        level = 0
-        if r < self.p("BAT_EMERGEN_THR"):
-            level = 3
-        elif r < self.p("BAT_CRIT_THR"):
-            level = 2
-        elif r < self.p("BAT_LOW_THR"):
-            level = 1
-        if level <= self._batt_level:
-            return
-        prev, self._batt_level = self._batt_level, level
-        act = int(self.p("COM_LOW_BAT_ACT"))
-        if prev == 0:
-            self.statustext(M.MAV_SEVERITY_EMERGENCY, "Low battery")
-            if self.armed and not self.landed and act:
-                self._say_later(0.05, M.MAV_SEVERITY_CRITICAL, "Failsafe activated")
-                hold_t = self.p("COM_FAIL_ACT_T")
-                self._timeline.append((self.t + 0.79, "hold", hold_t))
-        if level >= 2 and self.armed and act:
-            self.failsafe_active = True
-            self.had_failsafe = True
-        if level == 3 and prev < 3:
-            self._say_later(0.0, M.MAV_SEVERITY_CRITICAL, "System does not support shutdown")
-            self._say_later(1.75, M.MAV_SEVERITY_EMERGENCY, "Emergency battery level")
-
-    def _run_timeline(self) -> None:
-        due = [ev for ev in self._timeline if ev[0] <= self.t]
-        if not due:
-            return
-        self._timeline = [ev for ev in self._timeline if ev[0] > self.t]
-        for _, kind, arg in due:
-            if kind == "text":
-                self.statustext(*arg)
-            elif kind == "hold":
-                self.statustext(M.MAV_SEVERITY_CRITICAL,
-                                f"Failsafe activated: entering Hold for {arg:g} seconds")
-                if self.mode_name not in ("AUTO.LOITER",):
-                    self.set_mode_now("AUTO.LOITER", user=False)
-                self._fs_hold_end = self.t + arg + 0.08
-
-    def _failsafe_action(self) -> None:
-        if self._fs_hold_end is None or self.t < self._fs_hold_end:
-            return
-        self._fs_hold_end = None
-        if not self.armed or self.landed:
-            return
-        act = int(self.p("COM_LOW_BAT_ACT"))
-        self.statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe activated")
-        self.failsafe_active = True
-        self.had_failsafe = True
-        self._fs_action_active = True
-        if self._batt_level >= 3 or act == 2:
-            self.schedule_mode("AUTO.LAND", 0.07, user=False)
-        elif act in (1, 3):
-            self.schedule_mode("AUTO.RTL", 0.07, user=False)
-
-    def check_offboard(self) -> None:
-        if self.mode_name != "OFFBOARD" or not self.armed or self._of_loss_fs:
-            return
-        if self.offboard_sp_t is not None and self.t - self.offboard_sp_t <= self.p("COM_OF_LOSS_T"):
-            return
-        if self.offboard_sp_t is not None and self.t - self.offboard_sp_t < \
-                self.p("COM_OF_LOSS_T") + 0.09:
-            return
-        self._of_loss_fs = True
-        self.failsafe_active = True
-        self.had_failsafe = True
-        self.statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe activated")
-        act = int(self.p("COM_OBL_RC_ACT"))
-        target = {0: "POSCTL", 1: "ALTCTL", 2: "MANUAL", 3: "AUTO.RTL", 4: "AUTO.LAND",
-                  5: "AUTO.LOITER"}.get(act, "POSCTL")
-        self.schedule_mode(target, 0.68, user=False)
-
-    @property
-    def rc_failsafe_active(self) -> bool:
-        """The firmware's RC-loss failsafe is on (for scenario directors)."""
-        return self._rc_fs
-
-    def rc_lost(self) -> None:
-        """The pilot's manual control (RC or the ground station's joystick MANUAL_CONTROL)
-        stops: after COM_RC_LOSS_T, "Failsafe activated" and NAV_RCL_ACT (default 2: Return),
-        MAV_STATE_CRITICAL — like PX4's other failsafes here."""
-        super().rc_lost()
-        self._rc_lost_t = self.t
-
-    def rc_regained(self) -> None:
-        super().rc_regained()
-        self._rc_lost_t = None
-        if self._rc_fs:
-            self._rc_fs = False
-            self.failsafe_active = self._fs_action_active or self._dl_fs or self._of_loss_fs
-
-    def check_rc_loss(self) -> None:
-        act = int(self.p("NAV_RCL_ACT"))
-        if not act or self._rc_fs or self._rc_lost_t is None or not self.armed or self.landed:
-            return
-        if self.t - self._rc_lost_t > self.p("COM_RC_LOSS_T"):
-            self._rc_fs = True
-            self.failsafe_active = True
-            self.had_failsafe = True
-            self.statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe activated")
-            target = {1: "AUTO.LOITER", 2: "AUTO.RTL", 3: "AUTO.LAND"}.get(act, "AUTO.RTL")
-            self.schedule_mode(target, 0.1, user=False)
-
-    def check_datalink(self) -> None:
-        act = int(self.p("NAV_DLL_ACT"))
-        if not act or self._dl_fs or self.last_gcs_hb_t is None or not self.armed or self.landed:
-            return
-        if self.t - self.last_gcs_hb_t > self.p("COM_DL_LOSS_T"):
-            self._dl_fs = True
-            self.failsafe_active = True
-            self.had_failsafe = True
-            self.statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe activated")
-            target = {1: "AUTO.LOITER", 2: "AUTO.RTL", 3: "AUTO.LAND"}.get(act, "AUTO.LOITER")
-            self.schedule_mode(target, 0.1, user=False)
-
-    def check_position(self) -> None:
-        if self.pos_ok or not self.armed or self.landed or self._pos_fs:
-            return
-        if self.gps_lost_t is not None and self.t - self.gps_lost_t < 8.0:
-            return
-        self._pos_fs = True
-        self.failsafe_active = True
-        self.had_failsafe = True
-        self.statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe activated")
-        self.schedule_mode("AUTO.LAND", 0.1, user=False)
 
     # ------------------------------------------------------------ update
 

@@ -176,11 +176,7 @@ class _PX4Failsafes(Firmware):
             return
         if self.t - self._rc_lost_t > self.p("COM_RC_LOSS_T"):
             self._rc_fs = True
-            self.failsafe_active = True
-            self.had_failsafe = True
-            self.statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe activated")
-            target = {1: "AUTO.LOITER", 2: "AUTO.RTL", 3: "AUTO.LAND"}.get(act, "AUTO.RTL")
-            self.schedule_mode(target, 0.1, user=False)
+            self._link_loss_action(act, "AUTO.RTL")
 
     def check_datalink(self) -> None:
         act = int(self.p("NAV_DLL_ACT"))
@@ -188,11 +184,16 @@ class _PX4Failsafes(Firmware):
             return
         if self.t - self.last_gcs_hb_t > self.p("COM_DL_LOSS_T"):
             self._dl_fs = True
-            self.failsafe_active = True
-            self.had_failsafe = True
-            self.statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe activated")
-            target = {1: "AUTO.LOITER", 2: "AUTO.RTL", 3: "AUTO.LAND"}.get(act, "AUTO.LOITER")
-            self.schedule_mode(target, 0.1, user=False)
+            self._link_loss_action(act, "AUTO.LOITER")
+
+    def _link_loss_action(self, act: int, default: str) -> None:
+        """RC or data-link loss: "Failsafe activated" and the NAV_RCL_ACT / NAV_DLL_ACT mode
+        (1 Hold, 2 Return, 3 Land; else ``default``) 0.1 s later."""
+        self.failsafe_active = True
+        self.had_failsafe = True
+        self.statustext(M.MAV_SEVERITY_CRITICAL, "Failsafe activated")
+        target = {1: "AUTO.LOITER", 2: "AUTO.RTL", 3: "AUTO.LAND"}.get(act, default)
+        self.schedule_mode(target, 0.1, user=False)
 
     def check_position(self) -> None:
         if self.pos_ok or not self.armed or self.landed or self._pos_fs:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 # one test that reads ../shared/data, two (parametrised) that start the real firmware
-SELECTED = ["tests/test_app.py::test_replay_battery_failsafe_open_loop",
+SELECTED = ["tests/test_app.py::test_replay_nominal_does_nothing",
             "tests/test_firmware_sitl.py"]
 
 

@@ -407,3 +407,24 @@ def test_a_refused_land_is_sent_again_at_the_next_tick_not_at_once() -> None:
     assert m3.awaiting is Awaiting.COMMAND and m3.await_t_s == 10.1
     _, a = step(m3, ctx(10.2), Tick())
     assert not [x for x in a if isinstance(x, LandHere)]  # once per refusal
+
+
+def test_the_sites_land_without_an_ack_is_sent_again_over_the_site() -> None:
+    """Over the site at the last re-check height the land goes out; its ACK is lost (the fault
+    campaign's 50 % ACK loss): the machine stays on the site (DESCENDING, not LANDING_IN_PLACE)
+    and sends the land again at the next tick."""
+    m = to_selecting()
+    s1 = site(1, 30.0, 30.0)
+    m, _ = step(m, ctx(0.1), Sites((s1,)))
+    m, _ = step(m, ctx(10.0, veh(30, 30)), Tick())
+    m, _ = step(m, ctx(15.0, veh(30, 30, agl=15.0)), Tick())
+    m, _ = step(m, ctx(15.2, veh(30, 30, agl=15.0)), Verify(True))
+    m, _ = step(m, ctx(19.0, veh(30, 30, agl=8.0)), Tick())
+    m, a = step(m, ctx(19.2, veh(30, 30, agl=8.0)), Verify(True))
+    assert [type(x) for x in a] == [SendStatus, LandHere]
+    m, a = step(m, ctx(22.2, veh(30, 30, agl=7.0)), CommandDone("land", False, "TIMEOUT", ""))
+    assert m.state == State.DESCENDING and m.awaiting is Awaiting.RETRY and m.site == s1
+    assert [x.text for x in a if isinstance(x, SendStatus)] == ["FL: land TIMEOUT"]
+    m, a = step(m, ctx(22.3, veh(30, 30, agl=7.0)), Tick())
+    assert m.state == State.DESCENDING
+    assert [x.reason for x in a if isinstance(x, LandHere)] == ["retry"]

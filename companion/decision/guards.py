@@ -150,6 +150,11 @@ def g_land_got_through(m: Machine, ctx: Context, ev: CommandDone) -> bool:
             and ctx.vehicle.mode == FlightMode.LAND)
 
 
+def g_land_failed(m: Machine, ctx: Context, ev: CommandDone) -> bool:
+    """The land command got no ACK or was refused (and the autopilot is not in LAND)."""
+    return not ev.ok and ev.kind == CommandKind.LAND
+
+
 def g_cmd_retry(m: Machine, ctx: Context, ev: CommandDone) -> bool:
     return not ev.ok and m.retries < ctx.params.command_retries and m.target is not None
 

@@ -32,14 +32,12 @@ from companion.camera_source import WorldSource
 from companion.config import AppConfig, CameraConfig, LogConfig, SelectionConfig, VehicleConfig
 from companion.glide_supervisor import set_camera
 from companion.journal import Journal
+from companion.sim_links import app_links
 from companion.statemachine import State
-from flight.adapters import make_adapter
 from flight.camera import CameraIntrinsics, Mount
 from flight.geodesy import horizontal_m
-from flight.link import LinkConfig, MavLink
 from flight.params import set_param
 from sitl.failures import Failure
-from sitl.harness import TwoLinks
 from sitl.sim import SimConfig, Simulator
 from sitl.vehicle import WindParams
 from sitl.world import COARSE_CLASSES, generate_world
@@ -125,13 +123,7 @@ async def run_glide_async(res: Any, name: str, autopilot: str, seed: int, log_pa
     loop = asyncio.get_running_loop()
     app: ForcedLandingApp | None = None
     try:
-        async with TwoLinks(sim) as links:
-            gcs_link = MavLink(links.gcs, LinkConfig(sysid=255, compid=190, timesync_hz=0))
-            comp_link = MavLink(links.comp, LinkConfig(tlog_path=str(log_path / "link.tlog")))
-            await gcs_link.start()
-            await comp_link.start()
-            gcs = await make_adapter(gcs_link, autopilot)
-            comp = await make_adapter(comp_link, autopilot)
+        async with app_links(sim, autopilot, log_path) as (links, gcs_link, comp_link, gcs, comp):
             intr = CameraIntrinsics.from_fov(camera_wh[0], camera_wh[1], cfg.camera.hfov_deg)
 
             def pose_fn(_t: float) -> tuple[float, float, float, float, float, float]:
@@ -185,9 +177,6 @@ async def run_glide_async(res: Any, name: str, autopilot: str, seed: int, log_pa
                 await asyncio.wait_for(app_task, 5.0)
             _score(res, app, sim, world, cfg, t_fail, links)
             res.notes.append(f"world centred at the loiter {centre[0]:.6f}, {centre[1]:.6f}")
-            for lk in (gcs_link, comp_link):
-                with contextlib.suppress(BaseException):
-                    await lk.close()
     finally:
         from companion.scenarios import save_map  # (scenarios imports this module)
 

@@ -50,14 +50,12 @@ from companion.app import ForcedLandingApp
 from companion.camera_source import WorldSource
 from companion.config import AppConfig, CameraConfig, LogConfig, SelectionConfig
 from companion.journal import Journal
+from companion.sim_links import app_links
 from companion.statemachine import State, horizontal_m
-from flight.adapters import make_adapter
 from flight.camera import CameraIntrinsics, Mount
-from flight.link import LinkConfig, MavLink
 from flight.telemetry import FlightMode
 from sitl import vtime
 from sitl.failures import Failure
-from sitl.harness import TwoLinks
 from sitl.run_params import RunParams
 from sitl.sim import SimConfig, Simulator
 from sitl.world import COARSE_CLASSES, SAFE_CLASSES, MovingObject, generate_world
@@ -305,15 +303,8 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
 
     journal = Journal(log_path, cfg.log.max_overlays)
     app: ForcedLandingApp | None = None
-    gcs_link = comp_link = None
     try:
-        async with TwoLinks(sim) as links:
-            gcs_link = MavLink(links.gcs, LinkConfig(sysid=255, compid=190, timesync_hz=0))
-            comp_link = MavLink(links.comp, LinkConfig(tlog_path=str(log_path / "link.tlog")))
-            await gcs_link.start()
-            await comp_link.start()
-            gcs = await make_adapter(gcs_link, autopilot)
-            comp = await make_adapter(comp_link, autopilot)
+        async with app_links(sim, autopilot, log_path) as (links, gcs_link, comp_link, gcs, comp):
             intr = CameraIntrinsics.from_fov(camera_wh[0], camera_wh[1], cfg.camera.hfov_deg)
             mount = Mount()
 
@@ -454,9 +445,6 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
                     res.notes.append(f"{len(fights)} repositions sent without a position")
             if spec.landing and res.outcome == "landed":
                 res.ok = res.ok and bool(res.touchdown_safe)
-            for lk in (gcs_link, comp_link):
-                with contextlib.suppress(BaseException):
-                    await lk.close()
     except Exception as e:  # noqa: BLE001 - a broken run is scored as a crash, not raised
         res.crashed = True
         res.outcome = "error"

@@ -86,9 +86,10 @@ def test_demo_engine_out_flies_the_glide(demo: tuple) -> None:
     assert states[-2:] == ["FINAL", "LANDED"], states
 
 
-@pytest.mark.xfail(strict=False, reason="after the 16:10 merge of main (fusion, safety, the sitl "
-                   "world/ArduPlane split) seed 1 draws another strip and touches down 27 m "
-                   "short, 34 m beside it (85 % safe ground); before it: -31/+1 m along, safe")
+@pytest.mark.xfail(strict=False, reason="the site ranking's free-margin credit (issue 16) makes "
+                   "seed 1 pick another strip: 27 m short, 34 m beside it (85 % safe ground); "
+                   "with selection.margin_weight=0 it lands safe but 44 m short (the glide's "
+                   "along-track error, issue 17)")
 def test_demo_engine_out_lands_on_a_safe_strip(demo: tuple) -> None:
     res, _d, out = demo
     assert res["ok"] is True and res["touchdown_safe"] is True, res

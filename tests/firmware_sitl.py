@@ -25,6 +25,7 @@ marker ``firmware``, skipped with a reason when the folder or launcher is absent
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import fcntl
 import io
@@ -35,7 +36,7 @@ import struct
 import subprocess
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -286,3 +287,20 @@ def _wait_heartbeat(proc: subprocess.Popen[bytes], probe: str, kind: str,
             mav.close()
     raise FirmwareStartError(f"{kind} SITL did not start ({why}); firmware log "
                              f"{log_path} ends:\n{log_tail(log_path)}")
+
+
+async def wait_ground_hit(texts: Any, tracker: Any, deadline_s: float, got: list[str],
+                          stop: Callable[[], bool] = lambda: False) -> tuple[Any, float] | None:
+    """ArduPilot SITL's "SIM Hit ground at V m/s" from a STATUSTEXT subscription ``texts``:
+    (the tracker's state then, V), or None at ``deadline_s`` (event-loop time) or once ``stop()``.
+    Every text read is appended to ``got``."""
+    loop = asyncio.get_running_loop()
+    while loop.time() < deadline_s and not stop():
+        try:
+            t = await texts.get(timeout_s=1.0)
+        except Exception:  # noqa: BLE001 - LinkTimeout: keep waiting
+            continue
+        got.append(t.text)
+        if t.text.startswith("SIM Hit ground"):
+            return tracker.state, float(t.text.split()[4])
+    return None

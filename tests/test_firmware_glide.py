@@ -32,7 +32,7 @@ from flight.mission import MissionClient, compare_items, glide_mission, loiter_i
 from flight.params import glide_switch, set_param
 from flight.state import StateTracker
 from flight.telemetry import Autopilot
-from tests.firmware_sitl import requires_firmware, start_firmware
+from tests.firmware_sitl import requires_firmware, start_firmware, wait_ground_hit
 
 SPEEDUP = 2.0  # at x5 the app's wall-clock latencies (upload, AUTO) cost 5x the height
 
@@ -151,17 +151,8 @@ async def fly(url: str) -> Flown:
             exit_ = await watch_loiter_exit(link, tr, mc, pl, frame, home.alt_amsl_m, gp, li,
                                             300.0 / SPEEDUP * 2)
         got: list[str] = []
-        hit: Any = None
         loop = asyncio.get_running_loop()
-        deadline = loop.time() + 300.0 / SPEEDUP * 2
-        while hit is None and loop.time() < deadline:
-            try:
-                t = await texts.get(timeout_s=1.0)
-            except Exception:  # noqa: BLE001 - LinkTimeout: keep waiting
-                continue
-            got.append(t.text)
-            if t.text.startswith("SIM Hit ground"):
-                hit = (tr.state, float(t.text.split()[4]))
+        hit = await wait_ground_hit(texts, tr, loop.time() + 300.0 / SPEEDUP * 2, got)
         assert hit is not None, f"no touchdown; texts {got}"
         st, vz = hit
         assert st.position is not None

@@ -33,7 +33,7 @@ from flight.camera import CameraIntrinsics, Mount
 from flight.link import LinkConfig, MavLink
 from flight.params import set_param
 from flight.state import StateTracker
-from tests.firmware_sitl import requires_firmware, start_firmware
+from tests.firmware_sitl import requires_firmware, start_firmware, wait_ground_hit
 from tests.test_firmware_glide import _arm_when_ready
 
 SPEEDUP = 2.0
@@ -84,17 +84,9 @@ async def fly(fw: Any, log_dir: Path) -> dict[str, Any]:
         await set_param(gcs, "SIM_ENGINE_MUL", 0)
         t_fail = loop.time()
         await set_param(gcs, "SIM_ENGINE_FAIL", 4)
-        hit = None
-        deadline = loop.time() + 400.0 / SPEEDUP
         got: list[str] = []
-        while hit is None and loop.time() < deadline and not app_task.done():
-            try:
-                t = await texts.get(timeout_s=1.0)
-            except Exception:  # noqa: BLE001 - LinkTimeout: keep waiting
-                continue
-            got.append(t.text)
-            if t.text.startswith("SIM Hit ground"):
-                hit = (tr.state, float(t.text.split()[4]))
+        hit = await wait_ground_hit(texts, tr, loop.time() + 400.0 / SPEEDUP, got,
+                                    stop=app_task.done)
         await asyncio.sleep(3.0)
         while True:
             try:

@@ -68,6 +68,7 @@ def _cpu_worker(directory: Path, seconds: float = 8.0, fps: float = 10.0) -> dic
     schedule; a frame more than one period late is dropped (counted), so ``fps`` is what was
     really processed per wall second."""
     import asyncio
+    import dataclasses
     import json
     import tempfile
 
@@ -75,10 +76,13 @@ def _cpu_worker(directory: Path, seconds: float = 8.0, fps: float = 10.0) -> dic
     import numpy as np
     import psutil
 
+    from companion.capture_pose import CaptureFusionParams
     from companion.config import AppConfig
     from companion.journal import Journal
+    from companion.site_tracks import AppSiteTracks
     from companion.sites import PoseAtCapture, SiteFinder
     from companion.triggers import TriggerInputs, TriggerMonitor
+    from companion.vision_worker import FramePoses
     from flight.camera import CameraIntrinsics, Mount
     from flight.link import mavlink
     from flight.state import StateTracker
@@ -109,6 +113,11 @@ def _cpu_worker(directory: Path, seconds: float = 8.0, fps: float = 10.0) -> dic
     mav = mavlink.MAVLink(None)
     mav.robust_parsing = True
     tracker = StateTracker()
+    # issue 15, as the app runs them: the capture-time pose fusion fed every tracker update
+    # and the site tracks (refinement over frames) applied to every selection
+    poses = FramePoses(tracker, True, CaptureFusionParams.from_config(cfg))
+    fcfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, refine_sites=True))
+    tracks = AppSiteTracks.from_config(fcfg, intr, Mount(), depth=None).bind(poses.capture)
     mon = TriggerMonitor(cfg.triggers)
     proc = psutil.Process()
     tmp = tempfile.TemporaryDirectory(prefix="fl-cpu-journal-")
@@ -151,8 +160,12 @@ def _cpu_worker(directory: Path, seconds: float = 8.0, fps: float = 10.0) -> dic
             mon.update(TriggerInputs(t0, tracker.state))
             la, lo, jpg = frames[n % len(frames)]
             img = decode(jpg)  # the camera's decode is the companion's CPU too
+            poses.at(t0)  # the capture-time pose lookup (slerp + fused position)
             pose = PoseAtCapture(t0, la, lo, 584.0 + 30.0, 0.0, 0.0, 0.3, 584.0)
             res = finder.find(img, pose, lambda dn, de, a: True, overlay=False)
+            tf = time.monotonic()
+            res = tracks.apply_frame(res, pose)
+            parts.setdefault("tracks", []).append((time.monotonic() - tf) * 1e3)
             journal.write("selection", t0, purpose="preselect", n_sites=len(res.sites),
                           wall_ms=res.wall_s * 1e3)
             t1 = time.monotonic()
@@ -207,7 +220,9 @@ def _print_cpu(c: dict[str, float]) -> None:
           f"{c['rss_mb']:.0f} MB, telemetry {c.get('msgs_per_s', nan):.0f} msg/s decoded")
     print(f"  per frame (median, ms wall): whole find {c['select_ms_p50']:.1f} = vision "
           f"select_sites {c.get('ms_total', nan):.1f} + geolocation "
-          f"{c.get('ms_geolocate', nan):.1f} + site memory {c.get('ms_memory', nan):.1f}")
+          f"{c.get('ms_geolocate', nan):.1f} + site memory {c.get('ms_memory', nan):.1f}; "
+          f"site tracks (refinement) {c.get('ms_tracks', nan):.2f}; the capture-time fusion "
+          f"runs on every telemetry update (in the telemetry share)")
 
 
 def main() -> int:
@@ -217,6 +232,10 @@ def main() -> int:
     ap.add_argument("--autopilots", default="ardupilot,px4")
     ap.add_argument("--log-root", default=None)
     ap.add_argument("--skip-cpu", action="store_true")
+    ap.add_argument("--skip-elevation", action="store_true",
+                    help="without the elevation scenarios (with / without depth)")
+    ap.add_argument("--elevation-only", action="store_true",
+                    help="only the elevation scenarios, with and without depth")
     ap.add_argument("--cpu-worker", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--cpu-only", action="store_true", help="only the CPU/RSS measurement")
     args = ap.parse_args()
@@ -233,9 +252,15 @@ def main() -> int:
     import logging
 
     logging.basicConfig(level=logging.ERROR)
-    from companion.scenarios import SCENARIOS, run_scenario, summarise
+    from companion.scenarios import ELEVATION_SCENARIOS, SCENARIOS, run_scenario, summarise
 
-    names = [n for n in args.only.split(",") if n] or list(SCENARIOS)
+    only = [n for n in args.only.split(",") if n]
+    names = [n for n in only if n in SCENARIOS] if only else list(SCENARIOS)
+    elev = [n for n in only if n in ELEVATION_SCENARIOS] if only else list(ELEVATION_SCENARIOS)
+    if args.elevation_only:
+        names = []
+    if args.skip_elevation:
+        elev = []
     seeds = _parse_seeds(args.seeds)
     print(f"seeds {_seed_text(seeds)} ({len(seeds)}), scenarios {len(names)}, autopilots "
           f"{','.join(a for a in args.autopilots.split(',') if a)}")
@@ -264,9 +289,10 @@ def main() -> int:
                       f"{f(r.distance_to_site_m)} {f(r.trigger_to_reposition_real_s, '7.3f')} "
                       f"{f(r.yield_latency_s, '7.2f')} {f(r.vision_ms_p50, '6.0f')} "
                       f"{r.task_errors:3d} {r.wall_s:6.1f}", flush=True)
-    s = summarise(results)
+    s = summarise(results) if results else summarise([])
     print(f"\n{s['runs']} runs, {s['ok']} as expected, suite wall "
           f"{time.perf_counter() - t_all:.0f} s")
+    ev = _elevation(elev, seeds, aps, args.log_root, run_scenario) if elev else {}
     cpu = {"cpu_cores": float("nan"), "rss_mb": float("nan"), "fps": float("nan"),
            "fps_capacity": float("nan")}
     if not args.skip_cpu:
@@ -286,8 +312,54 @@ def main() -> int:
           f"safe_rate_steerable={s['safe_rate_steerable']:.3f} "
           f"cpu_cores={cpu['cpu_cores']:.2f} rss_mb={cpu['rss_mb']:.0f} fps={cpu['fps']:.1f} "
           f"fps_capacity={cpu.get('fps_capacity', float('nan')):.0f} "
-          f"seeds={_seed_text(seeds)}")
+          + "".join(f"{k}={v} " for k, v in ev.items())
+          + f"seeds={_seed_text(seeds)}")
     return 0
+
+
+def _elevation(names: list[str], seeds: list[int], aps: list[str], log_root: str | None,
+               run_scenario: object) -> dict[str, object]:
+    """The elevation scenarios (issue 15), each run with the DEM and without, side by side;
+    a hazard touchdown = the scene's roof / bank / hedge under the true touchdown footprint
+    (or, on the hillside, a slope over the footpad limit)."""
+    print(f"\nelevation scenarios, seeds {_seed_text(seeds)}: with depth (DEM of the world "
+          "in [terrain] dem_file) | without (mono only); 'on' = the scene's hazard under the "
+          "touchdown footprint, slope = true ground slope there")
+    hdr = (f"{'scenario':11s} {'autopilot':9s} {'seed':>4s} | {'outcome':13s} {'touchdown':10s} "
+           f"{'on':10s} {'slope':>5s} {'safe':4s} | {'outcome':13s} {'touchdown':10s} "
+           f"{'on':10s} {'slope':>5s} {'safe':4s}")
+    print(hdr)
+    print("-" * len(hdr))
+    rows: dict[bool, list[object]] = {True: [], False: []}
+    for seed in seeds:
+        for name in names:
+            for a in aps:
+                cells = []
+                for depth in (True, False):
+                    d = (Path(log_root) / f"{name}-{a}-{seed}-{'dem' if depth else 'mono'}"
+                         if log_root else None)
+                    r = run_scenario(name, a, seed, d, depth=depth)  # type: ignore[operator]
+                    rows[depth].append(r)
+                    sl = "-" if r.touchdown_slope_deg is None else f"{r.touchdown_slope_deg:.0f}"
+                    cells.append(f"{r.outcome:13s} {str(r.touchdown_class or '-'):10s} "
+                                 f"{(r.touchdown_on or '-'):10s} {sl:>5s} "
+                                 f"{'yes' if r.touchdown_safe else 'NO':4s}")
+                print(f"{name:11s} {a:9s} {seed:4d} | " + " | ".join(cells), flush=True)
+
+    def count(rs: list[object]) -> tuple[int, float]:
+        hz = sum(bool(r.touchdown_on) for r in rs)  # type: ignore[attr-defined]
+        safe = [bool(r.touchdown_safe) for r in rs]  # type: ignore[attr-defined]
+        return hz, (sum(safe) / len(safe)) if safe else float("nan")
+
+    hz_d, safe_d = count(rows[True])
+    hz_m, safe_m = count(rows[False])
+    crashed = sum(bool(r.crashed) for rs in rows.values() for r in rs)  # type: ignore[attr-defined]
+    print(f"hazard touchdowns (roof / bank / hedge / steep): with depth {hz_d} of "
+          f"{len(rows[True])}, without {hz_m} of {len(rows[False])}; safe rate with depth "
+          f"{safe_d:.3f}, without {safe_m:.3f}")
+    return {"elev_hazard_td_depth": hz_d, "elev_hazard_td_mono": hz_m,
+            "elev_safe_rate_depth": f"{safe_d:.3f}", "elev_safe_rate_mono": f"{safe_m:.3f}",
+            "elev_runs": len(rows[True]) + len(rows[False]), "elev_crashes": crashed}
 
 
 def _parse_seeds(text: str) -> list[int]:

@@ -19,6 +19,14 @@ error states) fed from the telemetry the companion has on the link:
   stream the tracker decodes; velocity differences stand in for the specific force);
 * the rangefinder (DISTANCE_SENSOR / RANGEFINDER) over the ground height the caller gives.
 
+Clock rate: the velocities are the autopilot's metres per *autopilot* second; a SITL run
+faster than real time (``--speedup``) — or a time mapping that falls back to arrival times —
+makes that differ from the companion's seconds the samples are stamped in, and a plane's
+15–20 m/s turns the difference into GPS innovations the filter rejects (25 in a row: it
+re-initialises, again and again). :class:`ClockRate` fits displacement = rate · velocity · dt
+over the recent GPS samples (least squares, exponentially forgotten, only while moving) and
+the filter is fed rate · velocity: it then runs consistently on the companion clock.
+
 Without GPS the filter only predicts: its position covariance grows (the
 site ellipses grow with it, and :mod:`companion.site_tracks` refuses sites whose ellipse no
 longer fits their margin). ``fuse=False`` keeps the raw GLOBAL_POSITION_INT samples with a
@@ -44,6 +52,42 @@ from flight.validation import check_range
 log = logging.getLogger(__name__)
 
 MAX_ACCEL_MPS2 = 15.0  # a velocity difference implying more is a glitch, not motion
+
+
+class ClockRate:
+    """Autopilot seconds per companion second, from the samples themselves: the weighted
+    least-squares ``rate`` of horizontal displacement = rate · mean velocity · dt between
+    successive position samples, forgotten with ``tau_s``; it is used (``rate``) once the
+    samples' travel carries ``min_travel_m`` (rms) of evidence and it differs from 1 by more
+    than ``deadband`` (a real-time link stays at exactly 1); clamped to [0.1, 20]."""
+
+    def __init__(self, tau_s: float = 20.0, min_travel_m: float = 5.0,
+                 deadband: float = 0.05) -> None:
+        self.tau_s, self.min_travel_m, self.deadband = tau_s, min_travel_m, deadband
+        self._sxy = 0.0
+        self._sxx = 0.0
+        self._prev: tuple[float, np.ndarray, np.ndarray] | None = None
+        self.estimate = 1.0  # the fit (even inside the deadband)
+        self.rate = 1.0
+
+    def update(self, t_s: float, ned_m: np.ndarray, vel_ned_mps: np.ndarray) -> float:
+        prev, self._prev = self._prev, (t_s, ned_m[:2].copy(), vel_ned_mps[:2].copy())
+        if prev is None:
+            return self.rate
+        dt = t_s - prev[0]
+        if not (1e-3 < dt < 5.0):
+            return self.rate
+        x = 0.5 * (vel_ned_mps[:2] + prev[2]) * dt
+        y = ned_m[:2] - prev[1]
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+            return self.rate
+        lam = math.exp(-dt / self.tau_s)
+        self._sxy = lam * self._sxy + float(x @ y)
+        self._sxx = lam * self._sxx + float(x @ x)
+        if self._sxx >= self.min_travel_m**2:
+            self.estimate = min(20.0, max(0.1, self._sxy / self._sxx))
+            self.rate = 1.0 if abs(self.estimate - 1.0) <= self.deadband else self.estimate
+        return self.rate
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,6 +155,7 @@ class CapturePose:
         self._att_t = -math.inf
         self._rf_t = -math.inf
         self._vel_prev: tuple[float, np.ndarray] | None = None
+        self.clock = ClockRate()
         self.misses = 0
         self.gps_ok = True
 
@@ -158,6 +203,8 @@ class CapturePose:
         v = np.asarray(p.vel_ned_mps, dtype=np.float64)
         ned = buf.frame.to_ned(p.lat_deg, p.lon_deg, p.alt_amsl_m)
         gps_ok = st.gps is None or st.gps.fix_type >= fp.min_fix
+        # metres per companion second (see ClockRate)
+        v = v * (self.clock.update(t, ned, v) if gps_ok else self.clock.rate)
         if gps_ok != self.gps_ok:
             log.info("capture pose: GPS %s", "back" if gps_ok else "lost — position covariance "
                      "grows (dead reckoning)")

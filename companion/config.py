@@ -296,6 +296,8 @@ class TerrainConfig(_Section):
     max_slope_deg: float = _f(12.0, 1.0, 45.0, "deg", "steepest ground a site may have")
     max_roughness_m: float = _f(0.15, 0.01, 5.0, "m", "largest height deviation from the "
                                 "site's fitted plane")
+    max_step_m: float = _f(1.0, 0.0, 50.0, "m", "a site on a surface standing more than this "
+                           "above the ground around it (a flat roof) is refused (0 = no check)")
 
 
 @dataclass(frozen=True, slots=True)

@@ -9,7 +9,10 @@ to fit a Pi's memory, and the flight area's few tiles are read once. Heights are
 :meth:`DemDepth.height_at` gives the ground height under a site (no flat-ground assumption);
 :meth:`DemDepth.check_site` fits a plane to the DEM cells under the footprint (plus a cell of
 margin) and refuses a site steeper than ``max_slope_deg`` or rougher than ``max_roughness_m``
-(the largest deviation from that plane: a hedge, a roof edge, a bank).
+(the largest deviation from that plane: a hedge, a roof edge, a bank), and a site on a
+surface that stands more than ``max_step_m`` above the ground around it — a flat roof, which
+the plane fit cannot see from inside it (:func:`vision.hazard_fusion.platform_drop_m` over
+±``platform_radius_m``). Answers are cached per 0.1 m cell (sites are re-checked every frame).
 """
 
 from __future__ import annotations
@@ -30,7 +33,8 @@ class DemDepth:
     """A DEM read in tiles (see the module docstring). ``path``: GeoTIFF of heights, m AMSL."""
 
     def __init__(self, path: str, sigma_m: float = 0.5, max_slope_deg: float = 12.0,
-                 max_roughness_m: float = 0.15, tile_px: int = 256, max_tiles: int = 64) -> None:
+                 max_roughness_m: float = 0.15, tile_px: int = 256, max_tiles: int = 64,
+                 max_step_m: float = 1.0, platform_radius_m: float = 20.0) -> None:
         import rasterio
 
         self.path = path
@@ -40,6 +44,9 @@ class DemDepth:
         self.sigma_m = sigma_m
         self.max_slope_deg = max_slope_deg
         self.max_roughness_m = max_roughness_m
+        self.max_step_m = max_step_m
+        self.platform_radius_m = platform_radius_m
+        self._checked: OrderedDict[tuple[int, int, int], str | None] = OrderedDict()
         self.tile_px = tile_px
         self.max_tiles = max_tiles
         self._tiles: OrderedDict[tuple[int, int], np.ndarray] = OrderedDict()
@@ -118,7 +125,20 @@ class DemDepth:
         return float(h)
 
     def check_site(self, lat_deg: float, lon_deg: float, footprint_m: float) -> str | None:
-        """None if the DEM under the footprint is flat and smooth enough, else why not."""
+        """None if the DEM under the footprint is flat and smooth enough and not raised above
+        the ground around it, else why not (cached per ~0.1 m)."""
+        key = (round(lat_deg * 1e6), round(lon_deg * 1e6), round(footprint_m * 10))
+        if key in self._checked:
+            self._checked.move_to_end(key)
+            return self._checked[key]
+        why = self._check(lat_deg, lon_deg, footprint_m)
+        self._checked[key] = why
+        while len(self._checked) > 4096:
+            self._checked.popitem(last=False)
+        return why
+
+    def _check(self, lat_deg: float, lon_deg: float, footprint_m: float) -> str | None:
+        from vision.hazard_fusion import platform_drop_m
         from vision.terrain import plane_check
 
         r, c = self._rowcol(lat_deg, lon_deg)
@@ -131,6 +151,12 @@ class DemDepth:
             return f"DEM slope {slope:.0f} deg > {self.max_slope_deg:g}"
         if rough > self.max_roughness_m:
             return f"DEM roughness {rough:.2f} m > {self.max_roughness_m:g}"
+        if self.max_step_m > 0:
+            k = max(2, math.ceil(self.platform_radius_m / min(self.cell_m, self.cell_n_m)))
+            big = self._window(round(r) - k, round(c) - k, 2 * k + 1, 2 * k + 1)
+            drop = platform_drop_m(big, step_m=max(0.3, 0.5 * self.max_step_m))
+            if drop > self.max_step_m:
+                return f"DEM raised {drop:.1f} m above the ground around it (a roof?)"
         return None
 
 
@@ -141,7 +167,8 @@ def load_depth(cfg: AppConfig) -> DemDepth | None:
     if not t.dem_file:
         return None
     try:
-        return DemDepth(t.dem_file, t.dem_sigma_m, t.max_slope_deg, t.max_roughness_m)
+        return DemDepth(t.dem_file, t.dem_sigma_m, t.max_slope_deg, t.max_roughness_m,
+                        max_step_m=t.max_step_m)
     except Exception as e:  # noqa: BLE001 - any failure is a bad config value
         raise ConfigError("terrain.dem_file", t.dem_file,
                           f"a readable GeoTIFF DEM ({type(e).__name__}: {e})") from e

@@ -40,7 +40,6 @@ import tempfile
 import time
 import traceback
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -50,135 +49,32 @@ from companion.app import ForcedLandingApp
 from companion.camera_source import WorldSource
 from companion.config import AppConfig, CameraConfig, LogConfig, SelectionConfig
 from companion.journal import Journal
+from companion.scenario_depth import render_heights, scene_of, score_touchdown, with_depth
+from companion.scenario_events import _director, _failure_for, _touchdown_watch, _wait
+from companion.scenario_specs import (
+    ELEVATION_SCENARIOS,
+    SAFE_FRACTION_MIN,
+    SCENARIOS,
+    ScenarioResult,
+    ScenarioSpec,
+    spec_of,
+    summarise,
+)
 from companion.sim_links import app_links
 from companion.statemachine import State, horizontal_m
 from flight.camera import CameraIntrinsics, Mount
 from flight.telemetry import FlightMode
 from sitl import vtime
-from sitl.failures import Failure
 from sitl.run_params import RunParams
 from sitl.sim import SimConfig, Simulator
-from sitl.world import COARSE_CLASSES, SAFE_CLASSES, MovingObject, generate_world
+from sitl.world import COARSE_CLASSES, SAFE_CLASSES, generate_world
 from sitl.worlds import named_world, terrain_fn
 
 log = logging.getLogger(__name__)
 
-SAFE_FRACTION_MIN = 0.95
-
-
-@dataclass(frozen=True, slots=True)
-class ScenarioSpec:
-    name: str
-    description: str
-    landing: bool = True  # the app should pick a site and land on it: counts for safe rate
-    outcome: str = "landed"  # the one outcome expected on every seed ...
-    outcome_by_seed: tuple[tuple[int, str], ...] = ()  # ... but these
-    # with sampled parameters (a campaign's wind, noise, timing) the outcome is not fixed by
-    # the seed: these others also count as surviving the fault
-    also_survives: tuple[str, ...] = ()
-    hover_agl_m: float = 30.0
-    site_dist_m: tuple[float, float] = (4.0, 14.0)  # nearest safe footprint from the hover point
-    max_sim_s: float = 150.0  # after the failure
-    # site selection while monitoring (the trigger reuses a fresh monitoring selection);
-    # False: the app selects from scratch after the trigger
-    preselect: bool = True
-    # the autopilot flavours the scenario runs on (the sitl plane is ArduPilot-only)
-    autopilots: tuple[str, ...] = ("ardupilot", "px4")
-
-    def expected(self, seed: int) -> str:
-        """The outcome this scenario must end in on ``seed`` (the suite's own runs)."""
-        return dict(self.outcome_by_seed).get(seed, self.outcome)
-
-    def survived(self, outcome: str, seed: int, sampled: bool) -> bool:
-        """The suite's runs: exactly :meth:`expected`; a campaign's sampled runs: that or one
-        of ``also_survives``."""
-        return outcome == self.expected(seed) or (sampled and outcome in self.also_survives)
-
-
-SCENARIOS: dict[str, ScenarioSpec] = {s.name: s for s in (
-    ScenarioSpec("battery_critical", "battery critical over mixed terrain"),
-    ScenarioSpec("battery_cold", "battery critical with no monitoring selection: the site is "
-                 "picked from scratch after the trigger", preselect=False),
-    ScenarioSpec("motor_failure", "one motor at 50 %: the quad sinks in seconds",
-                 hover_agl_m=25.0, site_dist_m=(2.0, 7.0), max_sim_s=60.0,
-                 outcome="short_of_site", also_survives=("landed", "secondary", "fallback")),
-    ScenarioSpec("gps_loss", "GPS lost: no GUIDED without a position, do not fight LAND",
-                 landing=False, outcome="fallback", also_survives=("autopilot_landing",)),
-    ScenarioSpec("autopilot_land", "the autopilot's battery failsafe is already in LAND: "
-                 "take over to a safe site"),
-    ScenarioSpec("pilot_override", "pilot flips the mode switch mid-reposition", landing=False,
-                 outcome="yielded", site_dist_m=(10.0, 16.0)),
-    ScenarioSpec("pilot_after_rc_failsafe", "RC lost mid-reposition (the autopilot's RTL, taken "
-                 "over), RC back ('Radio Failsafe Cleared'), the pilot's mode switch 0.5 s later: "
-                 "yield for good", landing=False, outcome="yielded", site_dist_m=(10.0, 16.0)),
-    ScenarioSpec("site_occupied", "a car parks on the chosen site: re-plan",
-                 site_dist_m=(8.0, 16.0)),
-    ScenarioSpec("occupied_on_landing", "a car drives onto the site during the final landing "
-                 "(below the last re-check height): abort, climb, next site",
-                 site_dist_m=(8.0, 16.0)),
-    ScenarioSpec("no_site_in_view", "nothing safe in view: climb-and-move search",
-                 hover_agl_m=9.0, site_dist_m=(9.0, 14.0)),
-    ScenarioSpec("ack_lost", "every COMMAND_ACK lost: commands get through, ACKs do not"),
-    ScenarioSpec("link_loss_landing", "telemetry link lost for 6 s mid-descent"),
-    ScenarioSpec("camera_dead", "camera dead: land in place and say so", landing=False,
-                 outcome="fallback"),
-)}
-
-
-@dataclass
-class ScenarioResult:
-    name: str
-    autopilot: str
-    seed: int
-    outcome: str = "error"
-    ok: bool = False
-    landing: bool = True
-    touchdown_lat_deg: float | None = None
-    touchdown_lon_deg: float | None = None
-    touchdown_class: str | None = None
-    touchdown_safe: bool | None = None
-    touchdown_safe_fraction: float | None = None
-    touchdown_speed_mps: float | None = None
-    distance_to_site_m: float | None = None
-    site: dict[str, Any] | None = None
-    trigger: str = ""
-    trigger_to_first_command_s: float | None = None
-    trigger_to_reposition_s: float | None = None  # simulated time
-    trigger_to_reposition_real_s: float | None = None  # with the measured compute time
-    preselected: bool = False  # the trigger was answered from a monitoring selection
-    first_command: str = ""
-    crashed: bool = False
-    task_errors: int = 0
-    yield_latency_s: float | None = None
-    commands_after_yield: int = 0
-    repositions_after_trigger: int = 0
-    statustexts: list[str] = field(default_factory=list)
-    states: list[str] = field(default_factory=list)
-    notes: list[str] = field(default_factory=list)
-    sim_s: float = 0.0
-    wall_s: float = 0.0
-    log_dir: str = ""
-    vision_ms_p50: float | None = None
-    glide: dict[str, Any] | None = None  # fixed-wing engine out: touchdown errors, latency
-
-
-    def outcome_json(self) -> dict[str, Any]:
-        return {
-            "scenario": self.name, "autopilot": self.autopilot, "seed": self.seed,
-            "outcome": self.outcome, "ok": self.ok,
-            "touchdown_lat_deg": self.touchdown_lat_deg,
-            "touchdown_lon_deg": self.touchdown_lon_deg,
-            "touchdown_class": self.touchdown_class, "touchdown_safe": self.touchdown_safe,
-            "distance_to_site_m": _r(self.distance_to_site_m),
-            "trigger_to_first_command_s": _r(self.trigger_to_first_command_s),
-            "trigger": self.trigger, "crashed": self.crashed, "log_dir": self.log_dir,
-            **(self.glide or {}),
-        }
-
-
-def _r(x: float | None, n: int = 3) -> float | None:
-    return None if x is None or not math.isfinite(x) else round(float(x), n)
-
+__all__ = ["ELEVATION_SCENARIOS", "SAFE_FRACTION_MIN", "SCENARIOS", "ScenarioResult",
+           "ScenarioSpec", "choose_hover_point", "run_scenario", "run_scenario_async",
+           "run_suite", "save_map", "spec_of", "summarise"]
 
 # ---------------------------------------------------------------------- world + hover point
 def _landable_distance(world: Any, footprint_m: float, buffer_m: float, step_m: float = 0.5
@@ -198,9 +94,11 @@ def _landable_distance(world: Any, footprint_m: float, buffer_m: float, step_m: 
 
 
 def choose_hover_point(world: Any, spec: ScenarioSpec, seed: int, footprint_m: float = 2.0,
-                       buffer_m: float = 1.0) -> tuple[float, float]:
+                       buffer_m: float = 1.0, where: Callable[[Any, Any], Any] | None = None
+                       ) -> tuple[float, float]:
     """(north_m, east_m) from the world origin: 35–110 m out, with the nearest landable
-    footprint at a distance in ``spec.site_dist_m`` (seeded choice among the candidates)."""
+    footprint at a distance in ``spec.site_dist_m`` (seeded choice among the candidates);
+    ``where(n, e)``: a boolean mask of the allowed hover points (an elevation scene's)."""
     dist, step = _landable_distance(world, footprint_m, buffer_m)
     h, w = dist.shape
     rows, cols = np.mgrid[0:h, 0:w]
@@ -208,10 +106,11 @@ def choose_hover_point(world: Any, spec: ScenarioSpec, seed: int, footprint_m: f
     n, e = world.px_to_ned(cols * k, rows * k)
     r = np.hypot(n, e)
     lo, hi = spec.site_dist_m
-    ok = (dist >= lo) & (dist <= hi) & (r >= 35) & (r <= 110)
+    allowed = where(n, e) if where is not None else True
+    ok = (dist >= lo) & (dist <= hi) & (r >= 35) & (r <= 110) & allowed
     idx = np.flatnonzero(ok)
     if idx.size == 0:
-        ok = (dist >= lo * 0.5) & (dist <= hi * 1.5) & (r <= 130)
+        ok = (dist >= lo * 0.5) & (dist <= hi * 1.5) & (r <= 130) & allowed
         idx = np.flatnonzero(ok)
     if idx.size == 0:
         raise RuntimeError(f"world has no hover point for {spec.name}")
@@ -257,12 +156,14 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
                              camera_wh: tuple[int, int] = (1280, 720),
                              world: Any = None,
                              vehicle_config: dict[str, Any] | None = None,
-                             params: RunParams | None = None) -> ScenarioResult:
+                             params: RunParams | None = None,
+                             depth: bool = True) -> ScenarioResult:
     """One closed-loop run (call under :func:`sitl.vtime.run`); ``vehicle_config``: fields of
     the app's ``[vehicle]`` config to change (an A/B comparison); ``params``: sampled run
-    dimensions over the scenario (:class:`sitl.run_params.RunParams`, a campaign's)."""
+    dimensions over the scenario (:class:`sitl.run_params.RunParams`, a campaign's);
+    ``depth``: an elevation scenario's vehicle has the DEM of its world (else mono only)."""
 
-    spec = SCENARIOS[name]
+    spec = spec_of(name)
     if name in GLIDE_CASES:  # fixed-wing engine out: companion.glide_run
         if autopilot not in spec.autopilots:
             raise ValueError(f"scenario {name}: autopilot {autopilot!r} not simulated; one of "
@@ -283,6 +184,10 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
     # a light breeze with gusts (seeded): the landing has something to correct
     simcfg = SimConfig(autopilot=autopilot, seed=seed, wind=rp.wind(seed))
     home = simcfg.home
+    scene = scene_of(spec.scene, seed, home) if spec.scene else None
+    if scene is not None:  # issue 15: an elevation scene
+        world = scene.world
+        res.depth = depth
     if world is None:
         wseed = seed if rp.world_seed is None else rp.world_seed
         world = (_world(wseed, home) if rp.world == "procedural"
@@ -296,8 +201,14 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
     if vehicle_config:
         cfg = dataclasses.replace(cfg, vehicle=dataclasses.replace(cfg.vehicle,
                                                                    **vehicle_config))
+    if scene is not None and depth:
+        cfg = with_depth(cfg, world, log_path)
     fp = cfg.vehicle.footprint_length_m
-    n0, e0 = choose_hover_point(world, spec, seed, fp, cfg.selection.buffer_m)
+    if scene is not None and scene.hover_ne_m is not None:
+        n0, e0 = scene.hover_ne_m
+    else:
+        n0, e0 = choose_hover_point(world, spec, seed, fp, cfg.selection.buffer_m,
+                                    None if scene is None else scene.hover_region)
     hover_lat, hover_lon = (float(x) for x in world.ned_to_latlon(n0, e0))
     res.notes.append(f"hover point {n0:.1f} m N {e0:.1f} m E of home at {spec.hover_agl_m:g} m")
 
@@ -316,6 +227,8 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
             camera = WorldSource(world, intr, mount, pose_fn, cfg.camera.latency_s, seed,
                                  render_t_fn=lambda _t: sim.t_s)
             camera.stamp_error_fn = rp.stamp_error(seed)
+            if scene is not None:
+                render_heights(camera)
 
             def truth() -> dict[str, Any]:
                 tr = sim.truth
@@ -421,6 +334,9 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
                                                  0.0, t_td).safe_fraction
                 res.touchdown_safe_fraction = float(frac)
                 res.touchdown_safe = bool(frac >= SAFE_FRACTION_MIN)
+                if scene is not None:
+                    score_touchdown(res, scene, lat, lon, fp, cfg.vehicle.footprint_width_m,
+                                    t_td)
             site = app.machine.site
             tdv = s.touchdown
             if site is not None and res.outcome in ("landed", "short_of_site"):
@@ -494,117 +410,6 @@ def save_map(world: Any, log_dir: Path, n_c: float, e_c: float, half_m: float,
         "east_max_m": e_right}))
 
 
-async def _wait(pred: Callable[[], bool], timeout_s: float) -> bool:
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout_s
-    while loop.time() < end:
-        if pred():
-            return True
-        await asyncio.sleep(0.1)
-    return False
-
-
-def _failure_for(name: str, autopilot: str, t: float, sim: Any) -> list[Any]:
-
-    cells = sim.battery.params.cells
-    if name in ("battery_critical", "battery_cold", "pilot_override", "pilot_after_rc_failsafe",
-                "site_occupied",
-                "occupied_on_landing", "ack_lost",
-                "link_loss_landing", "camera_dead", "no_site_in_view"):
-        out = [Failure.make("battery", t, volt=round(3.40 * cells, 2))]
-        if name == "ack_lost":
-            out.append(Failure.make("ack_drop", t, pct=100, dur=60))
-        return out
-    if name == "motor_failure":
-        return [Failure.make("motor", t, index=2, mul=0.5)]
-    if name == "gps_loss":
-        return [Failure.make("gps_loss", t)]
-    if name == "autopilot_land":
-        if autopilot == "px4":
-            return [Failure.make("battery", t, off=1)]
-        fw = sim.fw
-        for k, v in (("BATT_CRT_VOLT", 10.4), ("BATT_FS_CRT_ACT", 1.0), ("BATT_LOW_TIMER", 2.0)):
-            fw.params[k] = v
-        return [Failure.make("battery", t, volt=10.2)]
-    raise KeyError(name)
-
-
-async def _touchdown_watch(sim: Any, app: Any) -> tuple[float, float, float, float]:
-    """First physical ground contact after the trigger: (t_s, lat, lon, impact speed)."""
-    while True:
-        tr = sim.truth
-        if app.stats.trigger_t_s is not None and (tr.on_ground or tr.landed):
-            return (tr.t_s, tr.lat_deg, tr.lon_deg, tr.touchdown_speed_mps)
-        await asyncio.sleep(0.05)
-
-
-async def _director(name: str, autopilot: str, app: Any, sim: Any, world: Any, links: Any,
-                    res: ScenarioResult) -> None:
-    """Scenario events that depend on what the app does."""
-
-    loop = asyncio.get_running_loop()
-    if name == "pilot_override":
-        await _wait(lambda: app.stats.first_reposition_t_s is not None, 60)
-        await asyncio.sleep(3.0)
-        mode = "LOITER" if autopilot == "ardupilot" else "POSCTL"
-        sim.inject(Failure.make("rc_mode", sim.t_s, mode=mode))
-        res.notes.append(f"pilot switched to {mode} at sim t={sim.t_s:.1f} s")
-    elif name == "pilot_after_rc_failsafe":
-        # as seen beside a real ArduCopter: RC lost → the firmware's RTL (taken over), RC back
-        # ("Radio Failsafe Cleared"), the pilot's switch 0.5 s after the failsafe cleared
-        await _wait(lambda: app.stats.first_reposition_t_s is not None, 60)
-        await asyncio.sleep(2.0)
-        fs_mode = FlightMode.RTL
-        sim.inject(Failure.make("rc_loss", sim.t_s, dur=4.0))
-        res.notes.append(f"RC lost at sim t={sim.t_s:.1f} s for 4 s")
-        await _wait(lambda: app.tracker.state.mode is fs_mode, 10)
-        res.notes.append(f"autopilot {fs_mode.value} at sim t={sim.t_s:.1f} s")
-        await _wait(lambda: not sim.fw.rc_failsafe_active, 10)
-        await asyncio.sleep(0.5)
-        mode = "LOITER" if autopilot == "ardupilot" else "POSCTL"
-        sim.inject(Failure.make("rc_mode", sim.t_s, mode=mode))
-        res.notes.append(f"pilot switched to {mode} at sim t={sim.t_s:.1f} s")
-    elif name == "site_occupied":
-        await _wait(lambda: app.stats.chosen_site is not None, 60)
-        site = app.stats.chosen_site
-        v = app.tracker.state.position
-        if site is None or v is None:
-            return
-        # a car drives in from 15 m east of the site at 5 m/s and parks on it
-        t_sim = sim.t_s
-        lat_s, lon_s = site.lat_deg, site.lon_deg
-        n, e = (float(x) for x in world.latlon_to_ned(lat_s, lon_s))
-        lat0, lon0 = (float(x) for x in world.ned_to_latlon(n, e + 15.0))
-        world.add_object(MovingObject("vehicle", lat0, lon0, (0.0, -5.0), t_sim, t_sim + 3.0,
-                                      heading_deg=270.0))
-        world.add_object(MovingObject("vehicle", lat_s, lon_s, (0.0, 0.0), t_sim + 3.0,
-                                      heading_deg=270.0))
-        res.notes.append(f"a car parks on site {site.rank} ({site.class_name}) at sim "
-                         f"t={t_sim + 3.0:.1f} s")
-    elif name == "occupied_on_landing":
-        # the land command is out (DESCENDING, no motion target) and the vehicle is at 6-7 m
-        await _wait(lambda: app.machine.state == State.DESCENDING and app.machine.target is None
-                    and app.machine.site is not None, 120)
-        site = app.machine.site
-        if site is None:
-            return
-        t_sim = sim.t_s
-        n, e = (float(x) for x in world.latlon_to_ned(site.lat_deg, site.lon_deg))
-        lat0, lon0 = (float(x) for x in world.ned_to_latlon(n, e + 10.0))
-        world.add_object(MovingObject("vehicle", lat0, lon0, (0.0, -5.0), t_sim, t_sim + 2.0,
-                                      heading_deg=270.0))
-        world.add_object(MovingObject("vehicle", site.lat_deg, site.lon_deg, (0.0, 0.0),
-                                      t_sim + 2.0, heading_deg=270.0))
-        res.notes.append(f"a car parks on site {site.rank} during the landing at sim "
-                         f"t={t_sim + 2.0:.1f} s")
-    elif name == "link_loss_landing":
-        await _wait(lambda: app.machine.state == State.DESCENDING, 90)
-        await asyncio.sleep(1.0)
-        sim.inject(Failure.make("link_loss", sim.t_s, dur=6))
-        res.notes.append(f"link lost for 6 s at sim t={sim.t_s:.1f} s")
-    _ = (loop, horizontal_m)
-
-
 def _est_distance_to_site(app: Any) -> float | None:
 
     site, p = app.machine.site, app.tracker.state.position
@@ -642,11 +447,12 @@ def run_scenario(name: str, autopilot: str = "ardupilot", seed: int = 1,
                  log_dir: str | Path | None = None,
                  camera_wh: tuple[int, int] = (1280, 720),
                  vehicle_config: dict[str, Any] | None = None,
-                 params: RunParams | None = None) -> ScenarioResult:
+                 params: RunParams | None = None, depth: bool = True) -> ScenarioResult:
     """One run on virtual time (synchronous wrapper)."""
 
     return vtime.run(run_scenario_async(name, autopilot, seed, log_dir, camera_wh,
-                                        vehicle_config=vehicle_config, params=params))
+                                        vehicle_config=vehicle_config, params=params,
+                                        depth=depth))
 
 
 def run_suite(names: list[str] | None = None, autopilots: tuple[str, ...] = ("ardupilot", "px4"),
@@ -663,61 +469,9 @@ def run_suite(names: list[str] | None = None, autopilots: tuple[str, ...] = ("ar
     return out
 
 
-def summarise(results: list[ScenarioResult]) -> dict[str, Any]:
-    """The bench's headline numbers over a list of runs."""
-    landing_all = [r for r in results if r.landing]
-    safe = [r for r in landing_all if r.touchdown_safe]
-    # every landing that went for a site, wherever it came down ("landed" is within 2 m of
-    # it by definition: counting only those would cap the median)
-    errs = [r.distance_to_site_m for r in landing_all if r.distance_to_site_m is not None
-            and r.glide is None]  # (a glide's is to its aim point: bench/glide.py's figures)
-    errs_mf = [r.distance_to_site_m for r in landing_all
-               if r.distance_to_site_m is not None and r.name == "motor_failure"]
-    t2c = [r.trigger_to_reposition_real_s for r in results
-           if r.trigger_to_reposition_real_s is not None]
-    # the same, only where no monitoring selection was reused (site picked from a fresh frame
-    # after the trigger: battery_cold, the autopilot LAND take-over, thrust loss, stale ones)
-    t2c_scratch = [r.trigger_to_reposition_real_s for r in results
-                   if r.trigger_to_reposition_real_s is not None and not r.preselected]
-    steer = [r for r in landing_all if r.name != "motor_failure"]
-    return {
-        "runs": len(results),
-        "ok": sum(r.ok for r in results),
-        "safe_rate": (len(safe) / len(landing_all)) if landing_all else float("nan"),
-        "touchdown_err_m_p50": float(np.median(errs)) if errs else float("nan"),
-        "touchdown_err_m_p90": float(np.percentile(errs, 90)) if errs else float("nan"),
-        "touchdown_err_motor_m_p50": float(np.median(errs_mf)) if errs_mf else float("nan"),
-        "trigger_to_cmd_s_p50": float(np.median(t2c)) if t2c else float("nan"),
-        "trigger_to_cmd_scratch_s_p50": (float(np.median(t2c_scratch)) if t2c_scratch
-                                         else float("nan")),
-        "scratch_runs": len(t2c_scratch),
-        # landings in which the aircraft steers normally (all but the motor failure, after
-        # which the quad spins and loops ~10 m away as it sinks, like the real one)
-        "safe_rate_steerable": (sum(bool(r.touchdown_safe) for r in steer) / len(steer)
-                                if steer else float("nan")),
-        "crashes": sum(r.crashed for r in results),
-        "yield_ok": all((r.yield_latency_s is not None and r.yield_latency_s <= 0.1 + 1e-6
-                         and r.commands_after_yield == 0)
-                        for r in results if r.name in ("pilot_override",
-                                                        "pilot_after_rc_failsafe")),
-        # commands that move the vehicle or change its mode, sent after a pilot's change
-        "commands_after_yield": sum(r.commands_after_yield for r in results),
-    }
-
-
 # ---------------------------------------------------------------------- fixed-wing engine out
 from companion.glide_run import CASES as GLIDE_CASES  # noqa: E402
 from companion.glide_run import run_glide_async  # noqa: E402
-
-SCENARIOS.update({s.name: s for s in (
-    ScenarioSpec("engine_out", "fixed-wing engine out at 150 m AGL, 5 m/s wind: glide to a "
-                 "strip into the wind (loiter down, final, touchdown)", max_sim_s=240.0,
-                 autopilots=("ardupilot",)),
-    ScenarioSpec("engine_out_low", "fixed-wing engine out at 100 m AGL, no wind",
-                 max_sim_s=180.0, autopilots=("ardupilot",)),
-    ScenarioSpec("engine_out_high", "fixed-wing engine out at 400 m AGL, 10 m/s wind",
-                 max_sim_s=540.0, autopilots=("ardupilot",)),
-)})
 
 
 async def _glide_scenario(name: str, autopilot: str, seed: int, log_dir: str | Path | None,

@@ -58,6 +58,9 @@ F64 = npt.NDArray[np.float64]
 GRAVITY_MPS2 = 9.80665
 
 
+REINIT_LOG_S = 30.0  # the re-initialisation warning at most this often (s)
+
+
 class FusionTimeError(ValueError):
     """A sample's timestamp is not after the filter time (time went backwards)."""
 
@@ -186,6 +189,9 @@ class PoseFusion:
         self._u_last = np.array([[0.0], [0.0], [0.0]])
         self.initialised = False
         self.n_rejected = 0
+        self.reinits = 0  # re-initialisations after consecutive GPS rejects
+        self._reinit_logged_t = -math.inf
+        self._reinit_logged_n = 0
 
     # ---------------------------------------------------------------- model
     def _set_model(self, dt: float) -> None:
@@ -329,7 +335,14 @@ class PoseFusion:
         elif _finite(z):
             self._rejects += 1
             if self._rejects >= self.params.max_consecutive_gps_rejects:
-                log.warning("fusion: %d GPS fixes rejected in a row, re-initialising", self._rejects)
+                self.reinits += 1
+                # said once per REINIT_LOG_S at most (a persistent cause repeats it)
+                if t_s - self._reinit_logged_t >= REINIT_LOG_S:
+                    log.warning("fusion: %d GPS fixes rejected in a row, re-initialising "
+                                "(%d re-initialisations in all, %d since last said)",
+                                self._rejects, self.reinits,
+                                self.reinits - self._reinit_logged_n)
+                    self._reinit_logged_t, self._reinit_logged_n = t_s, self.reinits
                 v = self.kf.x[3:6, 0].copy()
                 self.initialise(self.t_s if self.t_s is not None else t_s, z[:, 0], v)
                 self._gps_t_s = t_s

@@ -210,3 +210,37 @@ def fuse_sites(
                 reasons.append(f"terrain: centre unsafe ({_fail_names(int(terrain.fail[centre]))})")
         out.append(FusedSite(site, not reasons, tuple(reasons), d_valid, d_frac, d_mean, t_frac))
     return tuple(out)
+
+
+def platform_drop_m(heights_m: npt.ArrayLike, step_m: float = 0.5, ring_cells: int = 4
+                    ) -> float:
+    """How far the smooth surface under the centre of a height window stands above the
+    ground around it (m): the cells joined to the centre cell without a step of more than
+    ``step_m`` between 4-neighbours form its patch; if the patch reaches the window's edge it
+    is the continuous ground (0.0); else the drop from its median height to the lower quartile
+    of the ``ring_cells`` wide ring around it (a roof: its height; a field enclosed by hedges:
+    ~0, the ring is higher). The plane fit (:func:`vision.terrain.plane_check`) cannot see a
+    flat roof from inside it; this can, for roofs smaller than the window. (k, k) heights, m;
+    a window with NaN returns 0.0 (nothing known)."""
+    from scipy import ndimage
+
+    h = np.asarray(heights_m, dtype=np.float64)
+    if h.ndim != 2 or min(h.shape) < 3 or not np.all(np.isfinite(h)):
+        return 0.0
+    edge = np.zeros(h.shape, bool)
+    dy, dx = np.abs(np.diff(h, axis=0)) > step_m, np.abs(np.diff(h, axis=1)) > step_m
+    edge[:-1] |= dy
+    edge[1:] |= dy
+    edge[:, :-1] |= dx
+    edge[:, 1:] |= dx
+    lab, _ = ndimage.label(~edge)
+    c = int(lab[h.shape[0] // 2, h.shape[1] // 2])
+    if c == 0:
+        return 0.0  # the centre is on a step itself: the roughness check's case
+    patch = lab == c
+    if patch[0].any() or patch[-1].any() or patch[:, 0].any() or patch[:, -1].any():
+        return 0.0
+    ring = ndimage.binary_dilation(patch, iterations=ring_cells) & ~patch
+    if not ring.any():
+        return 0.0
+    return max(0.0, float(np.median(h[patch]) - np.percentile(h[ring], 25)))

@@ -12,6 +12,7 @@ from sitl.world.io import (
     load_labelled_tile,
     load_world,
     open_world,
+    save_dem,
     save_world,
 )
 from sitl.world.model import (
@@ -41,5 +42,5 @@ __all__ = [
     "SAFE_CLASSES", "SIDECAR_NAME", "TREES", "UNLABELED", "VEGETATION", "VEHICLE", "WATER",
     "Feature", "FootprintLabels", "MovingObject", "ObjectPose", "World", "WorldGenParams",
     "generate_world", "is_safe_class", "load_dem", "load_geotiff", "load_labelled_tile",
-    "load_world", "open_world", "save_world",
+    "load_world", "open_world", "save_dem", "save_world",
 ]

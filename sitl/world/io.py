@@ -214,6 +214,35 @@ def load_dem(
     )
 
 
+def save_dem(world: World, path: str | Path, cell_m: float = 0.5) -> Path:
+    """The world's surface (``ground_alt_amsl_m + elevation_m``, m AMSL) as a north-up WGS84
+    GeoTIFF of ``cell_m`` cells (area mean of the world's pixels), tiled 256 x 256 — what a
+    vehicle's ``[terrain] dem_file`` holds (a DSM: roofs and crowns included). Needs a
+    north-up world with elevation."""
+    import rasterio
+    from rasterio.transform import from_bounds
+
+    if world.elevation_m is None:
+        raise ValueError(f"save_dem: world {world.name!r} has no elevation")
+    if abs(world.heading_deg) > 1e-9 or world.m_per_px_row is not None:
+        raise ValueError("save_dem: wants a north-up world with square pixels")
+    if not 0.05 <= cell_m <= 100.0:
+        raise ValueError(f"save_dem: cell_m must be in [0.05, 100] m, got {cell_m}")
+    w_m, h_m = world.size_m
+    cols, rows = max(2, int(round(w_m / cell_m))), max(2, int(round(h_m / cell_m)))
+    z = cv2.resize(world.elevation_m, (cols, rows), interpolation=cv2.INTER_AREA)
+    # the raster's outer corners (pixel edges, half a pixel out from the corner centres)
+    top, left = world.px_to_latlon(-0.5, -0.5)
+    bottom, right = world.px_to_latlon(world.width_px - 0.5, world.height_px - 0.5)
+    tr = from_bounds(float(left), float(bottom), float(right), float(top), cols, rows)
+    out = Path(path)
+    with rasterio.open(out, "w", driver="GTiff", height=rows, width=cols, count=1,
+                       dtype="float32", crs="EPSG:4326", transform=tr, tiled=True,
+                       blockxsize=256, blockysize=256) as ds:
+        ds.write((z + np.float32(world.ground_alt_amsl_m)).astype(np.float32), 1)
+    return out
+
+
 def open_world(spec: str) -> World:
     """A world from a CLI-style spec: ``generated[:SEED]`` (the procedural world) or a path
     accepted by :func:`load_world` (directory, sidecar YAML, image with sidecar, GeoTIFF)."""

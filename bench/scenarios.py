@@ -18,9 +18,20 @@ take-over, stale pre-selections); safe_rate_steerable = safe rate without the mo
 thrust_loss.tlog, whatever it is told; the app aims off for the predicted loop); cpu_cores / rss_mb / fps = the companion's own process monitoring (MAVLink decode
 of a real recording at its rate + trigger monitor) and selecting at 10 fps on 1280×720 frames,
 fps_capacity = frames per second one core would sustain at the measured CPU cost per frame.
+With fusion and refinement on (issue 15): the CPU worker feeds every decoded telemetry
+message to the capture-time pose fusion (:class:`companion.vision_worker.FramePoses`) and
+applies the site tracks (:class:`companion.site_tracks.AppSiteTracks`, refine on) to every
+selection, as the app does. Elevation scenarios (issue 15; ``--skip-elevation`` /
+``--elevation-only``): the green roof, the steep bank, the hedge and the hillside of
+:mod:`sitl.world.scenes`, each run with the DEM of the world (``[terrain] dem_file``) and
+without, printed side by side; a hazard touchdown = the scene's roof / bank / hedge under the
+true touchdown footprint (the world's labels), or a slope over the footpad limit.
+``--refine on|off``: ``[fusion] refine_sites`` for the suite's runs.
 Last line: ``safe_rate=… touchdown_err_m_p50=… trigger_to_cmd_s_p50=… crashes=…`` followed by
 ``yield_ok=… commands_after_yield=… trigger_to_cmd_scratch_s_p50=… safe_rate_steerable=… cpu_cores=… rss_mb=… fps=…
-fps_capacity=… seeds=…`` (the seed range it used).
+fps_capacity=… elev_hazard_td_depth=… elev_hazard_td_mono=… elev_safe_rate_depth=…
+elev_safe_rate_mono=… elev_runs=… elev_crashes=… refine_sites=… seeds=…`` (the seed range it
+used).
 """
 
 from __future__ import annotations
@@ -232,6 +243,8 @@ def main() -> int:
     ap.add_argument("--autopilots", default="ardupilot,px4")
     ap.add_argument("--log-root", default=None)
     ap.add_argument("--skip-cpu", action="store_true")
+    ap.add_argument("--refine", choices=("default", "on", "off"), default="default",
+                    help="[fusion] refine_sites for the suite's runs (default: the config's)")
     ap.add_argument("--skip-elevation", action="store_true",
                     help="without the elevation scenarios (with / without depth)")
     ap.add_argument("--elevation-only", action="store_true",
@@ -272,11 +285,12 @@ def main() -> int:
     print(hdr)
     print("-" * len(hdr))
     t_all = time.perf_counter()
+    fusion = None if args.refine == "default" else {"refine_sites": args.refine == "on"}
     for seed in seeds:
         for name in names:
             for a in aps:
                 d = Path(args.log_root) / f"{name}-{a}-{seed}" if args.log_root else None
-                r = run_scenario(name, a, seed, d)
+                r = run_scenario(name, a, seed, d, fusion_config=fusion)
                 results.append(r)
 
                 def f(x: float | None, fmt: str = "6.2f") -> str:
@@ -313,7 +327,7 @@ def main() -> int:
           f"cpu_cores={cpu['cpu_cores']:.2f} rss_mb={cpu['rss_mb']:.0f} fps={cpu['fps']:.1f} "
           f"fps_capacity={cpu.get('fps_capacity', float('nan')):.0f} "
           + "".join(f"{k}={v} " for k, v in ev.items())
-          + f"seeds={_seed_text(seeds)}")
+          + f"refine_sites={_refine_text(args.refine)} seeds={_seed_text(seeds)}")
     return 0
 
 
@@ -360,6 +374,15 @@ def _elevation(names: list[str], seeds: list[int], aps: list[str], log_root: str
     return {"elev_hazard_td_depth": hz_d, "elev_hazard_td_mono": hz_m,
             "elev_safe_rate_depth": f"{safe_d:.3f}", "elev_safe_rate_mono": f"{safe_m:.3f}",
             "elev_runs": len(rows[True]) + len(rows[False]), "elev_crashes": crashed}
+
+
+def _refine_text(choice: str) -> str:
+    """``on`` / ``off``: what ``[fusion] refine_sites`` was for the suite's runs."""
+    if choice != "default":
+        return choice
+    from companion.config import FusionConfig
+
+    return "on" if FusionConfig().refine_sites else "off"
 
 
 def _parse_seeds(text: str) -> list[int]:

@@ -203,8 +203,16 @@ class CapturePose:
         v = np.asarray(p.vel_ned_mps, dtype=np.float64)
         ned = buf.frame.to_ned(p.lat_deg, p.lon_deg, p.alt_amsl_m)
         gps_ok = st.gps is None or st.gps.fix_type >= fp.min_fix
-        # metres per companion second (see ClockRate)
+        # metres per companion second (see ClockRate); a new rate restarts the filter there
+        rate0 = self.clock.rate
         v = v * (self.clock.update(t, ned, v) if gps_ok else self.clock.rate)
+        if gps_ok and fus.initialised and abs(self.clock.rate - rate0) > 0.05 * rate0:
+            log.info("capture pose: autopilot/companion clock rate %.2f (was %.2f): fusion "
+                     "restarted", self.clock.rate, rate0)
+            fus.initialise(t, ned, v)
+            self._vel_prev = (t, v)
+            buf.push_fused(fus.state())
+            return
         if gps_ok != self.gps_ok:
             log.info("capture pose: GPS %s", "back" if gps_ok else "lost — position covariance "
                      "grows (dead reckoning)")

@@ -158,7 +158,7 @@ ELEVATION_SCENARIOS: dict[str, ScenarioSpec] = {s.name: s for s in (
                  "limit between two flat fields", scene="steep_bank"),
     ScenarioSpec("hedge", "battery critical over a hedge (a line of bushes) across a field",
                  scene="hedge"),
-    ScenarioSpec("hillside", "battery critical over a 10 deg hillside, the ground 15-25 m above "
+    ScenarioSpec("hillside", "battery critical over a 10 deg hillside, the ground 12-22 m above "
                  "the home altitude", scene="hillside"),
 )}
 

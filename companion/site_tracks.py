@@ -17,7 +17,11 @@ Errors are split in two: the part that differs from frame to frame (pixel noise,
 part of the attitude and position error) is in the ray weights and averages down as views add
 up; the part common to all the track's frames (the correlated GPS error of the fused position,
 the slowly varying attitude error) does not average down and is added to the reported
-covariance as ``cov_common = P_pos,ne + (r s_att,common)^2 I``. The 95 % ellipse is from the
+covariance as ``cov_common = P_pos,ne + r^2 s_c^2 I``. The attitude error is a Gauss–Markov
+process (variance ``s_a^2 = s_att,white^2 + s_att,common^2``, correlation time ``att_tau_s``):
+the mean of it over a track whose rays span T has variance ``s_a^2 g(T / tau)``,
+``g(x) = 2 (x - 1 + e^-x) / x^2`` (1 for one view, ~2 tau / T for long tracks), of which the
+ray weights already count ``s_att,white^2 / n``: ``s_c^2`` is the rest. The 95 % ellipse is from the
 sum. A new ray whose perpendicular miss of the current point exceeds the chi2(2) gate of its
 predicted variance is an outlier (counted, not used). Tracks unseen for ``max_age_s`` end.
 
@@ -38,35 +42,13 @@ import numpy.typing as npt
 from scipy.stats import chi2
 
 from flight.camera import CameraIntrinsics, Mount, r_ned_from_cam, rays_cam_from_pixels
-from flight.geodesy import LocalFrame
 from flight.geometry import CameraPose
+from flight.intersection import TangentFrame
 from flight.uncertainty import Ellipse, ellipse_from_cov
 from flight.validation import check_range
 
 F64 = npt.NDArray[np.float64]
 _ED = np.array([0.0, 0.0, 1.0])
-
-
-class TangentFrame:
-    """The tracker's local frame: equirectangular NED about (lat0, lon0, height 0) with the
-    WGS84 radii there (:meth:`flight.geodesy.LocalFrame.radii_m`). Within 1 km of the origin
-    it differs from the exact tangent plane by < 1 cm horizontally and its vertical by
-    < 0.01 deg — and it costs microseconds where pymap3d costs 0.1 ms per point."""
-
-    def __init__(self, lat0_deg: float, lon0_deg: float) -> None:
-        m_r, n_r = LocalFrame(lat0_deg, lon0_deg, 0.0).radii_m()
-        self.lat0_deg, self.lon0_deg, self.alt0_m = lat0_deg, lon0_deg, 0.0
-        self._m = m_r
-        self._n = n_r * math.cos(math.radians(lat0_deg))
-
-    def to_ned(self, lat_deg: float, lon_deg: float, alt_m: float) -> F64:
-        return np.array([math.radians(lat_deg - self.lat0_deg) * self._m,
-                         math.radians(lon_deg - self.lon0_deg) * self._n, self.alt0_m - alt_m])
-
-    def to_geodetic(self, ned: npt.ArrayLike) -> tuple[float, float, float]:
-        n, e, d = (float(x) for x in np.asarray(ned, dtype=np.float64).reshape(3))
-        return (self.lat0_deg + math.degrees(n / self._m),
-                self.lon0_deg + math.degrees(e / self._n), self.alt0_m - d)
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,6 +69,7 @@ class TrackParams:
       an older fused-position error), (0, 1e6] s.
     alias_radius_m: a track's caller position (its alias) follows a new detection's only
       within this (the caller's own "same site" radius), (0, 50] m.
+    att_tau_s: correlation time of the attitude error, (0, 1e4] s.
     """
 
     assoc_radius_m: float = 1.5
@@ -101,6 +84,7 @@ class TrackParams:
     max_tracks: int = 200
     forget_tau_s: float = 10.0
     alias_radius_m: float = 1.5
+    att_tau_s: float = 3.0
 
     def __post_init__(self) -> None:
         check_range("TrackParams.assoc_radius_m", self.assoc_radius_m, 0.0, 50.0, lo_open=True)
@@ -116,6 +100,7 @@ class TrackParams:
         check_range("TrackParams.max_tracks", self.max_tracks, 1, 10000)
         check_range("TrackParams.forget_tau_s", self.forget_tau_s, 0.0, 1e6, lo_open=True)
         check_range("TrackParams.alias_radius_m", self.alias_radius_m, 0.0, 50.0, lo_open=True)
+        check_range("TrackParams.att_tau_s", self.att_tau_s, 0.0, 1e4, lo_open=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -162,6 +147,7 @@ class _Track:
     last_seen_t: float
     alias_ne: tuple[float, float] | None = None
     ne: tuple[float, float] = (math.nan, math.nan)  # x[:2] as floats (fast association)
+    first_ray_t: float = math.nan
 
 
 class SiteTracks:
@@ -359,11 +345,22 @@ class SiteTracks:
         k.ne = (float(k.x[0]), float(k.x[1]))
         k.n += 1
         k.last_ray_t = t
+        if k.n == 1:
+            k.first_ray_t = t
+
+    def _att_common2(self, k: _Track) -> float:
+        """The attitude error variance (rad^2) common to the track's views (module doc)."""
+        p = self.params
+        sw2 = p.att_white_sigma_rad**2
+        span = min(k.last_ray_t - k.first_ray_t, 2.0 * p.forget_tau_s)  # older views fade
+        x = max(0.0, span) / p.att_tau_s if k.n > 1 else 0.0
+        g = 1.0 if x < 1e-6 else 2.0 * (x - 1.0 + math.exp(-x)) / (x * x)
+        return max(0.0, (sw2 + p.att_common_sigma_rad**2) * g - sw2 / max(1, k.n))
 
     def _estimate(self, k: _Track, o: F64, cpos: F64, t: float) -> SiteEstimate:
         assert self.frame is not None
         rng = float(np.linalg.norm(k.x - o))
-        common = cpos + np.eye(2) * (rng * self.params.att_common_sigma_rad) ** 2
+        common = cpos + np.eye(2) * (rng * rng * self._att_common2(k))
         cov = 0.5 * (k.cov[:2, :2] + k.cov[:2, :2].T) + common
         lat, lon, alt = self.frame.to_geodetic(k.x)
         return SiteEstimate(k.tid, t, (float(k.x[0]), float(k.x[1]), float(k.x[2])), cov,

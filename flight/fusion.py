@@ -343,7 +343,10 @@ class PoseFusion:
                                 self._rejects, self.reinits,
                                 self.reinits - self._reinit_logged_n)
                     self._reinit_logged_t, self._reinit_logged_n = t_s, self.reinits
-                v = self.kf.x[3:6, 0].copy()
+                # at the fix's velocity when it has one: the filter's own may be what was wrong
+                vm = (None if vel_ned_mps is None
+                      else np.asarray(vel_ned_mps, dtype=np.float64).reshape(3))
+                v = vm.copy() if vm is not None and _finite(vm) else self.kf.x[3:6, 0].copy()
                 self.initialise(self.t_s if self.t_s is not None else t_s, z[:, 0], v)
                 self._gps_t_s = t_s
                 return UpdateResult(True, res.nis, "re-initialised after consecutive rejects")

@@ -32,8 +32,8 @@ def _fly(speedup: float, cp: CapturePose | None = None, seconds: float = 60.0,
         vn, ve = speed_mps * math.cos(a), speed_mps * math.sin(a)
         # the arrival jitter of the companion's stamps: up to 20 ms
         t_s = t_c + float(rng.uniform(0.0, 0.02))
-        lat, lon, alt = frame.to_geodetic(n + rng.normal(0, 0.02), e + rng.normal(0, 0.02),
-                                          -100.0)
+        lat, lon, alt = frame.to_geodetic((n + rng.normal(0, 0.02), e + rng.normal(0, 0.02),
+                                           -100.0))
         pos = Position(t_s, lat, lon, alt, 100.0, (vn, ve, 0.0))
         cp.observe(VehicleState(t_s=t_s, position=pos, gps=gps))
     return cp

@@ -11,12 +11,13 @@ procedural world (:func:`sitl.world.generate_world`, with its DSM) with one haza
 * ``hedge``      — a 1.2 m wide, 1.5 m tall line of bushes across the lawn (a green between
   grass and tree crowns, blotchy); labelled vegetation.
 * ``hillside``   — the default world (trees, buildings, roads) on a 10 deg hillside rising
-  away from the home 15 m out, levelling off 30 m above the home: the sites are 15-25 m above
-  the home altitude. Nothing is relabelled (10 deg is standable).
+  away from the home from 5 m out (levelling off 30 m above the home): the hover point is
+  where the ground is 12-22 m above the home altitude. Nothing is relabelled (10 deg is
+  standable).
 
 The lawn scenes clear 90 m around the home (the generator's clear zone) so the hazard sits
 in grass; the hover point is over the hazard (``hover_ne_m``); for the hillside it is chosen
-from the labels in :attr:`Scene.hover_region` (16-29 m up the slope).
+from the labels in :attr:`Scene.hover_region` (12-22 m up the slope).
 """
 
 from __future__ import annotations
@@ -54,7 +55,8 @@ HAZARD_CLASS = {"roof_lawn": BUILDING, "steep_bank": OTHER, "hedge": VEGETATION}
 ROOF_M = (20.0, 14.0, 5.0)  # length, width, height
 BANK_M = (6.0, 12.0)  # rise, run
 HEDGE_M = (1.2, 1.5, 120.0)  # width, height, length
-HILL_DEG, HILL_START_M, HILL_TOP_M = 10.0, 15.0, 30.0
+HILL_DEG, HILL_START_M, HILL_TOP_M = 10.0, 5.0, 30.0
+HILL_HOVER_M = (12.0, 22.0)  # the hover region: this high above the home
 FEATURE_DIST_M = 50.0
 
 
@@ -95,7 +97,7 @@ def elevation_scene(kind: str, seed: int, origin_lat_deg: float, origin_lon_deg:
     along = (xx - cx) * ux + (yy - cy) * uy  # m from the home toward the hazard
     feats = list(base.features)
     hover: tuple[float, float] | None = (FEATURE_DIST_M * un, FEATURE_DIST_M * ue)
-    region = None
+    region: Callable[[Any, Any], Any] | None = None
     if kind == "roof_lawn":
         ln, wd, ht = ROOF_M
         ang = float(rng.uniform(0.0, math.pi))
@@ -141,12 +143,13 @@ def elevation_scene(kind: str, seed: int, origin_lat_deg: float, origin_lon_deg:
                        HILL_TOP_M)
         el += hill.astype(np.float32)
         hover = None
-        lo_m = HILL_START_M + 16.0 / math.tan(math.radians(HILL_DEG))
-        hi_m = HILL_START_M + 29.0 / math.tan(math.radians(HILL_DEG))
+        lo_m, hi_m = (HILL_START_M + z / math.tan(math.radians(HILL_DEG)) for z in HILL_HOVER_M)
 
-        def region(n: Any, e: Any) -> Any:
+        def in_band(n: Any, e: Any) -> Any:
             a = np.asarray(n) * un + np.asarray(e) * ue
             return (a >= lo_m) & (a <= hi_m)
+
+        region = in_band
     world = World(image_bgr=img, labels=lab, origin_lat_deg=origin_lat_deg,
                   origin_lon_deg=origin_lon_deg, m_per_px=base.m_per_px,
                   heading_deg=base.heading_deg, ground_alt_amsl_m=ground_alt_amsl_m,

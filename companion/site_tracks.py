@@ -498,7 +498,8 @@ class AppSiteTracks:
         ``offset_ne_m`` (what the state machine commands). A site detected in this frame (its
         centre pixel's ray from ``pose`` lands within the association radius of it) adds a
         ray; a remembered site takes its track's estimate; sites whose ellipse does not fit
-        their margin are marked not reachable and ranked after the reachable ones."""
+        their margin are marked not reachable and ranked after the reachable ones; sites the
+        depth checks refuse are dropped (no later re-ranking or best effort can choose them)."""
         sites = getattr(res, "sites", ())
         if not sites:
             return res
@@ -533,16 +534,16 @@ class AppSiteTracks:
         out = []
         for g, e in zip(sites, est, strict=True):
             if e is None:
-                la, lo = to_autopilot_frame(g.site.lat_deg, g.site.lon_deg, offset_ne_m)
-                ok = self._depth_ok(g.site.lat_deg, g.site.lon_deg) and g.site.reachable
-                out.append(replace(g, site=replace(g.site, lat_deg=la, lon_deg=lo,
-                                                   reachable=ok)))
+                if self._depth_ok(g.site.lat_deg, g.site.lon_deg):
+                    la, lo = to_autopilot_frame(g.site.lat_deg, g.site.lon_deg, offset_ne_m)
+                    out.append(replace(g, site=replace(g.site, lat_deg=la, lon_deg=lo)))
                 continue
+            if not self._depth_ok(e.lat_deg, e.lon_deg):
+                continue  # not a candidate (a later re-evaluation must not revive it)
             semi = e.ellipse.semi_major_m
             vn, ve, _ = frame.to_ned(pose.lat_deg, pose.lon_deg, 0.0)
             dn, de = e.point_ned_m[0] - vn, e.point_ned_m[1] - ve
             ok = fits_margin(semi, g.site.free_margin_m, self.buffer_m)
-            ok = self._depth_ok(e.lat_deg, e.lon_deg) and ok
             self.refused += int(g.site.reachable and not ok)
             la, lo = to_autopilot_frame(e.lat_deg, e.lon_deg, offset_ne_m)
             s2 = replace(g.site, lat_deg=la, lon_deg=lo, ellipse_95_m=semi,
@@ -558,9 +559,9 @@ class AppSiteTracks:
     def _shifted(self, res: Any, offset_ne_m: tuple[float, float]) -> Any:
         out = []
         for g in res.sites:
-            la, lo = to_autopilot_frame(g.site.lat_deg, g.site.lon_deg, offset_ne_m)
-            ok = self._depth_ok(g.site.lat_deg, g.site.lon_deg) and g.site.reachable
-            out.append(replace(g, site=replace(g.site, lat_deg=la, lon_deg=lo, reachable=ok)))
+            if self._depth_ok(g.site.lat_deg, g.site.lon_deg):
+                la, lo = to_autopilot_frame(g.site.lat_deg, g.site.lon_deg, offset_ne_m)
+                out.append(replace(g, site=replace(g.site, lat_deg=la, lon_deg=lo)))
         return replace(res, sites=self._ranked(out))
 
     @staticmethod

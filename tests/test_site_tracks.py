@@ -261,8 +261,9 @@ def test_a_bad_dem_file_is_a_config_error(tmp_path: object) -> None:
 def test_with_a_dem_a_site_on_the_slope_is_not_flown_to_and_its_height_is_the_dem_s(
         tmp_path: object) -> None:
     """The app's tracks with ``[terrain] dem_file``: a site seen on a 20 deg hillside 40 m
-    east is refused (slope), one on the flat west is kept; the hillside site's ground height
-    is the DEM's (≈ 14.6 m above home), not the flat assumption's."""
+    east is refused (slope: dropped from the candidates), one on the flat west is kept; with a
+    25 deg limit the hillside site's ground height is the DEM's (≈ 14.6 m above home), not the
+    flat assumption's."""
     from companion.config import AppConfig, TerrainConfig
     from companion.sites import PoseAtCapture
 
@@ -272,8 +273,9 @@ def test_with_a_dem_a_site_on_the_slope_is_not_flown_to_and_its_height_is_the_de
     h[:, cols > 0] += cols[cols > 0] * math.tan(math.radians(20.0))
     path = f"{tmp_path}/dem.tif"
     _write_dem(path, h, 1.0)
-    cfg = AppConfig(terrain=TerrainConfig(dem_file=path))
-    for east, ok in ((40.0, False), (-40.0, True)):
+    # a 25 deg limit takes the hillside site too: its height is then the DEM's
+    for east, max_slope, ok in ((40.0, 12.0, False), (-40.0, 12.0, True), (40.0, 25.0, True)):
+        cfg = AppConfig(terrain=TerrainConfig(dem_file=path, max_slope_deg=max_slope))
         app = AppSiteTracks.from_config(cfg, CAM, MOUNT)
         assert "depth from DEM" in app.depth_note()
         lat0, lon0, alt0 = FRAME.to_geodetic((0.0, east, -60.0))
@@ -281,8 +283,11 @@ def test_with_a_dem_a_site_on_the_slope_is_not_flown_to_and_its_height_is_the_de
         site_lat, site_lon, _ = FRAME.to_geodetic((0.0, east, 0.0))
         out = app.apply(_finder_result(site_lat, site_lon, (639.5, 359.5), 5.0), pose,
                         np.eye(2) * 0.09)
+        if not ok:  # refused by depth: not a candidate at all
+            assert out.sites == () and app.refused_depth.get("slope", 0) >= 1
+            continue
         s = out.sites[0].site  # type: ignore[attr-defined]
-        assert s.reachable is ok, (east, app.refused_depth)
+        assert s.reachable, (east, app.refused_depth)
         want = HOME[2] + (east * math.tan(math.radians(20.0)) if east > 0 else 0.0)
         assert s.ground_alt_amsl_m == pytest.approx(want, abs=0.5)
     assert AppSiteTracks.from_config(AppConfig(), CAM, MOUNT).depth_note().startswith(

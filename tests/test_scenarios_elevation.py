@@ -81,21 +81,50 @@ def test_bank_is_steeper_than_the_footpad_limit_and_the_hillside_is_not(scenes) 
 
 
 # ------------------------------------------------------------------ closed loop (seeded)
-# (scenario, seed): what the run without depth does, as bench/scenarios.py prints it
-MONO = {}
+# (scenario, seed) on ArduPilot without depth: (outcome, hazard under the footprint, safe), as
+# bench/scenarios.py prints them (mono picks the green roof; the bank's shading and the
+# hedge's colour keep mono off them on this seed; on the hillside it lands safely, off)
+MONO = {("roof_lawn", 1): ("landed", "roof_lawn", False),
+        ("steep_bank", 1): ("landed", "", True),
+        ("hedge", 1): ("landed", "", True),
+        ("hillside", 1): ("landed", "", True)}
 
 
-def _closed_loop(tmp_path, name: str, seed: int) -> None:
+def _with_depth(tmp_path, name: str, seed: int) -> None:
     from companion.scenarios import run_scenario
 
     dem = run_scenario(name, "ardupilot", seed, tmp_path / "dem", depth=True)
     assert not dem.crashed, dem.notes
+    assert dem.depth is True
     assert dem.outcome == "landed" and dem.touchdown_safe, (dem.outcome, dem.touchdown_class)
     assert dem.touchdown_on == "", dem.touchdown_on
+    assert dem.distance_to_site_m is not None and dem.distance_to_site_m < 1.0
     assert any("depth from DEM" in n for n in _notes(dem)), "the app did not say it has a DEM"
+
+
+def _without_depth(tmp_path, name: str, seed: int) -> None:
+    from companion.scenarios import run_scenario
+
     mono = run_scenario(name, "ardupilot", seed, tmp_path / "mono", depth=False)
     assert not mono.crashed, mono.notes
+    assert any("no depth" in n for n in _notes(mono))
     assert (mono.outcome, mono.touchdown_on, mono.touchdown_safe) == MONO[(name, seed)]
+
+
+def test_roof_lawn_with_depth_lands_on_the_lawn_mono_on_the_roof(tmp_path) -> None:
+    _with_depth(tmp_path, "roof_lawn", 1)
+    _without_depth(tmp_path, "roof_lawn", 1)
+
+
+@pytest.mark.parametrize("name", ["steep_bank", "hedge", "hillside"])
+def test_elevation_scenario_with_depth_lands_safe(tmp_path, name) -> None:
+    _with_depth(tmp_path, name, 1)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["steep_bank", "hedge", "hillside"])
+def test_elevation_scenario_without_depth_is_what_the_bench_prints(tmp_path, name) -> None:
+    _without_depth(tmp_path, name, 1)
 
 
 def _notes(r) -> list[str]:

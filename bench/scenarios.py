@@ -289,6 +289,8 @@ def main() -> int:
     for seed in seeds:
         for name in names:
             for a in aps:
+                if a not in SCENARIOS[name].autopilots:  # (the sitl plane: ArduPilot only)
+                    continue
                 d = Path(args.log_root) / f"{name}-{a}-{seed}" if args.log_root else None
                 r = run_scenario(name, a, seed, d, fusion_config=fusion)
                 results.append(r)

@@ -142,10 +142,12 @@ def _critical_cpu(rows: list[dict[str, Any]]) -> float:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--runs", type=int, default=16, help="runs per pass (default 16)")
+    ap.add_argument("--runs", type=int, default=66,
+                    help="runs per pass (default 66: all of the CI size; short passes measure "
+                    "the workers' start-up and the last run's tail, not the pool)")
     ap.add_argument("--no-ray", action="store_true", help="skip the Ray pass")
-    ap.add_argument("--repeat", type=int, default=2,
-                    help="interleaved passes of each kind (default 2)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="interleaved passes of each kind (default 1)")
     ap.add_argument("--keep", default=None, help="keep the campaign dirs under DIR")
     args = ap.parse_args()
 

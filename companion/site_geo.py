@@ -10,10 +10,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from flight.camera import CameraIntrinsics, Mount
+from flight.geometry import CameraPose
 
 
 @dataclass(frozen=True, slots=True)
@@ -134,3 +136,28 @@ def geolocate_flat(cam: CameraIntrinsics, mount: Mount, pose: PoseAtCapture, px:
     out_ne = ne[0].copy()
     out_ne[~valid] = np.nan
     return FlatGeolocation(out_ne, valid, semi)
+
+
+# ---------------------------------------------------------------- site tracks' helpers
+def camera_pose_of(p: Any) -> CameraPose:
+    """A :class:`CameraPose` from a :class:`companion.sites.PoseAtCapture`."""
+    return CameraPose(p.lat_deg, p.lon_deg, p.alt_amsl_m, p.roll_rad, p.pitch_rad, p.yaw_rad,
+                      p.t_s, np.eye(3) * p.pos_sigma_m**2, np.eye(3) * p.att_sigma_rad**2,
+                      tuple(p.vel_ned_mps))
+
+
+def to_autopilot_frame(lat_deg: float, lon_deg: float, offset_ne_m: tuple[float, float]
+                       ) -> tuple[float, float]:
+    """An absolute (fused-frame) point moved by the autopilot's frame offset
+    (:meth:`companion.capture_pose.CapturePose.frame_offset_ne_m`): what to command."""
+    from flight.geodesy import offset_latlon
+
+    if offset_ne_m == (0.0, 0.0):
+        return lat_deg, lon_deg
+    return offset_latlon(lat_deg, lon_deg, offset_ne_m[0], offset_ne_m[1])
+
+
+def fits_margin(ellipse_95_m: float, free_margin_m: float, buffer_m: float) -> bool:
+    """A site may be flown to only if its 95 % ellipse fits the clear ground around its
+    footprint (the buffer plus the obstacle-free margin): the margin grows with the ellipse."""
+    return ellipse_95_m <= buffer_m + max(0.0, free_margin_m)

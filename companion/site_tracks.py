@@ -41,6 +41,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.stats import chi2
 
+from companion.site_geo import camera_pose_of, fits_margin, to_autopilot_frame  # noqa: F401
 from flight.camera import CameraIntrinsics, Mount, r_ned_from_cam, rays_cam_from_pixels
 from flight.geometry import CameraPose
 from flight.intersection import TangentFrame
@@ -255,8 +256,14 @@ class SiteTracks:
         if self.frame is None:
             self.frame = TangentFrame(pose.lat_deg, pose.lon_deg)
         o, d = self._ray(pose, px)
-        h = h0_amsl_m
-        x = None
+        return self.terrain_cut(o, d, h0_amsl_m, height_fn, iterations, tol_m)
+
+    def terrain_cut(self, o: F64, d: F64, h0_amsl_m: float,
+                    height_fn: Callable[[float, float], float | None],
+                    iterations: int = 20, tol_m: float = 0.02) -> F64 | None:
+        """:meth:`terrain_point` for the ray ``o + r d`` (``frame`` NED, unit ``d``)."""
+        assert self.frame is not None
+        h, x = h0_amsl_m, None
         for i in range(iterations):
             x = self._ground_point(o, d, h)
             if x is None:
@@ -368,30 +375,6 @@ class SiteTracks:
                             float(alt))
 
 
-def camera_pose_of(p: Any) -> CameraPose:
-    """A :class:`CameraPose` from a :class:`companion.sites.PoseAtCapture`."""
-    return CameraPose(p.lat_deg, p.lon_deg, p.alt_amsl_m, p.roll_rad, p.pitch_rad, p.yaw_rad,
-                      p.t_s, np.eye(3) * p.pos_sigma_m**2, np.eye(3) * p.att_sigma_rad**2,
-                      tuple(p.vel_ned_mps))
-
-
-def to_autopilot_frame(lat_deg: float, lon_deg: float, offset_ne_m: tuple[float, float]
-                       ) -> tuple[float, float]:
-    """An absolute (fused-frame) point moved by the autopilot's frame offset
-    (:meth:`companion.capture_pose.CapturePose.frame_offset_ne_m`): what to command."""
-    from flight.geodesy import offset_latlon
-
-    if offset_ne_m == (0.0, 0.0):
-        return lat_deg, lon_deg
-    return offset_latlon(lat_deg, lon_deg, offset_ne_m[0], offset_ne_m[1])
-
-
-def fits_margin(ellipse_95_m: float, free_margin_m: float, buffer_m: float) -> bool:
-    """A site may be flown to only if its 95 % ellipse fits the clear ground around its
-    footprint (the buffer plus the obstacle-free margin): the margin grows with the ellipse."""
-    return ellipse_95_m <= buffer_m + max(0.0, free_margin_m)
-
-
 class AppSiteTracks:
     """The app's use of :class:`SiteTracks` (one owner: the app's event loop; inputs are frozen
     results and poses). ``enabled`` False: results pass through unchanged.
@@ -477,6 +460,31 @@ class AppSiteTracks:
             return fs
         la, lo, _ = tr.frame.to_geodetic((alias[0], alias[1], 0.0))
         return replace(fs, lat_deg=float(la), lon_deg=float(lo))
+
+    def reach_with_depth(self, reaches: Callable[[float, float, float], bool], pose: Any
+                         ) -> Callable[[float, float, float], bool]:
+        """The finder's ``reach(dn, de, agl)`` also needing the depth checks where the flat
+        point (dn, de) of ``pose`` really is (ray cut with the DEM): refused sites then do not
+        crowd fit ones out of the finder's ``max_sites`` (a green roof filling the view)."""
+        check, height = self.site_check_fn, self.ground_alt_fn
+        if check is None or height is None:
+            return reaches
+        tr = self.tracks
+        cp = camera_pose_of(pose)
+        if tr.frame is None:
+            tr.frame = TangentFrame(pose.lat_deg, pose.lon_deg)
+        o, _ = tr._ray(cp, (tr.cam.cx_px, tr.cam.cy_px))
+        vn, ve, _ = tr.frame.to_ned(pose.lat_deg, pose.lon_deg, 0.0)
+        g_down = -(pose.ground_alt_amsl_m - tr.frame.alt0_m)
+
+        def fn(dn: float, de: float, agl_m: float) -> bool:
+            if not reaches(dn, de, agl_m):
+                return False
+            d = np.array([vn + dn, ve + de, g_down]) - o
+            x = tr.terrain_cut(o, d / np.linalg.norm(d), pose.ground_alt_amsl_m, height)
+            la, lo, _ = tr.frame.to_geodetic(x if x is not None else (vn + dn, ve + de, 0.0))
+            return check(float(la), float(lo)) is None
+        return fn
 
     def _depth_ok(self, lat: float, lon: float) -> bool:
         if self.site_check_fn is None:

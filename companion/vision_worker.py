@@ -325,10 +325,14 @@ class VisionWorker:
                 return
             await asyncio.sleep(VERIFY_RETRY_S)
 
+    def _reach(self, snap: VisionSnapshot, pose: PoseAtCapture) -> Any:  # issue 15: depth
+        return self.tracks.reach_with_depth(snap.reach.reaches, pose) if self.tracks else \
+            snap.reach.reaches
+
     async def _preselect(self, frame: Frame, pose: PoseAtCapture) -> None:
         snap = self.snapshot()
         res = await self.compute(functools.partial(
-            self.finder.find, frame.image_bgr, pose, snap.reach.reaches, overlay=False))
+            self.finder.find, frame.image_bgr, pose, self._reach(snap, pose), overlay=False))
         res = self.tracks.apply_frame(res, pose) if self.tracks else res  # issue 15
         self.recorder.wall(res.wall_s)
         if res.usable:
@@ -352,7 +356,7 @@ class VisionWorker:
                                    spinning=pred.spinning)
                 self.status(f"FL: {pred.words()}", MAV_SEVERITY_CRITICAL)
         res = await self.compute(functools.partial(
-            self.finder.find, frame.image_bgr, pose, snap.reach.reaches, urgent=urgent,
+            self.finder.find, frame.image_bgr, pose, self._reach(snap, pose), urgent=urgent,
             prefer_ne_m=prefer, clearance_m=clearance))
         res = self.tracks.apply_frame(res, pose) if self.tracks else res  # issue 15
         self.recorder.record(res, Purpose.SELECT)

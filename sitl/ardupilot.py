@@ -12,36 +12,22 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from sitl.autopilot import Firmware, M
+from sitl.ardupilot_modes import COPTER_MODES, COPTER_NEEDS_POS, PLANE_MODES, STREAM_GROUPS
+from sitl.ardupilot_telemetry import _ArduPilotTelemetry
+from sitl.autopilot import M
 from sitl.coldstart import ColdStart
 
-COPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
-                6: "RTL", 7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 16: "POSHOLD",
-                17: "BRAKE", 21: "SMART_RTL"}
-COPTER_NEEDS_POS = {3, 4, 5, 6, 7, 16, 17, 21}
-PLANE_MODES = {0: "MANUAL", 1: "CIRCLE", 2: "STABILIZE", 5: "FBWA", 6: "FBWB", 7: "CRUISE",
-               10: "AUTO", 11: "RTL", 12: "LOITER", 13: "TAKEOFF", 15: "GUIDED"}
+__all__ = ["COPTER_MODES", "COPTER_NEEDS_POS", "PLANE_MODES", "STREAM_GROUPS", "ArduPilotBase"]
 
-# REQUEST_DATA_STREAM groups (ArduPilot GCS_MAVLink stream tables, the messages simulated)
-STREAM_GROUPS = {
-    M.MAV_DATA_STREAM_RAW_SENSORS: ("RAW_IMU", "SCALED_PRESSURE"),
-    M.MAV_DATA_STREAM_EXTENDED_STATUS: ("SYS_STATUS", "GPS_RAW_INT", "POSITION_TARGET_GLOBAL_INT",
-                                        "MISSION_CURRENT"),
-    M.MAV_DATA_STREAM_RC_CHANNELS: ("SERVO_OUTPUT_RAW", "RC_CHANNELS"),
-    M.MAV_DATA_STREAM_POSITION: ("GLOBAL_POSITION_INT", "LOCAL_POSITION_NED"),
-    M.MAV_DATA_STREAM_EXTRA1: ("ATTITUDE", "SIMSTATE"),
-    M.MAV_DATA_STREAM_EXTRA2: ("VFR_HUD",),
-    M.MAV_DATA_STREAM_EXTRA3: ("SYSTEM_TIME", "BATTERY_STATUS", "EKF_STATUS_REPORT",
-                               "DISTANCE_SENSOR", "EXTENDED_SYS_STATE", "VIBRATION"),
-}
 _FLAG_CUSTOM = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-_SYS_PRESENT = 0x5371FC2F
-_SYS_ENABLED = 0x52619C2F
-_SYS_HEALTH = 0x57719C2F
-_ZXY = M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
 
 
-class ArduPilotBase(Firmware):
+class ArduPilotBase(_ArduPilotTelemetry):
+    """The ArduPilot flavour: identity, parameters, RC and modes, commands, arming, texts; the
+    failsafes (:mod:`sitl.ardupilot_failsafes`) and message builders
+    (:mod:`sitl.ardupilot_telemetry`) are mixed in."""
+
+
     MAV_AUTOPILOT = M.MAV_AUTOPILOT_ARDUPILOTMEGA
     GPS_FIX_OK = 6
     MODES: dict[int, str] = COPTER_MODES
@@ -52,21 +38,13 @@ class ArduPilotBase(Firmware):
         super().__init__(sim)
         self.mode = 0
         self.mode_name = self.MODES[0]
-        self.failsafe_critical = False
-        self.health_clear = 0  # SYS_STATUS health bits cleared by failsafes
         self.rc = [1500, 1500, 1000, 1500, 1800, 1000, 1000, 1800]
         self.rc_override: list[int] = [0] * 8
         self._rc_slot = self._mode_slot(self.rc[4])
-        self._rc_lost_t: float | None = None
-        self._rc_failsafe = False
-        self._gcs_failsafe = False
-        self._batt_below_t = [None, None]  # low, critical
-        self._batt_level = 0  # 0 ok, 1 low, 2 critical
         self._hb_next = 0.0
         self._later: list[tuple[float, int, str]] = []
         self._prearm_next = float("inf")
         self._yaw_aligned = False
-        self.ekf_failsafe = False
         self._pos_bad_t: float | None = None
         self.spool_until = 0.0
         self.takeoff_alt_d: float | None = None
@@ -185,14 +163,6 @@ class ArduPilotBase(Firmware):
     def on_msg_HEARTBEAT(self, msg: Any) -> None:
         super().on_msg_HEARTBEAT(msg)
 
-    def on_gcs_heartbeat(self, msg: Any) -> None:
-        if msg.get_srcSystem() == int(self.p("SYSID_MYGCS")):
-            self.last_gcs_hb_t = self.t
-            if self._gcs_failsafe:
-                self._gcs_failsafe = False
-                self.statustext(M.MAV_SEVERITY_WARNING, "GCS Failsafe Cleared")
-                self._recompute_critical()
-
     def on_msg_REQUEST_DATA_STREAM(self, msg: Any) -> None:
         if not self._addressed_to_me(msg):
             return
@@ -261,27 +231,6 @@ class ArduPilotBase(Firmware):
                 self.rc_override[int(self.p("FLTMODE_CH")) - 1] = pwm_for_slot[slot]
                 self._check_mode_switch()
                 return
-
-    @property
-    def rc_failsafe_active(self) -> bool:
-        """The firmware's RC-loss failsafe is on (for scenario directors)."""
-        return self._rc_failsafe
-
-    def rc_lost(self, throttle_950: bool = False) -> None:
-        super().rc_lost()
-        self._rc_lost_t = self.t - (0.99 if throttle_950 else 0.0)
-        if throttle_950:
-            self.rc[2] = 950
-
-    def rc_regained(self) -> None:
-        super().rc_regained()
-        self._rc_lost_t = None
-        self.rc[2] = 1000
-        if self._rc_failsafe:
-            self._rc_failsafe = False
-            self.statustext(M.MAV_SEVERITY_WARNING, "Radio Failsafe Cleared")
-            self.health_clear &= ~M.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
-            self._recompute_critical()
 
     # ---------------------------------------------------------------- modes
 
@@ -464,186 +413,17 @@ class ArduPilotBase(Firmware):
             self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: Battery 1 low voltage failsafe")
             self.statustext(M.MAV_SEVERITY_CRITICAL, "PreArm: Battery failsafe")
 
-    # ---------------------------------------------------------------- failsafes
-
-    def _recompute_critical(self) -> None:
-        self.failsafe_critical = bool(self._batt_level or self._gcs_failsafe or
-                                      self._rc_failsafe or self.ekf_failsafe)
-
-    def failsafe_action(self, action_mode: int) -> None:
-        """Failsafes enter LAND with ArduPilot's 4 s pause (set_mode_land_with_pause)."""
-        if self.mode != action_mode:
-            r = self.try_set_mode(action_mode, reason="failsafe")
-            if r != M.MAV_RESULT_ACCEPTED and action_mode != 9:
-                self.try_set_mode(9 if self.MODES is COPTER_MODES else self.RTL_MODE)
-            if self.mode == 9:
-                self.land_pause_until = self.t + 4.0
-
-    land_pause_until = 0.0
-
-    def check_battery(self) -> None:
-        if int(self.p("BATT_MONITOR")) == 0:
-            return
-        v = self.sim.battery.voltage_v
-        used = self.sim.battery.consumed_mah
-        timer = self.p("BATT_LOW_TIMER")
-        for level, vname, mname in ((2, "BATT_CRT_VOLT", "BATT_CRT_MAH"),
-                                    (1, "BATT_LOW_VOLT", "BATT_LOW_MAH")):
-            thr = self.p(vname)
-            below = thr > 0 and v < thr
-            idx = level - 1
-            if below:
-                if self._batt_below_t[idx] is None:
-                    self._batt_below_t[idx] = self.t  # type: ignore[call-overload]
-            else:
-                self._batt_below_t[idx] = None  # type: ignore[call-overload]
-            mah = self.p(mname)
-            cap = self.p("BATT_CAPACITY")
-            by_mah = mah > 0 and cap - used < mah
-            t0 = self._batt_below_t[idx]
-            fired = by_mah or (t0 is not None and self.t - t0 >= timer)
-            if fired and self._batt_level < level:
-                self._batt_level = level
-                word = "critical" if level == 2 else "low"
-                self.statustext(M.MAV_SEVERITY_WARNING,
-                                f"Battery 1 is {word} {v:.2f}V used {used:.0f} mAh")
-                self.statustext(M.MAV_SEVERITY_WARNING, "Battery Failsafe")
-                self.health_clear |= M.MAV_SYS_STATUS_SENSOR_BATTERY
-                self._recompute_critical()
-                act = int(self.p("BATT_FS_CRT_ACT" if level == 2 else "BATT_FS_LOW_ACT"))
-                if self.armed and not self.landed and act:
-                    self.failsafe_action(self.batt_action_mode(act))
-                break
-
-    def batt_action_mode(self, act: int) -> int:
-        return {1: 9, 2: 6, 3: 21, 4: 21, 5: 9}.get(act, 9)
-
-    def check_gcs(self) -> None:
-        en = int(self.p("FS_GCS_ENABLE"))
-        if not en or self.last_gcs_hb_t is None or not self.armed or self._gcs_failsafe:
-            return
-        if self.t - self.last_gcs_hb_t > self.p("FS_GCS_TIMEOUT"):
-            self._gcs_failsafe = True
-            self.statustext(M.MAV_SEVERITY_WARNING, "GCS Failsafe")
-            self._recompute_critical()
-            if not self.landed:
-                self.failsafe_action(9 if en == 5 else self.RTL_MODE)
-
-    def check_rc(self) -> None:
-        if self._rc_lost_t is None or self._rc_failsafe:
-            return
-        if self.t - self._rc_lost_t >= 1.0 and int(self.p("FS_THR_ENABLE")):
-            self._rc_failsafe = True
-            self.statustext(M.MAV_SEVERITY_WARNING, "Radio Failsafe")
-            self._recompute_critical()
-            if self.armed and not self.landed:
-                self.failsafe_action(self.RTL_MODE)
-        if self._rc_failsafe:
-            self.health_clear |= M.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
-
-    # ---------------------------------------------------------------- builders
-
-    def build_HEARTBEAT(self) -> Any:
-        return self.mav.heartbeat_encode(self.MAV_TYPE, self.MAV_AUTOPILOT, self.base_mode(),
-                                         self.mode, self.system_status(), 3)
-
-    def build_AUTOPILOT_VERSION(self) -> Any:
-        return self.mav.autopilot_version_encode(
-            64495, 67567616, 0, 0, 0, [57, 48, 55, 48, 48, 57, 55, 55], [0] * 8, [0] * 8, 0, 0,
-            0, [55, 100, 49, 50, 49, 57, 99, 55, 99, 52, 99, 53, 52, 48, 52, 97, 97, 0])
-
-    def home_q(self) -> list[float]:
-        nan = float("nan")
-        return [nan, nan, nan, nan]
-
     def _cold_failures(self) -> tuple[str, ...]:
         """The cold boot's failing arming checks now, for the current mode."""
         if self.cold is None:
             return ()
         return self.cold.arm_failures(self.t, self.mode in self.NEEDS_POS)
 
-    def build_HOME_POSITION(self) -> Any:
-        if self.cold is not None and not self.cold.home_set(self.t):
-            return None  # no home until the EKF origin is set
-        return super().build_HOME_POSITION()
-
     def update_sensors(self, dt: float) -> None:
         super().update_sensors(dt)
         if (self.cold is not None and not self.ekf_ready and self.gps_enabled
                 and self.cold.gps_fixed(self.t)):
             self.gps_fix, self.gps_sats = self.GPS_FIX_OK, 10  # fix long before the EKF uses it
-
-    def sys_health(self) -> int:
-        h = _SYS_HEALTH & ~self.health_clear
-        if self.armed:
-            h |= _ZXY
-        cold_failing = self.cold is not None and bool(self._cold_failures())
-        if cold_failing or (self.cold is None and not self.ekf_ready) or self._batt_level:
-            h &= ~M.MAV_SYS_STATUS_PREARM_CHECK
-        if not self.pos_ok and self.ekf_failsafe:
-            h &= ~M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-        return h
-
-    def build_SYS_STATUS(self) -> Any:
-        b = self.sim.battery
-        en = _SYS_ENABLED | (_ZXY if self.armed else 0)
-        return self.mav.sys_status_encode(
-            _SYS_PRESENT, en, self.sys_health(), 0, int(b.voltage_v * 1000),
-            int(b.current_a * 100), int(round(b.remaining_frac * 100)), 0, 0, 0, 0, 0, 0)
-
-    def charge_state(self) -> int:
-        return (M.MAV_BATTERY_CHARGE_STATE_OK, M.MAV_BATTERY_CHARGE_STATE_LOW,
-                M.MAV_BATTERY_CHARGE_STATE_CRITICAL)[self._batt_level]
-
-    def build_BATTERY_STATUS(self) -> Any:
-        b = self.sim.battery
-        volts = [int(b.voltage_v * 1000)] + [65535] * 9
-        return self.mav.battery_status_encode(
-            0, 0, 0, 32767, volts, int(b.current_a * 100), int(b.consumed_mah), 0,
-            int(round(b.remaining_frac * 100)), 0, self.charge_state(), [0, 0, 0, 0], 0, 0)
-
-    def ekf_flags(self) -> int:
-        if not self.ekf_ready:
-            return 0 if self.cold is None else self.cold.ekf_flags(self.t)
-        if self.pos_ok:
-            return 0x33F
-        if self.gps_lost_t is not None and self.t - self.gps_lost_t > 15.3:
-            return 0xA7
-        return 0x25
-
-    def build_EKF_STATUS_REPORT(self) -> Any:
-        bad = not self.pos_ok
-        return self.mav.ekf_status_report_encode(self.ekf_flags(), 0.003, 1.2 if bad else 0.0004,
-                                                 0.0001, 0.03, 0.0, 0.0)
-
-    def build_VFR_HUD(self) -> Any:
-        v = self.truth_vel()
-        alt = self.ned_to_geo(*self.est_pos_ned())[2]
-        tr = self.sim.truth
-        return self.mav.vfr_hud_encode(tr.airspeed_mps, math.hypot(v[0], v[1]),
-                                       int(self.heading_deg()), int(round(self.throttle() * 100)),
-                                       alt, -v[2])
-
-    def build_RC_CHANNELS(self) -> Any:
-        ch = [self.rc_value(i) for i in range(8)] + [0] * 10
-        return self.mav.rc_channels_encode(self.time_boot_ms, 8, *ch, 255)
-
-    def build_SIMSTATE(self) -> Any:
-        tr = self.sim.truth
-        return self.mav.simstate_encode(tr.roll_rad, tr.pitch_rad, tr.yaw_rad, 0.0, 0.0, -9.8,
-                                        0.0, 0.0, 0.0, int(round(tr.lat_deg * 1e7)),
-                                        int(round(tr.lon_deg * 1e7)))
-
-    def build_VIBRATION(self) -> Any:
-        return self.mav.vibration_encode(self.time_usec, 0.01, 0.01, 0.01, 0, 0, 0)
-
-    def build_POSITION_TARGET_GLOBAL_INT(self) -> Any:
-        if self.target_geo_echo is None:
-            return None
-        lat, lon, alt = self.target_geo_echo
-        return self.mav.position_target_global_int_encode(
-            self.time_boot_ms, 0, 0x0FF8, int(round(lat * 1e7)), int(round(lon * 1e7)), alt,
-            0, 0, 0, 0, 0, 0, 0, 0)
 
     # ---------------------------------------------------------------- update
 

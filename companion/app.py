@@ -20,7 +20,8 @@ at a time), :class:`companion.vision_worker.VisionWorker` (one vision job at a t
 frozen :class:`~companion.vision_worker.VisionSnapshot`, never the app),
 :class:`companion.thrust_loss.ThrustLossGuidance` (drift prediction, aim-off, re-aim) and the
 pure policies of :mod:`companion.policies` (touchdown detector, re-check / pre-select timing,
-pre-selection reuse, re-send after a link loss, the response watch). Every decision goes to the
+pre-selection reuse, re-send after a link loss, the response watch), which the per-tick watches
+of :mod:`companion.app_watches` (a mixin) consult. Every decision goes to the
 journal and to the GCS as STATUSTEXT.
 
 Trigger → first command: a monitoring selection younger than ``preselect_max_age_s``
@@ -42,6 +43,7 @@ from collections.abc import Awaitable, Callable
 from typing import Any
 
 from companion import statemachine as sm
+from companion.app_watches import _TickWatches
 from companion.camera_setup import camera_from_config
 from companion.camera_source import FrameSource
 from companion.capture_pose import CaptureFusionParams
@@ -50,21 +52,16 @@ from companion.controllability import ControllabilityParams, ResponseCheck, asse
 from companion.executor import COMMAND_KINDS, CommandExecutor, Motion
 from companion.glide_supervisor import attach as attach_glide
 from companion.journal import Journal
-from companion.observe import ground_alt_m, observe
+from companion.observe import observe
 from companion.operator import MAV_CMD_USER_1, mavlink_requests
 from companion.policies import (
     Touchdown,
-    closing,
-    preselect_due,
-    preselect_usable,
-    recheck_due,
-    resend_after_link,
 )
 from companion.reach import DriftPrediction
 from companion.reachable import ReachSnapshot
 from companion.site_tracks import AppSiteTracks
 from companion.sites import SiteFinder
-from companion.stats import AppStats, touchdown_data, track_data
+from companion.stats import AppStats, touchdown_data
 from companion.thrust_loss import ThrustLossGuidance
 from companion.triggers import Cause, Severity, TriggerInputs, TriggerMonitor
 from companion.vision_worker import (
@@ -78,7 +75,7 @@ from flight.adapters.base import AutopilotAdapter
 from flight.camera import CameraIntrinsics, Mount
 from flight.link import MavLink
 from flight.modes import CommandKind, ModeAttribution, ModeCause
-from flight.telemetry import LandedState, VehicleState
+from flight.telemetry import VehicleState
 
 log = logging.getLogger(__name__)
 
@@ -90,7 +87,7 @@ MAV_TYPE_GCS = 6
 __all__ = ["MAV_CMD_USER_1", "MAV_TYPE_GCS", "AppStats", "ForcedLandingApp", "camera_from_config"]
 
 
-class ForcedLandingApp:
+class ForcedLandingApp(_TickWatches):
     """The supervisor. ``await app.run()`` until ``app.stop()`` (or ``duration_s``)."""
 
     def __init__(self, cfg: AppConfig, link: MavLink, adapter: AutopilotAdapter,
@@ -532,107 +529,3 @@ class ForcedLandingApp:
         if self.glide is not None:  # fixed-wing glide hook
             self.glide.tick(now)
         self._dispatch(sm.Tick())
-
-    def _watch_touchdown(self, st: VehicleState, now: float) -> None:
-        """Our own land detector (:class:`companion.policies.Touchdown`)."""
-        p = st.position
-        if p is None:
-            return
-        g = ground_alt_m(st)
-        agl = p.alt_amsl_m - g if g is not None else p.alt_rel_m
-        self._touch, landed = self._touch.update(now, agl, p.vel_ned_mps,
-                                                 self.machine.state in sm.ACTIVE)
-        if landed:
-            self.journal.write("note", now, text=(
-                "touchdown detected from telemetry (still on the ground for 3 s); the "
-                f"autopilot reports {st.landed_state.name if st.landed_state else 'nothing'}"))
-
-    def _maybe_reaim(self, now: float) -> None:
-        """After a thrust loss, while going for a site: every ``motor_failure_reaim_s`` the
-        drift is predicted afresh and the aimed-off reposition sent again."""
-        v = self._vehicle(self.tracker.state)
-        site_repo = self.thrust.site_reposition
-        if site_repo is None or not self.thrust.reaim_due(
-                now, self._urgent(), self._silenced, self.machine.state, v,
-                self._ctx().link_ok):
-            return
-        self._command(site_repo, now)
-
-    def _track(self, st: VehicleState, now: float) -> None:
-        data = track_data(st, self.machine.state, self._truth())
-        if data is not None:
-            self.journal.write("track", now, **data)
-
-    def _resend_after_link(self) -> None:
-        if self._silenced:
-            return
-        self.journal.write("note", self.now(), text="link back: re-sending the last command")
-        a = resend_after_link(self.machine, self.tracker.state.mode)
-        if a is not None:
-            self._command(a, self.now())
-
-    def _watch_response(self, st: VehicleState, now: float) -> None:
-        """Does the vehicle respond to the first command (:class:`ResponseCheck`)?"""
-        r, m = self._response, self.machine
-        if r is None or r.done or m.target is None or m.state not in sm.COMMANDING:
-            return
-        v = self._vehicle(st)
-        if v is None or st.position is None:
-            return
-        tg = m.target
-        d, closing_mps = closing(v.lat_deg, v.lon_deg, tg.lat_deg, tg.lon_deg,
-                                 st.position.vel_ned_mps)
-        if not self._ctx().link_ok:
-            return
-        if r.update(now, d, closing_mps) is False:
-            self.journal.write("controllability", now, ok=False,
-                               detail="no response to the first command")
-            self._dispatch(sm.Controllability(False, "no response to first command"))
-
-    # ------------------------------------------------------------------ vision
-    def _maybe_recheck(self, now: float) -> None:
-        """Fresh frames on the way to the site and a watch over the footprint in the final
-        descent (:func:`companion.policies.recheck_due`): two frames in a row with an
-        obstacle in it abort the landing (climb, next site)."""
-        m = self.machine
-        if m.site is None or not self.camera_ok or self.vision.busy():
-            return
-        v = self._vehicle(self.tracker.state) if m.state == sm.State.DESCENDING else None
-        purpose = recheck_due(m, now, self._last_recheck_t, v.agl_m if v else None,
-                              self.cfg.selection.min_agl_m)
-        if purpose is None:
-            return
-        self._last_recheck_t = now
-        self._request_vision(sm.RequestSelection(purpose, m.site))
-
-    def _request_vision(self, req: sm.RequestSelection) -> None:
-        if req.purpose is sm.Purpose.SELECT and self._use_preselect():
-            return
-        self.vision.request(req)
-
-    def _use_preselect(self) -> bool:
-        """At a trigger: the monitoring selection, if fresh, answers at once (re-evaluated from
-        where the vehicle is now); a fresh frame confirms the site on the way."""
-        pre = self.vision.preselect
-        now = self.now()
-        v = self._vehicle(self.tracker.state)
-        if pre is None or not preselect_usable(
-                pre[0], now, self.cfg.selection.preselect_max_age_s, self._urgent(),
-                v is not None and v.position_ok):
-            return False
-        assert v is not None
-        self.stats.preselected = True
-        return self.vision.answer_from_preselect(v, self.reach_snapshot().reaches, now)
-
-    def _maybe_preselect(self, now: float) -> None:
-        if self.camera is None or self.vision.busy():
-            return
-        st = self.tracker.state
-        flying = st.armed and st.landed_state != LandedState.ON_GROUND
-        v = self._vehicle(st)
-        if not preselect_due(self.cfg.selection.preselect_hz, self.machine.state, now,
-                             self._last_preselect_t, flying, v.agl_m if v else None,
-                             self.cfg.selection.min_agl_m):
-            return
-        self._last_preselect_t = now
-        self.vision.start_preselect()

@@ -57,7 +57,7 @@ def _worlds(split: str, seeds: tuple[int, ...]) -> list[Any]:
 
 
 def _synthetic(n_worlds: int) -> list[Any]:
-    from companion.cli_vision import SYNTH_SEED0, render_synthetic_frames
+    from companion.synthetic_frames import SYNTH_SEED0, render_synthetic_frames
     from vision.train_cells import CellImage
 
     out = []

@@ -4,12 +4,22 @@ Heavy imports stay inside the handlers (the CLI must start fast and ``--help`` m
 when an optional part is missing).
 """
 
+# Lazy imports by design: a handler imports inside itself whatever loads numpy, pymavlink,
+# cv2, scipy, the app or the simulator, so `forcedland --help` (which imports every cli module)
+# starts fast; tests/test_walls.py checks that companion.cli loads none of them and that only
+# such imports are deferred.
+
 from __future__ import annotations
 
 import argparse
+import asyncio
+import dataclasses
 import json
 import sys
 from typing import Any
+
+from companion.config import ConfigError, defaults_toml, load_config
+from flight.errors import FlightError
 
 
 def register(sub: Any) -> None:
@@ -61,8 +71,6 @@ def register(sub: Any) -> None:
 
 
 def _cmd_config(args: argparse.Namespace) -> int:
-    from companion.config import ConfigError, defaults_toml, load_config
-
     if args.print_defaults:
         sys.stdout.write(defaults_toml())
         return 0
@@ -79,8 +87,6 @@ def _cmd_config(args: argparse.Namespace) -> int:
 
 
 def _load_cfg(path: str | None) -> Any:
-    from companion.config import ConfigError, load_config
-
     try:
         return load_config(path)
     except ConfigError as e:
@@ -103,9 +109,6 @@ def _cmd_trigger(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    import asyncio
-    import dataclasses
-
     from companion.run import run_app
 
     cfg = _load_cfg(args.config)
@@ -120,8 +123,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                                                   source=args.camera))
     if args.log_dir:
         cfg = dataclasses.replace(cfg, log=dataclasses.replace(cfg.log, log_dir=args.log_dir))
-    from companion.config import ConfigError
-    from flight.errors import FlightError
 
     try:
         return asyncio.run(run_app(cfg, duration_s=args.duration_s))

@@ -18,14 +18,23 @@
     and ``statustext`` when one arrives.
 """
 
+# Lazy imports by design: a handler imports inside itself whatever loads numpy, pymavlink,
+# cv2, scipy, the app or the simulator, so `forcedland --help` (which imports every cli module)
+# starts fast; tests/test_walls.py checks that companion.cli loads none of them and that only
+# such imports are deferred.
+
 from __future__ import annotations
 
 import argparse
+import asyncio
 import json
 import math
 import sys
 from collections.abc import Callable
 from typing import Any
+
+from flight.errors import FlightError, NotReady
+from flight.tlog import iter_tlog
 
 _SITL_HOMES = ((-35.363261, 149.165230), (47.397743, 8.545594))  # ArduPilot CMAC, PX4 Zurich
 READY_TIMEOUT_S = 120.0  # a cold real ArduCopter is armable ~44 s after launch at 1x
@@ -178,8 +187,6 @@ def _cmd_state(args: argparse.Namespace) -> int:
     from flight.state import StateTracker, tlog_messages
 
     if args.tlog:
-        from flight.tlog import iter_tlog
-
         tracker = StateTracker(statustext_max=100000)
         tl = _Timeline(args.jsonl)
         first = next(iter(iter_tlog(args.tlog)), None)
@@ -191,15 +198,11 @@ def _cmd_state(args: argparse.Namespace) -> int:
             if tracker.update(msg, t_s):
                 tl.feed(tracker, t_s)
         return 0
-    import asyncio
 
     return asyncio.run(_state_live(args))
 
 
 async def _state_live(args: argparse.Namespace) -> int:
-    import asyncio
-
-    from flight.errors import FlightError
     from flight.link import MavLink
     from flight.state import StateTracker
 
@@ -237,8 +240,6 @@ async def _state_live(args: argparse.Namespace) -> int:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    import asyncio
-
     return asyncio.run(_check(args))
 
 
@@ -289,7 +290,6 @@ async def check_link(link: Any, autopilot: str = "auto", fly_test: bool = False,
     """The ``check`` report as a dict (also used by tests against the simulator).
     ``progress(unmet_checks, waited_s)`` is called while ``--fly-test`` waits for readiness."""
     from flight.adapters import distance_m, make_adapter
-    from flight.errors import FlightError, NotReady
     from flight.link import mavlink
 
     report: dict[str, Any] = {"ok": False, "acks": [], "landing_error_m": None}
@@ -373,7 +373,6 @@ async def check_link(link: Any, autopilot: str = "auto", fly_test: bool = False,
 
 
 async def _check(args: argparse.Namespace) -> int:
-    from flight.errors import FlightError
     from flight.link import MavLink
 
     link = MavLink(args.connect, _link_config(args))

@@ -7,6 +7,11 @@
   :func:`flight.resection.read_gcp_csv`).
 """
 
+# Lazy imports by design: a handler imports inside itself whatever loads numpy, pymavlink,
+# cv2, scipy, the app or the simulator, so `forcedland --help` (which imports every cli module)
+# starts fast; tests/test_walls.py checks that companion.cli loads none of them and that only
+# such imports are deferred.
+
 from __future__ import annotations
 
 import argparse
@@ -14,6 +19,8 @@ import json
 import math
 import sys
 from typing import Any
+
+from flight.errors import TelemetryInvalid
 
 
 def _floats(text: str, n: int, what: str) -> list[float]:
@@ -79,7 +86,6 @@ def _geolocate(args: argparse.Namespace) -> int:
     import numpy as np
 
     from flight.camera import CalibrationError, Mount, load_calibration
-    from flight.errors import TelemetryInvalid
     from flight.geometry import AglGround, CameraPose, FlatGround, geolocate_pixel
 
     try:

@@ -1,9 +1,19 @@
 """``forcedland sim``: run the simulated autopilot on real sockets (see sitl/server.py)."""
 
+# Lazy imports by design: a handler imports inside itself whatever loads numpy, pymavlink,
+# cv2, scipy, the app or the simulator, so `forcedland --help` (which imports every cli module)
+# starts fast; tests/test_walls.py checks that companion.cli loads none of them and that only
+# such imports are deferred.
+
 from __future__ import annotations
 
 import argparse
+import asyncio
+import math
+import sys
 from typing import Any
+
+from sitl.failures import parse_failure
 
 
 def register(sub: Any) -> None:
@@ -64,10 +74,6 @@ def register(sub: Any) -> None:
 
 
 def _handle(args: argparse.Namespace) -> int:
-    import asyncio
-    import sys
-
-    from sitl.failures import parse_failure
     from sitl.server import DEFAULT_URLS, SimServer
     from sitl.sim import SimConfig, Simulator
 
@@ -118,8 +124,6 @@ def _handle(args: argparse.Namespace) -> int:
 
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
     """``n`` comma-separated finite floats from ``text``; ValueError naming ``what``."""
-    import math
-
     try:
         vals = tuple(float(x) for x in text.split(","))
     except ValueError:
@@ -130,8 +134,6 @@ def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
 
 
 def _handle_make_world(args: argparse.Namespace) -> int:
-    import sys
-
     from sitl.world import generate_world, save_world
 
     try:

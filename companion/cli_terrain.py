@@ -1,6 +1,11 @@
 """``forcedland terrain`` (DEM footprint check) and ``forcedland stereo`` (stereo landing
 score) subcommands. Heavy imports stay inside the handlers."""
 
+# Lazy imports by design: a handler imports inside itself whatever loads numpy, pymavlink,
+# cv2, scipy, the app or the simulator, so `forcedland --help` (which imports every cli module)
+# starts fast; tests/test_walls.py checks that companion.cli loads none of them and that only
+# such imports are deferred.
+
 from __future__ import annotations
 
 import argparse

@@ -1,6 +1,11 @@
 """`forcedland select`, `forcedland eval-sites`, `forcedland train-classifier` (file I/O here;
 the algorithms in vision/ are pure)."""
 
+# Lazy imports by design: a handler imports inside itself whatever loads numpy, pymavlink,
+# cv2, scipy, the app or the simulator, so `forcedland --help` (which imports every cli module)
+# starts fast; tests/test_walls.py checks that companion.cli loads none of them and that only
+# such imports are deferred.
+
 from __future__ import annotations
 
 import argparse
@@ -10,6 +15,8 @@ import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from vision.params import CLASS_NAMES, AcceptanceParams, FeatureParams, SelectionParams
 
 log = logging.getLogger(__name__)
 
@@ -95,8 +102,6 @@ def _common(p: argparse.ArgumentParser, gsd_required: bool = True) -> None:
 
 
 def _params(args: argparse.Namespace) -> Any:
-    from vision.params import AcceptanceParams, SelectionParams
-
     length, width = args.footprint_m
     return SelectionParams(
         footprint_length_m=length, footprint_width_m=width, buffer_m=args.buffer_m,
@@ -190,7 +195,6 @@ def _print_world_eval(label: str, summ: Any) -> None:
 def _cmd_eval_worlds(args: argparse.Namespace) -> int:
     from companion.site_eval import baseline_params, evaluate
     from sitl.realworld import FRAME_GSD_M, REPORT_SEEDS, TUNE_SEEDS, world_set
-    from vision.params import CLASS_NAMES
 
     if args.gsd_m is not None and abs(args.gsd_m - FRAME_GSD_M) > 1e-9:
         print(f"--worlds frames are {FRAME_GSD_M} m/px; got --gsd-m {args.gsd_m}",
@@ -325,43 +329,8 @@ def heldout_split(image_ids: list[str]) -> list[bool]:
     return out
 
 
-SYNTH_SEED0 = 1000
-"""First world seed of the synthetic training set (tests use seeds below it)."""
-
-
-def render_synthetic_frames(
-    seed: int, n_frames: int, agl_m: tuple[float, float] = (8.0, 30.0),
-    size_wh: tuple[int, int] = (1280, 720), hfov_deg: float = 80.0,
-) -> list[tuple[Any, Any, float, str]]:
-    """Frames of the procedural world ``seed`` (sitl.world.generate_world, flat) through the
-    synthetic camera: nadir (tilt <= 3 deg), random yaw, AGL uniform in ``agl_m``, centre
-    within 110 m of the world centre. Returns [(image_bgr, labels_gt, gsd_m, frame_id)]."""
-    import math
-
-    import numpy as np
-
-    from flight.camera import CameraIntrinsics, Mount
-    from sitl.camera import SyntheticCamera
-    from sitl.world import generate_world
-
-    world = generate_world(seed=seed, with_elevation=False)
-    intr = CameraIntrinsics.from_fov(size_wh[0], size_wh[1], hfov_deg)
-    cam = SyntheticCamera(world, intr, Mount(), seed=seed)
-    rng = np.random.default_rng(seed + 7919)
-    out = []
-    for i in range(n_frames):
-        n_m, e_m = rng.uniform(-110.0, 110.0, 2)
-        agl = float(rng.uniform(*agl_m))
-        roll, pitch = np.radians(rng.uniform(-3.0, 3.0, 2))
-        yaw = float(rng.uniform(-math.pi, math.pi))
-        lat, lon = (float(v) for v in world.ned_to_latlon(n_m, e_m))
-        fr = cam.render(0.0, lat, lon, world.ground_alt_amsl_m + agl, float(roll), float(pitch),
-                        yaw)
-        out.append((fr.image_bgr, fr.labels_gt, agl / intr.fx_px, f"synth_s{seed}_f{i}"))
-    return out
-
-
 def _load_synthetic(n_worlds: int, n_frames: int) -> list[Any]:
+    from companion.synthetic_frames import SYNTH_SEED0, render_synthetic_frames
     from vision.train import LabelledImage, synthetic_side_range_px, synthetic_sub_labels
 
     items = []
@@ -376,7 +345,6 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import numpy as np
 
     from vision.classifier import DEFAULT_MODEL
-    from vision.params import CLASS_NAMES, FeatureParams
     from vision.train import train_classifier
 
     if args.cells:

@@ -18,6 +18,8 @@ import traceback
 from pathlib import Path
 from typing import Any
 
+from companion.journal import read_journal
+
 STATUS_DONE, STATUS_CRASH, STATUS_HANG = "done", "crash", "hang"
 # journal fields measured on the wall clock (excluded from the run's trace hash)
 # and the log directory (where the run was written, not what it did)
@@ -122,8 +124,6 @@ def failed_row(params: dict[str, Any], status: str, tb: str, log_dir: str = "",
 
 def result_row(params: dict[str, Any], res: Any, log_dir: Path) -> dict[str, Any]:
     """The row of a finished :class:`companion.scenarios.ScenarioResult`."""
-    from companion.journal import read_journal
-
     row = base_row(params)
     recs: list[dict[str, Any]] = []
     with contextlib.suppress(OSError, ValueError):

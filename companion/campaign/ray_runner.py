@@ -11,13 +11,14 @@ its start; past ``timeout_s`` its actor is killed (and replaced) and the run rec
 
 from __future__ import annotations
 
+import logging
 import os
 import time
 from pathlib import Path
 from typing import Any, TextIO
 
 from companion.campaign import results
-from companion.campaign.execute import STATUS_CRASH, STATUS_HANG, failed_row
+from companion.campaign.execute import STATUS_CRASH, STATUS_HANG, execute, failed_row
 from companion.campaign.runner import (
     WORKER_ENV,
     Progress,
@@ -59,12 +60,7 @@ def init(address: str | None = None, num_cpus: int | None = None) -> Any:
 
 
 def _task(params: dict[str, Any], log_root: str) -> dict[str, Any]:
-    import logging
-
-    from companion.campaign.execute import execute
-
     logging.getLogger().setLevel(logging.ERROR)  # ERROR records reach the run's collector
-
     return execute(params, log_root)
 
 

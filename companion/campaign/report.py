@@ -22,6 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from companion.campaign import results, svg
+from companion.config import AppConfig
+from companion.report import write_report
 
 log = logging.getLogger(__name__)
 
@@ -42,8 +44,6 @@ def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
 
 
 def control_cycle_s() -> float:
-    from companion.config import AppConfig
-
     return 1.0 / AppConfig().autopilot.control_hz
 
 
@@ -138,8 +138,6 @@ def _badness(r: dict[str, Any]) -> tuple[Any, ...]:
 
 def _run_report(r: dict[str, Any], campaign_dir: Path) -> str | None:
     """Write the run's own ``forcedland report`` page; its path relative to the campaign."""
-    from companion.report import write_report
-
     d = Path(r.get("log_dir") or "")
     if not d.is_absolute():
         d = campaign_dir / d

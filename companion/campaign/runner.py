@@ -26,7 +26,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from companion.campaign import results
-from companion.campaign.execute import STATUS_CRASH, STATUS_HANG, failed_row
+from companion.campaign.execute import STATUS_CRASH, STATUS_HANG, execute, failed_row
 from companion.campaign.schedule import Scheduler, WorkerCache, world_key
 
 __all__ = ["WORKER_ENV", "LocalPool", "Progress", "RunSummary", "Sink", "pending_runs",
@@ -144,7 +144,6 @@ def _worker(conn: Connection, log_root: str, target: Callable[..., dict[str, Any
     # the imports (~2 s of CPU, far more on a loaded machine) before the first run: a run's
     # wall-clock limit counts from the worker's READY, so it measures the run, not the start
     import companion.scenarios  # noqa: F401
-    from companion.campaign.execute import execute
 
     run = execute if target is None else target
     conn.send(READY)

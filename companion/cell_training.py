@@ -12,12 +12,16 @@ split worlds 101-106 (Dutch and Swiss orthophoto textures, Brazil-bottom, SJER-r
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from vision.classifier import confusion, load_default, scores
+from vision.params import CLASS_NAMES, FeatureParams
 
 DUBAI_HELDOUT = ("part_003", "part_007")
 DUBAI_GSD_M = 0.25  # nominal: a 1 m cell is 4 px of the ~1 m/px satellite tiles' grid...
@@ -71,7 +75,6 @@ def _pnn_predict(pnn: Any, items: list[Any], cell_m: float, max_per_image: int,
                  seed: int) -> tuple[np.ndarray, np.ndarray]:
     """PNN baseline on the same held-out cells: a square patch of the cell at its centre."""
     from vision.features import frame_stats, site_features
-    from vision.params import FeatureParams
     from vision.train_cells import cell_samples
 
     rng = np.random.default_rng(seed)
@@ -91,8 +94,6 @@ def _pnn_predict(pnn: Any, items: list[Any], cell_m: float, max_per_image: int,
 
 
 def _line(name: str, truth: np.ndarray, pred: np.ndarray) -> dict[str, float]:
-    from vision.classifier import confusion, scores
-
     sc = scores(confusion(truth, pred))
     print(f"  {name:28s} accuracy {100 * sc['accuracy']:6.2f} %   severity-weighted "
           f"{100 * sc['severity_weighted_score']:6.2f} %   ({len(truth)} cells)")
@@ -102,8 +103,6 @@ def _line(name: str, truth: np.ndarray, pred: np.ndarray) -> dict[str, float]:
 def train_cells(data: Path, out: Path | None, seed: int = 0, cell_m: float = 1.0) -> int:
     import cv2
 
-    from vision.classifier import load_default
-    from vision.params import CLASS_NAMES
     from vision.texture import CELL_MODEL, MODEL_COLUMNS
     from vision.train_cells import dataset, fit_hgb, fit_mlp, jitter
 
@@ -144,7 +143,6 @@ def train_cells(data: Path, out: Path | None, seed: int = 0, cell_m: float = 1.0
     b = _line("baseline HSV+Gabor PCA PNN", cat["pnn_truth"], cat["pnn"])
     m = _line("cell MLP (shipped)", cat["truth"], cat["mlp"])
     h = _line("HistGradientBoosting", cat["truth"], cat["hgb"])
-    from vision.classifier import confusion
 
     conf = confusion(cat["truth"], cat["mlp"])
     print("shipped model confusion (rows truth, cols predicted):")
@@ -154,7 +152,6 @@ def train_cells(data: Path, out: Path | None, seed: int = 0, cell_m: float = 1.0
     path = out or Path(__file__).resolve().parents[1] / "vision" / "models" / CELL_MODEL
     path.write_bytes(mlp.save_bytes())
     print(f"cell model -> {path} ({path.stat().st_size} bytes); {time.perf_counter() - t0:.0f} s")
-    import json
 
     print(json.dumps({"baseline_accuracy": b["accuracy"],
                       "baseline_severity_weighted": b["severity_weighted_score"],

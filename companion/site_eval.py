@@ -18,6 +18,7 @@ import numpy as np
 
 from sitl.realworld import FRAME_GSD_M, LabelledWorld, has_safe_placement, score_site
 from sitl.world import COARSE_CLASSES
+from vision.params import SurroundParams
 
 SITE_CLASS_OF_LABEL = {1: "grass", 2: "trees", 3: "water", 4: "road", 5: "building",
                        6: "road", 7: "road", 8: "bare_soil"}  # vehicles/people: with road
@@ -119,6 +120,4 @@ def evaluate(worlds: Sequence[LabelledWorld], params: Any, classifier: Any,
 def baseline_params(params: Any) -> Any:
     """The selector as it was before the site-safety work (issue 16): no surroundings or
     built-structure stage (same footprint and buffer)."""
-    from vision.params import SurroundParams
-
     return replace(params, surround=SurroundParams(enabled=False))

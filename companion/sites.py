@@ -24,7 +24,18 @@ import numpy as np
 from companion.config import AppConfig
 from companion.site_geo import FlatGeolocation, PoseAtCapture, geolocate_flat
 from companion.statemachine import CandidateSite
-from flight.camera import CameraIntrinsics, Mount
+from flight.camera import (
+    CameraIntrinsics,
+    Mount,
+    project_cam_points,
+    r_ned_from_cam,
+    rot_body_to_ned,
+)
+from flight.geodesy import LocalFrame
+from flight.geometry import CameraPose
+from vision.classifier import load_default
+from vision.params import CLASS_NAMES, SelectionParams
+from vision.types import BadFrameError
 
 log = logging.getLogger(__name__)
 
@@ -67,8 +78,6 @@ MEMORY_MAX_SITES = 100  # ground sites remembered at most (the newest kept)
 
 
 def _class_vector(probs: dict[str, float]) -> np.ndarray:
-    from vision.params import CLASS_NAMES
-
     return np.array([float(probs.get(c, 0.0)) for c in CLASS_NAMES])
 
 
@@ -113,8 +122,6 @@ class SiteFinder:
 
     def __init__(self, cfg: AppConfig, intrinsics: CameraIntrinsics, mount: Mount,
                  classifier: Any = "default", overlays: bool = True) -> None:
-        from vision.params import CLASS_NAMES, SelectionParams
-
         v, s = cfg.vehicle, cfg.selection
         length, width = max(v.footprint_length_m, v.footprint_width_m), min(
             v.footprint_length_m, v.footprint_width_m)
@@ -135,8 +142,6 @@ class SiteFinder:
         self.overlays = overlays
         if classifier == "default":
             try:
-                from vision.classifier import load_default
-
                 classifier = load_default()
             except Exception as e:  # noqa: BLE001 - geometry-only selection still works
                 log.warning("site classifier not available (%s): geometry-only selection", e)
@@ -155,8 +160,6 @@ class SiteFinder:
     def _local(self, lat: Any, lon: Any) -> tuple[Any, Any]:
         """North/east (m) of the memory origin (equirectangular: < 1 cm error within 1 km)."""
         if self._origin is None:
-            from flight.geodesy import LocalFrame
-
             la0, lo0 = float(np.ravel(lat)[0]), float(np.ravel(lon)[0])
             m_r, n_r = LocalFrame(la0, lo0, 0.0).radii_m()
             self._origin = (la0, lo0, m_r, n_r * math.cos(math.radians(la0)))
@@ -175,8 +178,6 @@ class SiteFinder:
         return max(1e-3, p.agl_m) / self.cam.fx_px
 
     def _pose(self, p: PoseAtCapture) -> Any:
-        from flight.geometry import CameraPose
-
         return CameraPose(p.lat_deg, p.lon_deg, p.alt_amsl_m, p.roll_rad, p.pitch_rad,
                           p.yaw_rad, p.t_s, np.eye(3) * p.pos_sigma_m**2,
                           np.eye(3) * p.att_sigma_rad**2, p.vel_ned_mps)
@@ -248,7 +249,6 @@ class SiteFinder:
                   ) -> tuple[FinderResult, np.ndarray | None, float]:
         """find() plus the obstacle map (analysis grid) and its scale (analysis px/frame px)."""
         from vision.selection import draw_overlay, select_sites
-        from vision.types import BadFrameError
 
         reach = reach or (lambda dn, de, a: True)
         t0 = time.perf_counter()
@@ -325,8 +325,6 @@ class SiteFinder:
                  margin_px: float) -> np.ndarray:
         """Which ground points (NE offsets from the vehicle, on the ground plane) project inside
         the frame with ``margin_px`` to spare."""
-        from flight.camera import project_cam_points, r_ned_from_cam, rot_body_to_ned
-
         r_nc = r_ned_from_cam(pose.roll_rad, pose.pitch_rad, pose.yaw_rad, self.mount)
         o = rot_body_to_ned(pose.roll_rad, pose.pitch_rad, pose.yaw_rad) @ np.asarray(
             self.mount.lever_arm_m, dtype=np.float64)
@@ -503,7 +501,6 @@ class SiteFinder:
         import cv2
 
         from vision.selection import select_sites
-        from vision.types import BadFrameError
 
         t0 = time.perf_counter()
         f = self.gsd_m(pose) / memo.gsd_m
@@ -556,8 +553,6 @@ class SiteFinder:
         return blocked == 0
 
     def _pixel_of(self, pose: PoseAtCapture, dn: float, de: float) -> tuple[float, float]:
-        from flight.camera import project_cam_points, r_ned_from_cam, rot_body_to_ned
-
         r_nc = r_ned_from_cam(pose.roll_rad, pose.pitch_rad, pose.yaw_rad, self.mount)
         o = rot_body_to_ned(pose.roll_rad, pose.pitch_rad, pose.yaw_rad) @ np.asarray(
             self.mount.lever_arm_m, dtype=np.float64)

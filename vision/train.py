@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -23,7 +23,7 @@ import numpy as np
 from vision.acceptance import feasibility, footprint_polygon
 from vision.classifier import PnnClassifier, class_index, confusion, fit_pnn, scores
 from vision.features import feature_weights, frame_stats, site_features
-from vision.params import CLASS_NAMES, FeatureParams
+from vision.params import CLASS_NAMES, AcceptanceParams, FeatureParams, SelectionParams
 
 log = logging.getLogger(__name__)
 
@@ -176,7 +176,6 @@ def mined_features(
     labelled by the mask (squares below ``purity`` of one sub-class are skipped). The PNN then
     learns the distribution that actually reaches it (edge-free regions), not random patches.
     Returns features (N, F), sub labels (N,), group (image index) (N,)."""
-    from vision.params import AcceptanceParams, SelectionParams
     from vision.selection import select_sites
 
     feats, subs, groups = [], [], []
@@ -244,8 +243,6 @@ def mined_features(
 
 
 def _with_max_sites(sp, n: int):
-    from dataclasses import replace
-
     return replace(sp, ranking=replace(sp.ranking, max_sites=n, min_separation_factor=0.0))
 
 

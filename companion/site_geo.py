@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flight.camera import CameraIntrinsics, Mount
+from flight.camera import CameraIntrinsics, Mount, rays_cam_from_pixels, rot_body_to_ned
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,8 +63,6 @@ def _ground_ne(cam: CameraIntrinsics, mount: Mount, roll: np.ndarray, pitch: np.
     same N pixels (``px`` (K, N, 2)): rays through the pixels, rotated to NED, cut with the
     plane ``height_m`` below the vehicle (tangent plane; the Earth's curvature drop at 100 m
     is < 1 mm)."""
-    from flight.camera import rays_cam_from_pixels, rot_body_to_ned
-
     k, n = px.shape[0], px.shape[1]
     rays = rays_cam_from_pixels(cam, px.reshape(-1, 2)).reshape(k, n, 3)
     r_bc = mount.r_body_from_cam()

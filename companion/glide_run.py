@@ -19,9 +19,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import copy
 import dataclasses
 import math
 import random
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +39,7 @@ from companion.statemachine import State
 from flight.camera import CameraIntrinsics, Mount
 from flight.geodesy import horizontal_m
 from flight.params import set_param
+from sitl import vtime
 from sitl.failures import Failure
 from sitl.sim import SimConfig, Simulator
 from sitl.vehicle import WindParams
@@ -76,7 +79,6 @@ def _world(seed: int, home: tuple[float, float, float]) -> Any:
                                       m_per_px=0.5, origin_lat_deg=home[0],
                                       origin_lon_deg=home[1], ground_alt_amsl_m=home[2],
                                       with_elevation=False)
-    import copy
 
     return copy.deepcopy(_WORLDS[key])
 
@@ -258,10 +260,7 @@ def _score(res: Any, app: Any, sim: Any, world: Any, cfg: AppConfig, t_fail: flo
 def run_glide(case: GlideCase, seed: int, autopilot: str = "ardupilot",
               log_dir: str | Path | None = None) -> Any:
     """One run of ``case`` on virtual time (a :class:`companion.scenarios.ScenarioResult`)."""
-    import tempfile
-
     from companion.scenarios import ScenarioResult
-    from sitl import vtime
 
     res = ScenarioResult("engine_out", autopilot, seed)
     path = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="fl-glide-"))

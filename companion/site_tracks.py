@@ -37,9 +37,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.stats import chi2
 
-from companion.depth import load_depth
 from flight.camera import CameraIntrinsics, Mount, r_ned_from_cam, rays_cam_from_pixels
-from flight.geodesy import LocalFrame, horizontal_m, offset_latlon
+from flight.geodesy import LocalFrame
 from flight.geometry import CameraPose
 from flight.uncertainty import Ellipse, ellipse_from_cov
 from flight.validation import check_range
@@ -383,6 +382,8 @@ def to_autopilot_frame(lat_deg: float, lon_deg: float, offset_ne_m: tuple[float,
                        ) -> tuple[float, float]:
     """An absolute (fused-frame) point moved by the autopilot's frame offset
     (:meth:`companion.capture_pose.CapturePose.frame_offset_ne_m`): what to command."""
+    from flight.geodesy import offset_latlon
+
     if offset_ne_m == (0.0, 0.0):
         return lat_deg, lon_deg
     return offset_latlon(lat_deg, lon_deg, offset_ne_m[0], offset_ne_m[1])
@@ -420,6 +421,8 @@ class AppSiteTracks:
         ``[terrain] dem_file``, a bad file raising ConfigError) gives the ground height under
         each site and its slope / roughness / step checks."""
         if isinstance(depth, str):
+            from companion.depth import load_depth
+
             depth = load_depth(cfg)
         f = cfg.fusion
         p = TrackParams(assoc_radius_m=min(f.track_radius_m, cfg.selection.memory_radius_m),
@@ -504,6 +507,7 @@ class AppSiteTracks:
             return res
         if not self.enabled:
             return self._shifted(res, offset_ne_m)  # (the depth checks are in _shifted too)
+        from flight.geodesy import horizontal_m
 
         cp = camera_pose_of(pose)
         tr = self.tracks

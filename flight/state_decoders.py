@@ -11,16 +11,8 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING, Any
 
-from flight.decoding import (
-    EKF_ATTITUDE,
-    EKF_CONST_POS_MODE,
-    EKF_GPS_GLITCH,
-    EKF_POS_HORIZ_ABS,
-    EKF_UNINITIALIZED,
-    EKF_VELOCITY_HORIZ,
-    _f,
-    firmware_version_string,
-)
+from flight import decoding as ekf  # the EKF_* estimator status flags
+from flight.decoding import _f, firmware_version_string
 from flight.mode_tables import normalise_mode
 from flight.telemetry import (
     Attitude,
@@ -198,11 +190,11 @@ class _FieldDecoders:
         flags = int(msg.flags)
         variances = [_f(v) for v in (msg.velocity_variance, msg.pos_horiz_variance,
                                      msg.pos_vert_variance, msg.compass_variance)]
-        att, vel, pos = bool(flags & EKF_ATTITUDE), bool(flags & EKF_VELOCITY_HORIZ), bool(
-            flags & EKF_POS_HORIZ_ABS)
-        const_pos = bool(flags & EKF_CONST_POS_MODE)
+        att, vel, pos = bool(flags & ekf.EKF_ATTITUDE), bool(flags & ekf.EKF_VELOCITY_HORIZ), bool(
+            flags & ekf.EKF_POS_HORIZ_ABS)
+        const_pos = bool(flags & ekf.EKF_CONST_POS_MODE)
         var_ok = all(v is None or v < 1.0 for v in variances)
-        ok = att and vel and pos and not const_pos and var_ok and not flags & EKF_UNINITIALIZED
+        ok = att and vel and pos and not const_pos and var_ok and not flags & ekf.EKF_UNINITIALIZED
         self._set(t_s, estimator=EstimatorHealth(
             t_s, ok, flags, pos and not const_pos, vel, att, *variances))
 
@@ -210,11 +202,11 @@ class _FieldDecoders:
         flags = int(msg.flags)
         ratios = [_f(v) for v in (msg.vel_ratio, msg.pos_horiz_ratio, msg.pos_vert_ratio,
                                   msg.mag_ratio)]
-        att, vel, pos = bool(flags & EKF_ATTITUDE), bool(flags & EKF_VELOCITY_HORIZ), bool(
-            flags & EKF_POS_HORIZ_ABS)
+        att, vel, pos = bool(flags & ekf.EKF_ATTITUDE), bool(flags & ekf.EKF_VELOCITY_HORIZ), bool(
+            flags & ekf.EKF_POS_HORIZ_ABS)
         # PX4 sets CONST_POS_MODE whenever it sits on the ground: not a fault there
         var_ok = all(v is None or v < 1.0 for v in ratios)
-        ok = att and vel and pos and var_ok and not flags & EKF_GPS_GLITCH
+        ok = att and vel and pos and var_ok and not flags & ekf.EKF_GPS_GLITCH
         self._set(t_s, estimator=EstimatorHealth(
             self._stamp_us(msg.time_usec, t_s), ok, flags, pos, vel, att,
             *ratios))

@@ -29,7 +29,6 @@ from companion.glide_plan import (
     StripSite,
     choose,
     exit_excess_m,
-    landing_for,
     loiter_exit_now,
     to_glide_approach,
 )
@@ -229,6 +228,8 @@ async def _run(sc: GlideScenario) -> GlideResult:
             items = glide_mission(to_glide_approach(pl, frame, home.alt_amsl_m, home.alt_amsl_m,
                                                     gp.best_glide_mps), home_t)
         else:
+            from companion.glide_plan import landing_for
+
             ld = landing_for(site, gs.wind_ne_mps, sp)
             assert not isinstance(ld, str), ld
             aim, heading = ld.aim_ne_m, ld.heading_deg

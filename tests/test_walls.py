@@ -224,3 +224,58 @@ def test_local_imports_are_found(tmp_path: Path) -> None:
     p = tmp_path / "m.py"
     p.write_text("import os\n\nasync def f():\n    import json\n    from scipy import optimize\n")
     assert local_imports(p) == [(4, "json"), (5, "scipy")]
+
+
+def _cycles() -> list[list[str]]:
+    """Strongly connected groups (> 1 module) of the module-level import graph of the
+    repository's packages (a module's own parent packages left out: a package ``__init__``
+    re-exporting its modules is not a cycle)."""
+    mods = sorted({_module_name(p) for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")})
+
+    def deps(m: str) -> set[str]:
+        parents = {".".join(m.split(".")[:i]) for i in range(1, m.count(".") + 1)}
+        return {d for d in _top_imports(m)
+                if d.split(".")[0] in PACKAGES and d not in parents and d != m}
+
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:  # Tarjan
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in deps(v):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            group = []
+            while True:
+                w = stack.pop()
+                group.append(w)
+                if w == v:
+                    break
+            if len(group) > 1:
+                out.append(sorted(group))
+
+    for m in mods:
+        if m not in index:
+            visit(m)
+    return out
+
+
+def test_no_import_cycle_at_module_level() -> None:
+    assert _cycles() == []
+
+
+def test_the_cycle_check_finds_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    real = _top_imports
+
+    def fake(mod: str) -> frozenset[str]:
+        return real(mod) | ({"companion.app"} if mod == "companion.stats" else set())
+
+    monkeypatch.setattr(f"{__name__}._top_imports", fake)
+    assert any({"companion.app", "companion.stats"} <= set(g) for g in _cycles())

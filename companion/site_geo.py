@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from flight.camera import CameraIntrinsics, Mount, rays_cam_from_pixels, rot_body_to_ned
+from flight.geodesy import offset_latlon
 from flight.geometry import CameraPose
 
 
@@ -148,8 +149,6 @@ def to_autopilot_frame(lat_deg: float, lon_deg: float, offset_ne_m: tuple[float,
                        ) -> tuple[float, float]:
     """An absolute (fused-frame) point moved by the autopilot's frame offset
     (:meth:`companion.capture_pose.CapturePose.frame_offset_ne_m`): what to command."""
-    from flight.geodesy import offset_latlon
-
     if offset_ne_m == (0.0, 0.0):
         return lat_deg, lon_deg
     return offset_latlon(lat_deg, lon_deg, offset_ne_m[0], offset_ne_m[1])

@@ -473,16 +473,17 @@ class AppSiteTracks:
         cp = camera_pose_of(pose)
         if tr.frame is None:
             tr.frame = TangentFrame(pose.lat_deg, pose.lon_deg)
+        frame = tr.frame
         o, _ = tr._ray(cp, (tr.cam.cx_px, tr.cam.cy_px))
-        vn, ve, _ = tr.frame.to_ned(pose.lat_deg, pose.lon_deg, 0.0)
-        g_down = -(pose.ground_alt_amsl_m - tr.frame.alt0_m)
+        vn, ve, _ = frame.to_ned(pose.lat_deg, pose.lon_deg, 0.0)
+        g_down = -(pose.ground_alt_amsl_m - frame.alt0_m)
 
         def fn(dn: float, de: float, agl_m: float) -> bool:
             if not reaches(dn, de, agl_m):
                 return False
             d = np.array([vn + dn, ve + de, g_down]) - o
             x = tr.terrain_cut(o, d / np.linalg.norm(d), pose.ground_alt_amsl_m, height)
-            la, lo, _ = tr.frame.to_geodetic(x if x is not None else (vn + dn, ve + de, 0.0))
+            la, lo, _ = frame.to_geodetic(x if x is not None else (vn + dn, ve + de, 0.0))
             return check(float(la), float(lo)) is None
         return fn
 

@@ -221,6 +221,8 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", type=Path, default=Path(_ROOT).parent / "shared" / "data" / "sitl")
     ap.add_argument("--runs", type=int, default=len(SEEDS), help="the first N of the seeds")
+    ap.add_argument("--seeds", default=None, help="other seeds, A-B (development: the report "
+                    "seeds 101-130 are not tuned on)")
     ap.add_argument("--skip", type=int, default=0, help="start at the seed this far in (to "
                     "split the 30 seeds over processes: the last line is then per part)")
     ap.add_argument("--autopilot", action="append", choices=("ardupilot", "px4"),
@@ -236,7 +238,11 @@ def main() -> int:
     print(f"real recordings: detect_s_p50={np.median(both):.2f} detect_s_max={max(both):.2f} "
           f"detect_energy_s_p50={np.median(energy):.2f} "
           f"detect_energy_s_max={max(energy):.2f} false_triggers={false}")
-    g = glides(SEEDS[args.skip: args.skip + args.runs], tuple(args.autopilot or ("ardupilot",)), not args.no_naive,
+    seeds = SEEDS
+    if args.seeds:
+        a, _, b = args.seeds.partition("-")
+        seeds = tuple(range(int(a), int(b or a) + 1))
+    g = glides(seeds[args.skip: args.skip + args.runs], tuple(args.autopilot or ("ardupilot",)), not args.no_naive,
                args.log_root)
     print(" ".join(f"{k}={v:.2f}" for k, v in g.items())
           + f" real_detect_s_p50={np.median(both):.2f} false_triggers={false}")

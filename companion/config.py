@@ -317,7 +317,10 @@ class FixedWingConfig(_Section):
     polar_a: float = _f(0.00148, 0.0, 1.0, "s^2/m^2", "sink polar a·V³ (0 = not known)")
     polar_b: float = _f(4.08, 0.0, 100.0, "m^2/s^2", "sink polar b/V (0 = not known)")
     max_glide_mps: float = _f(16.0, 3.0, 80.0, "m/s", "fastest speed flown into a wind")
-    bank_deg: float = _f(35.0, 5.0, 60.0, "deg", "bank angle of planned turns")
+    bank_deg: float = _f(
+        25.0, 5.0, 60.0, "deg", "effective bank angle of planned turns: the real ArduPlane "
+        "SITL plane at best glide commands 31-36 deg but turns at 21-23 deg/s (~29 m radius, "
+        "2.55 m/s sink at 11.3 m/s), which is a 25 deg coordinated turn")
     reserve_m: float = _f(10.0, 0.0, 500.0, "m", "height kept for the approach")
     strip_length_m: float = _f(40.0, 10.0, 2000.0, "m", "landing strip length")
     strip_width_m: float = _f(15.0, 2.0, 100.0, "m", "landing strip width")
@@ -334,6 +337,15 @@ class FixedWingConfig(_Section):
     loiter_radius_max_m: float = _f(120.0, 20.0, 2000.0, "m", "largest loiter radius tried")
     wp_radius_m: float = _f(50.0, 1.0, 500.0, "m", "autopilot waypoint radius (WP_RADIUS)")
     replan_period_s: float = _f(3.0, 0.5, 60.0, "s", "re-plan from the energy state this often")
+    exit_margin_m: float = _f(
+        3.0, 0.0, 50.0, "m", "height left over at the aim point when the loiter is left (the "
+        "jump's latency and the model's error: long beats short)")
+    long_margin_m: float = _f(
+        8.0, 1.0, 200.0, "m", "a plan that would leave more height than this over at the aim "
+        "point (landing long) is re-made for the same strip when a fresh plan fits better")
+    new_strip_margin_m: float = _f(
+        10.0, 0.0, 200.0, "m", "least reach margin of a strip taken in a re-plan instead of "
+        "the one in force (a strip 2 m in reach is out of reach after a few metres of error)")
     throttle_servo: int = _f(3, 0, 16, "", "SERVO_OUTPUT_RAW channel of the throttle (0 = none)")
 
 

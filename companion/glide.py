@@ -177,9 +177,15 @@ class Turn:
 
 
 def turn(from_deg: float, to_deg: float, p: GlideParams,
-         wind_ne_mps: tuple[float, float] = (0.0, 0.0)) -> Turn:
-    """Height lost and ground displacement turning from ``from_deg`` to ``to_deg``."""
+         wind_ne_mps: tuple[float, float] = (0.0, 0.0), direction: int = 0) -> Turn:
+    """Height lost and ground displacement turning from ``from_deg`` to ``to_deg``: the
+    shorter way (``direction`` 0), or right (+1) / left (−1) whatever the angle (up to 360°:
+    the way the autopilot's L1 law turns, :func:`companion.glide_plan.l1_turn_direction`)."""
     d = _wrap180(to_deg - from_deg)
+    if direction > 0 and d < 0:
+        d += 360.0
+    elif direction < 0 and d > 0:
+        d -= 360.0
     r = p.turn_radius_m
     t = math.radians(abs(d)) * r / p.best_glide_mps
     a0, a1 = math.radians(from_deg), math.radians(from_deg + d)

@@ -125,7 +125,8 @@ class StripParams:
 @dataclass(frozen=True, slots=True)
 class StripSite:
     """A candidate strip: centre (NE m), axis heading (deg, either way), usable length and
-    width along it (m), risk (0 = safest surface and no people … 1), an id for the caller."""
+    width along it (m), risk (0 = safest surface and no people … 1), an id for the caller,
+    the free ground around it (m; counts as length beyond the minimum in the ranking)."""
 
     site_id: str
     centre_ne_m: NE
@@ -133,6 +134,7 @@ class StripSite:
     length_m: float
     width_m: float
     risk: float = 0.0
+    free_margin_m: float = 0.0  # obstacle-free ground around it (vision), m: more run-out
 
 
 @dataclass(frozen=True, slots=True)
@@ -415,44 +417,6 @@ def plan_loiter(gs: GlideState, ld: Landing, gp: GlideParams,
         final_glide_ratio=g_f)
 
 
-def exit_excess_m(gs: GlideState, course_deg: float, pl: ApproachPlan, gp: GlideParams,
-                  wp_radius_m: float = 0.0) -> float:
-    """Height left over at the aim point if the aircraft left the loiter now: turn toward the
-    final waypoint, glide until ``wp_radius_m`` short of it (where the autopilot takes it as
-    reached: ArduPlane WP_RADIUS), then straight to the aim point (m; < 0: short)."""
-    f, a = pl.final_wp_ne_m, pl.aim_ne_m
-    brg = math.degrees(math.atan2(f[1] - gs.pos_ne_m[1], f[0] - gs.pos_ne_m[0]))
-    tr = turn(course_deg, brg, gp, gs.wind_ne_mps)
-    vg = ground_speed_mps(brg, gs.wind_ne_mps, gp.best_glide_mps)
-    if vg <= 0.3 or pl.final_glide_ratio <= 0:
-        return -math.inf
-    p0 = (gs.pos_ne_m[0] + tr.offset_ne_m[0], gs.pos_ne_m[1] + tr.offset_ne_m[1])  # turn done
-    d = math.dist(p0, f)
-    k = max(0.0, d - wp_radius_m) / d if d > 1e-6 else 0.0
-    sw = (p0[0] + k * (f[0] - p0[0]), p0[1] + k * (f[1] - p0[1]))
-    h = usable_height_m(gs, gp) + gp.reserve_m
-    need = (tr.height_m + math.dist(p0, sw) / vg * gp.sink_mps
-            + math.dist(sw, a) / pl.final_glide_ratio)
-    return h - need
-
-
-def loiter_exit_now(gs: GlideState, course_deg: float, pl: ApproachPlan, gp: GlideParams,
-                    margin_m: float = 1.0, max_turn_deg: float = 180.0,
-                    wp_radius_m: float = 0.0) -> bool:
-    """Leave the loiter now? The app's energy-managed exit, judged from the actual state on
-    every snapshot (the firmware's own loiter exits are not relied on): leave as soon as the
-    height left over via the final waypoint (:func:`exit_excess_m`) has come down to
-    ``margin_m`` while the turn toward that waypoint is at most ``max_turn_deg``; and leave
-    anyway once it is short (< 0) with the turn that small."""
-    if pl.direct:
-        return False
-    f = pl.final_wp_ne_m
-    brg = math.degrees(math.atan2(f[1] - gs.pos_ne_m[1], f[0] - gs.pos_ne_m[0]))
-    if abs((brg - course_deg + 180.0) % 360.0 - 180.0) > max_turn_deg:
-        return False
-    return exit_excess_m(gs, course_deg, pl, gp, wp_radius_m) <= margin_m
-
-
 @dataclass(frozen=True, slots=True)
 class Choice:
     """What to do now, stamped ``t_s``: the plan to fly (None = straight ahead), the ranked
@@ -476,15 +440,20 @@ def straight_ahead(gs: GlideState, gp: GlideParams) -> NE:
 
 
 def rank_key(pl: ApproachPlan, sp: StripParams) -> tuple[float, float, float, float]:
-    """Risk bin, then margin bin (more first), headwind (more first), extra length."""
+    """The fixed-wing order (issue 17): surface class and risk to people first (risk bin),
+    then reach margin (margin bin, more first), wind alignment (headwind, more first), then
+    length beyond the minimum (the free ground beyond both ends counts)."""
     site = pl.landing.site
+    extra = site.length_m - sp.min_length_m + 2.0 * max(0.0, site.free_margin_m)
     return (math.floor(site.risk / sp.risk_bin), -math.floor(pl.margin_m / sp.margin_bin_m),
-            -pl.landing.headwind_mps, -(site.length_m - sp.min_length_m))
+            -round(pl.landing.headwind_mps), -extra)
 
 
 def rank_strips(gs: GlideState, sites: Sequence[StripSite], gp: GlideParams,
-                sp: StripParams) -> tuple[list[ApproachPlan], list[str]]:
-    """(feasible plans best first, refusals with reasons)."""
+                sp: StripParams, min_margin_m: float = 0.0,
+                keep_site: str = "") -> tuple[list[ApproachPlan], list[str]]:
+    """(feasible plans best first, refusals with reasons). A strip other than ``keep_site``
+    (the one in force) needs a reach margin of ``min_margin_m``."""
     plans: list[ApproachPlan] = []
     refused: list[str] = []
     for s in sites:
@@ -493,10 +462,14 @@ def rank_strips(gs: GlideState, sites: Sequence[StripSite], gp: GlideParams,
             refused.append(ld)
             continue
         pl = plan_approach(gs, ld, gp, sp)
+        need = 0.0 if s.site_id == keep_site else min_margin_m
         if pl is None:
             refused.append(f"{s.site_id}: no approach geometry from here")
         elif not pl.feasible:
             refused.append(f"{s.site_id}: out of reach (margin {pl.margin_m:.0f} m)")
+        elif pl.margin_m < need:
+            refused.append(f"{s.site_id}: margin {pl.margin_m:.0f} m < {need:.0f} m for a "
+                           "new strip")
         else:
             plans.append(pl)
     plans.sort(key=lambda pl: rank_key(pl, sp))
@@ -504,9 +477,10 @@ def rank_strips(gs: GlideState, sites: Sequence[StripSite], gp: GlideParams,
 
 
 def choose(gs: GlideState, sites: Sequence[StripSite], gp: GlideParams,
-           sp: StripParams) -> Choice:
-    """Re-plan from the present energy state: the best feasible strip, else straight ahead."""
-    plans, refused = rank_strips(gs, sites, gp, sp)
+           sp: StripParams, min_margin_m: float = 0.0, keep_site: str = "") -> Choice:
+    """Re-plan from the present energy state: the best feasible strip (one other than
+    ``keep_site`` with ``min_margin_m`` in reach), else straight ahead."""
+    plans, refused = rank_strips(gs, sites, gp, sp, min_margin_m, keep_site)
     return Choice(gs.t_s, plans[0] if plans else None, tuple(plans), tuple(refused),
                   straight_ahead(gs, gp))
 
@@ -517,7 +491,7 @@ def to_glide_approach(pl: ApproachPlan, frame: LocalFrame, strip_alt_amsl_m: flo
     """The plan in geodetic terms for :func:`flight.mission.glide_mission` (``frame``: the
     local NE frame of the plan; heights become relative to home). ``loiter_item``: "unlim"
     (NAV_LOITER_UNLIM: the app leaves it by setting the next item current when
-    :func:`loiter_exit_now` says so — the real ArduPlane's own exits were not dependable),
+    :func:`companion.glide_exit.loiter_exit_now` says so — the real ArduPlane's own exits were not dependable),
     "turns" (NAV_LOITER_TURNS of ``laps``) or "alt" (NAV_LOITER_TO_ALT at ``loiter_alt_m``)."""
     dh = strip_alt_amsl_m - home_alt_amsl_m
 

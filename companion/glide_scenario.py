@@ -24,12 +24,11 @@ from typing import Any
 
 from companion.engine_out import EngineOutDetector
 from companion.glide import GlideParams, GlideState, footprint, wind_estimate
+from companion.glide_exit import exit_excess_m, loiter_exit_now
 from companion.glide_plan import (
     StripParams,
     StripSite,
     choose,
-    exit_excess_m,
-    loiter_exit_now,
     to_glide_approach,
 )
 from flight.errors import LinkTimeout
@@ -56,7 +55,7 @@ log = logging.getLogger(__name__)
 
 # the sitl airframe (fitted to ArduPlane SITL "plane"): 11 m/s (1 m/s above AIRSPEED_MIN),
 # polar sink 0.00148 V³ + 4.08 / V = 2.34 m/s -> L/D 4.7
-SITL_GLIDE = GlideParams(best_glide_mps=11.0, glide_ratio=4.7, bank_deg=35.0, reserve_m=10.0,
+SITL_GLIDE = GlideParams(best_glide_mps=11.0, glide_ratio=4.7, bank_deg=25.0, reserve_m=10.0,
                          polar_a=0.00148, polar_b=4.08)
 MAX_GLIDE_MPS = 16.0
 WP_RADIUS_M = 50.0  # ArduPlane WP_RADIUS (plane.parm): a waypoint counts as reached this early

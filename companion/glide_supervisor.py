@@ -8,7 +8,7 @@
   glide_state_from`, wind from WIND or the wind triangle) and :func:`companion.glide_plan.choose`
   over the machine's strips (selector sites: footprint centre, long axis from the footprint
   polygon, risk), answered with :class:`GlidePlanned` (plus the margin of the plan in force
-  flown from here, :func:`companion.glide_plan.exit_excess_m`).
+  flown from here, :func:`companion.glide_exit.exit_excess_m`).
 - :class:`~companion.decision.model.FlyGlide` — the approach as a mission (DO_LAND_START,
   DO_CHANGE_SPEED, entry waypoint, NAV_LOITER_UNLIM, final waypoint, NAV_LAND; or straight
   ahead: DO_LAND_START + NAV_LAND), uploaded with the mission protocol, made current, AUTO
@@ -16,7 +16,7 @@
   answered with :class:`GlideUploaded`.
 - :class:`~companion.decision.model.LeaveLoiter` — the item after the loiter made current.
 - :meth:`GlideSupervisor.tick` watches MISSION_CURRENT and the energy: the loiter exit
-  (:func:`companion.glide_plan.loiter_exit_now`) and the final leg, as :class:`GlideProgress`.
+  (:func:`companion.glide_exit.loiter_exit_now`) and the final leg, as :class:`GlideProgress`.
 
 Nothing is sent once a pilot has the vehicle (the adapter's latch) or after a yield.
 The journal gets ``glide_plan`` records (footprint, planned path, aim, strip) for the report.
@@ -55,13 +55,12 @@ from companion.glide import (
     glide_state_from,
     wind_estimate,
 )
+from companion.glide_exit import exit_excess_m, expected_exit_excess_m, loiter_exit_now
 from companion.glide_plan import (
     ApproachPlan,
     StripParams,
     StripSite,
     choose,
-    exit_excess_m,
-    loiter_exit_now,
     to_glide_approach,
 )
 from flight.geodesy import LocalFrame
@@ -300,7 +299,11 @@ class GlideSupervisor:
         yaw = math.degrees(st.attitude.yaw_rad) if st.attitude is not None else 0.0
         v = self.app.cfg.vehicle
         out = []
-        for s in sites:
+        # the fixed-wing order, not the selector's (the copter's free-margin credit and
+        # distance): risk (surface class, people) first, then the nearer (more reach margin);
+        # the planner then ranks the planned ones (glide_plan.rank_key)
+        for s in sorted(sites, key=lambda s: (math.floor(s.risk / self.sp.risk_bin),
+                                              s.distance_m)):
             sid = site_id(s)
             if sid in exclude:
                 continue
@@ -311,7 +314,7 @@ class GlideSupervisor:
                 axis = into_wind_axis_deg(axis, length, width, s.free_margin_m, wind,
                                           self.sp.max_crosswind_mps)
             out.append(StripSite(sid, self.ne(s.lat_deg, s.lon_deg), axis, length, width,
-                                 s.risk))
+                                 s.risk, s.free_margin_m))
             if len(out) >= MAX_STRIPS:
                 break
         return out
@@ -369,13 +372,25 @@ class GlideSupervisor:
         speeds = [base] + ([fast] if fast.best_glide_mps > base.best_glide_mps + 0.5 else [])
         course = self.course_deg()
 
+        # a re-plan: a strip other than the one in force needs a margin (new_strip_margin_m)
+        keep_site = cur.landing.site.site_id if cur is not None else ""
+        min_margin = self.fw.new_strip_margin_m if a.current is not None else 0.0
+        in_loiter = (cur is not None and cur is self.plan and not cur.direct
+                     and not self._exit_sent and self.loiter_seq is not None
+                     and self.seq <= self.loiter_seq)
+
         def work() -> tuple[Any, GlideParams, float | None]:
             # the speed (best glide, or faster into the wind) whose plan keeps more margin
             w = math.hypot(*gs.wind_ne_mps)
-            chs = [(choose(gs, strips, g, strip_params_for(sp, g, w)), g) for g in speeds]
+            chs = [(choose(gs, strips, g, strip_params_for(sp, g, w), min_margin, keep_site),
+                    g) for g in speeds]
             ch, g = max(chs, key=lambda c: c[0].plan.margin_m if c[0].plan else -math.inf)
             keep = None
-            if cur is not None:
+            if cur is not None and in_loiter:  # the exit it will take (now or a lap on)
+                keep = expected_exit_excess_m(gs, course, cur, self.gp_of(cur),
+                                              self.fw.exit_margin_m, EXIT_MAX_TURN_DEG,
+                                              self.fw.wp_radius_m)
+            elif cur is not None:
                 keep = exit_excess_m(gs, course, cur, self.gp_of(cur),
                                      self.fw.wp_radius_m)
             return ch, g, keep
@@ -494,11 +509,11 @@ class GlideSupervisor:
         if gs is None or self.loiter_seq is None:
             return
         course = self.course_deg()
-        # the turn toward the final waypoint at most EXIT_MAX_TURN_DEG: near 180° the turn's
-        # direction (and with it the predicted excess) flips by tens of metres
+        # the turn toward the final waypoint (the way the firmware turns) at most
+        # EXIT_MAX_TURN_DEG: long turns fly less like the model
         if self.seq > self.loiter_seq or loiter_exit_now(
-                gs, course, self.plan, self.gp, max_turn_deg=EXIT_MAX_TURN_DEG,
-                wp_radius_m=self.fw.wp_radius_m):
+                gs, course, self.plan, self.gp, margin_m=self.fw.exit_margin_m,
+                max_turn_deg=EXIT_MAX_TURN_DEG, wp_radius_m=self.fw.wp_radius_m):
             self._exit_sent = True
             ex = exit_excess_m(gs, course, self.plan, self.gp, self.fw.wp_radius_m)
             self.app.post(GlideProgress("exit", ex if math.isfinite(ex) else 0.0, self.seq))

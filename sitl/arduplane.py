@@ -13,7 +13,7 @@ from sitl.ardupilot import (
 )
 from sitl.autopilot import M
 from sitl.fixedwing import FixedWing, FwSetpoint
-from sitl.plane_nav import PlaneNav
+from sitl.plane_nav import NAV_CMDS, PlaneNav
 from sitl.vehicle import PlaneSetpoint
 
 # ArduPlane parameters the fixed-wing model uses (plane.parm / firmware defaults, plane/README.md)
@@ -50,10 +50,20 @@ class ArduPlane(ArduPilotBase):
         self.statustext(M.MAV_SEVERITY_INFO, "Flight plan received")
 
     def set_mission_current(self, seq: float) -> int:
+        # ArduPlane 4.7 starts the new item before it clears next_wp_crosstrack
+        # (GCS_MAVLINK_Plane::handle_command_do_set_mission_current): the new leg
+        # cross-tracks from the location of the nav item in force (e.g. the loiter centre)
+        old = self.nav.s.current
+        prev = None
+        if self.mode == 10 and 0 < old < len(self.mission) and \
+                self.mission[old].command in NAV_CMDS:
+            n, e, d = self.item_ned(self.mission[old])
+            prev = ((n, e), d)  # (the height demand still runs from the aircraft)
         res = super().set_mission_current(seq)
         p = self.sim.plane
         if res == M.MAV_RESULT_ACCEPTED and self.mode == 10 and isinstance(p, FixedWing):
-            self.nav.jump(self.mission_current, (p.pos_ned_m[0], p.pos_ned_m[1]), p.pos_ned_m[2])
+            self.nav.jump(self.mission_current, (p.pos_ned_m[0], p.pos_ned_m[1]), p.pos_ned_m[2],
+                          prev)
         return res
 
     AUTO_MODE = 10

@@ -43,6 +43,10 @@ class FixedWingParams:
     thrust_max_mps2: thrust per mass at full throttle, m/s² [1, 50].
     stall_mps: stall airspeed, m/s [3, 40].
     max_bank_deg: bank limit of the navigation, deg [10, 80].
+    glide_bank_deg: effective bank limit when gliding (THR_MAX 0), deg [10, 80]: the real
+      ArduPlane SITL plane at best glide commands 31-36° but turns at 21-23°/s (≈ 29 m
+      radius, 2.55 m/s sink at 11.3 m/s: a 25° coordinated turn; CI and dev runs of
+      tests/test_firmware_glide_app.py).
     roll_tau_s: bank response time constant, s [0.05, 3].
     gamma_rate_dps: flight-path-angle rate limit, deg/s [1, 90].
     throttle_slew_per_s: throttle change per second, 1/s [0.05, 10].
@@ -58,6 +62,7 @@ class FixedWingParams:
     thrust_max_mps2: float = 14.2
     stall_mps: float = 7.5
     max_bank_deg: float = 45.0
+    glide_bank_deg: float = 25.0
     roll_tau_s: float = 0.4
     gamma_rate_dps: float = 20.0
     throttle_slew_per_s: float = 0.42
@@ -73,7 +78,8 @@ class FixedWingParams:
         n = "FixedWingParams."
         for name, lo, hi in (("drag_a", 1e-5, 0.05), ("drag_b", 0.0, 50.0),
                              ("thrust_max_mps2", 1.0, 50.0), ("stall_mps", 3.0, 40.0),
-                             ("max_bank_deg", 10.0, 80.0), ("roll_tau_s", 0.05, 3.0),
+                             ("max_bank_deg", 10.0, 80.0), ("glide_bank_deg", 10.0, 80.0),
+                             ("roll_tau_s", 0.05, 3.0),
                              ("gamma_rate_dps", 1.0, 90.0), ("throttle_slew_per_s", 0.05, 10.0),
                              ("aoa_k", 0.0, 1000.0), ("pitch_offset_deg", -10.0, 10.0),
                              ("ground_decel_mps2", 0.1, 10.0),
@@ -129,6 +135,7 @@ class FixedWing:
         self.heading_rad = yaw0_rad
         self.gamma_rad = 0.0
         self.bank_rad = 0.0
+        self._last_nu = 0.0  # AP_L1's last Nu (its indecision guard)
         self.throttle = 0.0
         self.engine_mul = 1.0
         self.on_ground = True
@@ -164,21 +171,39 @@ class FixedWing:
 
     def _l1_line(self, a: tuple[float, float], b: tuple[float, float],
                  vg: tuple[float, float]) -> float:
-        """Lateral acceleration (m/s², + = right) to track the line a→b (past b: its extension)."""
+        """Lateral acceleration (m/s², + = right) to track the line a→b, as
+        ``AP_L1_Control::update_waypoint``: Nu = Nu1 (cross-track, capture ≤ 45°) + Nu2
+        (velocity vs the line), not wrapped, clamped to ±90° (so with the line behind, the
+        side of the line picks the turn, not the shorter way); behind a (±135°, beyond L1):
+        fly to a; 3 s past b: fly to b. ``K_L1 = 4 ζ²``, L1 = ζ · period · V / π."""
         p = self.p
         gs = max(math.hypot(*vg), 1.0)
-        l1 = p.l1_period_s * p.l1_damping * gs / math.pi
+        l1 = max(0.1, p.l1_period_s * p.l1_damping * gs / math.pi)
+        k_l1 = 4.0 * p.l1_damping ** 2
+        vx, vy = vg
         dx, dy = b[0] - a[0], b[1] - a[1]
         seg = math.hypot(dx, dy)
         if seg < 1e-6:
             return self._l1_point(b, vg, l1)
         ux, uy = dx / seg, dy / seg
         rx, ry = self.pos_ned_m[0] - a[0], self.pos_ned_m[1] - a[1]
+        d_a = math.hypot(rx, ry)
         along = rx * ux + ry * uy
-        xt = rx * uy - ry * ux  # + = left of the line (north/east frame)
-        ahead = along + math.sqrt(l1 * l1 - xt * xt) if abs(xt) < l1 else along
-        tgt = (a[0] + ahead * ux, a[1] + ahead * uy)
-        return self._l1_point(tgt, vg, l1)
+        if d_a > l1 and along / max(d_a, 1.0) < -0.7071:
+            tx, ty = -rx / d_a, -ry / d_a
+            nu = math.atan2(vx * ty - vy * tx, vx * tx + vy * ty)
+        elif along > seg + gs * 3.0:
+            bx, by = b[0] - self.pos_ned_m[0], b[1] - self.pos_ned_m[1]
+            nu = math.atan2(vx * by - vy * bx, vx * bx + vy * by)
+        else:
+            nu2 = math.atan2(vx * uy - vy * ux, vx * ux + vy * uy)
+            xt = rx * uy - ry * ux  # + = left of the line (north/east frame): turn right
+            nu = math.asin(_clamp(xt / l1, -0.7071, 0.7071)) + nu2
+        last = self._last_nu
+        if abs(nu) > 0.9 * math.pi and abs(last) > 0.9 * math.pi and nu * last < 0:
+            nu = last  # AP_L1 _prevent_indecision
+        self._last_nu = nu
+        return k_l1 * gs * gs / l1 * math.sin(_clamp(nu, -math.pi / 2, math.pi / 2))
 
     def _l1_point(self, tgt: tuple[float, float], vg: tuple[float, float], l1: float) -> float:
         gs = max(math.hypot(*vg), 1.0)
@@ -224,7 +249,8 @@ class FixedWing:
             a_lat = self._l1_loiter(sp.centre_ne_m, sp.radius_m, sp.clockwise, vg)
         else:
             a_lat = 0.0
-        max_bank = math.radians(p.max_bank_deg)
+        max_bank = math.radians(p.glide_bank_deg if sp.gliding or sp.thr_max <= 0.0
+                                else p.max_bank_deg)
         bank_cmd = _clamp(math.atan2(a_lat, G_MPS2), -max_bank, max_bank)
         self.bank_rad += (bank_cmd - self.bank_rad) * min(1.0, dt_s / p.roll_tau_s)
         v = max(self.airspeed_mps, 1.0)

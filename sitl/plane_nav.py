@@ -36,6 +36,8 @@ CMD_WAYPOINT, CMD_LOITER_TO_ALT, CMD_LOITER_TURNS, CMD_LAND = 16, 31, 18, 21
 CMD_LOITER_UNLIM = 17
 CMD_LAND_START, CMD_CHANGE_SPEED = 189, 178
 LOITER_ALT_TOL_M = 5.0  # the loiter altitude counts as reached within this (BEHAVIOUR.md)
+NAV_CMDS = frozenset({CMD_WAYPOINT, CMD_LOITER_TO_ALT, CMD_LOITER_TURNS, CMD_LAND,
+                      CMD_LOITER_UNLIM})
 NAMES = {16: "WP", 31: "LoitAltitude", 18: "LoitTurns", 17: "LoitUnlim", 21: "Land", 189: "LandStart", 178: "ChangeSpeed"}
 
 
@@ -66,10 +68,15 @@ class PlaneNav:
     def reset(self, current: int = 1) -> None:
         self.s = NavState(current=max(1, current))
 
-    def jump(self, current: int, pos_ne: tuple[float, float], d: float) -> None:
-        """DO_SET_MISSION_CURRENT in AUTO: start item ``current`` from where the aircraft is."""
+    def jump(self, current: int, pos_ne: tuple[float, float], d: float,
+             prev: tuple[tuple[float, float], float] | None = None) -> None:
+        """DO_SET_MISSION_CURRENT in AUTO: start item ``current``, its leg from ``prev``
+        ((NE, down) of the nav item that was in force: ArduPlane 4.7 cross-tracks from it,
+        see :meth:`sitl.arduplane.ArduPlane.set_mission_current`), else from where the
+        aircraft is."""
         speed = self.s.speed_override_mps
-        self.s = NavState(current=max(1, current), prev_ne=pos_ne, prev_d=d,
+        p_ne = prev[0] if prev is not None else pos_ne  # the height demand: from here
+        self.s = NavState(current=max(1, current), prev_ne=p_ne, prev_d=d,
                           speed_override_mps=speed)
 
     def _next_nav_ne(self, items: list[Any], after: int,

@@ -30,6 +30,7 @@ from companion.glide_supervisor import set_camera
 from companion.journal import Journal
 from flight.adapters import make_adapter
 from flight.camera import CameraIntrinsics, Mount
+from flight.geodesy import offset_latlon
 from flight.link import LinkConfig, MavLink
 from flight.params import set_param
 from flight.state import StateTracker
@@ -75,9 +76,13 @@ async def fly(fw: Any, log_dir: Path) -> dict[str, Any]:
         await _arm_when_ready(gcs, tr, 120.0)
         await tr.wait_for(lambda st: st.position is not None and st.position.alt_rel_m > 145,
                           240.0, "at 150 m")
-        p, h = tr.state.position, tr.state.home
-        assert p is not None and h is not None
-        world = await asyncio.to_thread(_world, SEED, (p.lat_deg, p.lon_deg, h.alt_amsl_m))
+        h = tr.state.home
+        assert h is not None
+        # centred on the TAKEOFF loiter (1000 m out on 353°: 994 m N, 122 m W of home,
+        # plane/README.md), where the engine fails: not where the climb passed 145 m (~435 m
+        # N), which left the loiter's frames half off the 1.6 km map ("frame unusable")
+        c_lat, c_lon = offset_latlon(h.lat_deg, h.lon_deg, 994.0, -122.0)
+        world = await asyncio.to_thread(_world, SEED, (c_lat, c_lon, h.alt_amsl_m))
         set_camera(app, WorldSource(world, intr, Mount(), pose_fn, cfg.camera.latency_s, SEED))
         await asyncio.sleep(6.0)  # a monitoring selection or two
         loop = asyncio.get_running_loop()

@@ -152,7 +152,7 @@ def test_replan_period_keep_drop_and_straight() -> None:
     (pg,) = [x for x in a if isinstance(x, PlanGlide)]
     assert pg.current is pl and pg.exclude == ()
     # still makes it: keep, nothing sent
-    m2, a = step(m, ctx(4.5), GlidePlanned(4.5, pl, s1, (0.0, 0.0), keep_margin_m=12.0))
+    m2, a = step(m, ctx(4.5), GlidePlanned(4.5, pl, s1, (0.0, 0.0), keep_margin_m=6.0))
     assert m2.state == State.LOITERING and a == []
     # a little short (within the approach reserve): still kept
     other = plan(-200.0, 100.0, sid=site_id(m.sites[1])).plan
@@ -248,3 +248,53 @@ def test_strip_turned_into_the_wind_within_its_free_margin() -> None:
     # already within the crosswind limit, or calm: the selector's axis
     assert into_wind_axis_deg(80.0, 60.0, 15.0, 40.0, wind, 6.0) == 80.0
     assert into_wind_axis_deg(0.0, 60.0, 15.0, 40.0, (0.1, 0.1), 6.0) == 0.0
+
+
+def test_touchdown_in_any_glide_phase_is_landed() -> None:
+    """A touchdown short of the mission's NAV_LAND (FINAL never reached) still ends the glide:
+    ArduPlane stays armed and reports ON_GROUND ~10 s later."""
+    m, _ = to_planning()
+    ch = plan(300.0, 0.0)
+    m = fly(m, ch.plan, site_id(m.sites[0]))
+    m, _ = step(m, ctx(2.0), GlideUploaded(True, "7 items"))
+    m, _ = step(m, ctx(2.5), GlideProgress("exit", 0.8, 4))
+    assert m.state == State.APPROACH
+    low_fast = replace(ctx(3.0, 0.5).vehicle, groundspeed_mps=11.0)  # the flare: flying
+    m2, _ = step(m, replace(ctx(3.0, 0.5), vehicle=low_fast), Tick())
+    assert m2.state == State.APPROACH
+    rolling = replace(ctx(4.0, 0.1).vehicle, groundspeed_mps=4.0)
+    m2, a = step(m, replace(ctx(4.0, 0.1), vehicle=rolling), Tick())
+    assert m2.state == State.LANDED and texts(a) == ["FL: touchdown in approach"]
+
+
+def test_empty_selection_at_the_trigger_is_asked_again() -> None:
+    """An unusable frame (banked, off the map) at the trigger: the strips are asked for again
+    (up to 3 times, within the select timeout) before planning straight ahead."""
+    m, _ = step(Machine(), ctx(0.0), Trigger(TriggerEvent(0.0, Cause.ENGINE_OUT,
+                                                         Severity.EMERGENCY, "energy")))
+    for i in range(3):
+        m, a = step(m, ctx(0.1 + 0.1 * i), Sites((), "frame unusable"))
+        assert m.state == State.GLIDE_SETUP and a == [RequestSelection("select")], a
+    m, a = step(m, ctx(0.5), Sites((), "frame unusable"))
+    assert m.state == State.PLANNING and any(isinstance(x, PlanGlide) for x in a)
+
+
+def test_a_plan_that_lands_long_is_remade_for_its_strip() -> None:
+    """The exit the plan in force will take leaves +28 m at the aim point (a real ArduPlane
+    run: the loiter could not burn it without a lap too many): a fresh plan to the same
+    strip that fits (its residual ~0) replaces it; one that fits no better does not."""
+    m, _ = to_planning()
+    pl = plan(300.0, 0.0).plan
+    s1 = site_id(m.sites[0])
+    m = fly(m, pl, s1, t=1.0)
+    m, _ = step(m, ctx(1.5), GlideUploaded(True))
+    fresh = replace(plan(300.0, 0.0, height=140.0).plan, excess_m=0.5)
+    m2, a = step(m, ctx(4.5), GlidePlanned(4.5, fresh, s1, (0.0, 0.0), keep_margin_m=28.0))
+    assert m2.state == State.UPLOADING and m2.glide.dropped == ()
+    (fg,) = [x for x in a if isinstance(x, FlyGlide)]
+    assert fg.plan is fresh and "FL: re-planned (margin 28 m)" in texts(a)
+    no_better = replace(fresh, excess_m=27.0)
+    m3, a = step(m, ctx(4.5), GlidePlanned(4.5, no_better, s1, (0.0, 0.0), keep_margin_m=28.0))
+    assert m3.state == State.LOITERING and a == []
+    m4, a = step(m, ctx(4.5), GlidePlanned(4.5, fresh, s1, (0.0, 0.0), keep_margin_m=6.0))
+    assert m4.state == State.LOITERING and a == []  # within glide_long_margin_m: kept

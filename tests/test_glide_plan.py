@@ -8,6 +8,13 @@ import math
 import pytest
 
 from companion.glide import GlideParams, GlideState, ground_speed_mps
+from companion.glide_exit import (
+    best_exit_excess_m,
+    exit_excess_m,
+    exit_forecast,
+    l1_turn_direction,
+    loiter_exit_now,
+)
 from companion.glide_plan import (
     Landing,
     StripParams,
@@ -15,9 +22,7 @@ from companion.glide_plan import (
     _arc_time_s,
     _tangent_entry,
     choose,
-    exit_excess_m,
     landing_for,
-    loiter_exit_now,
     plan_approach,
     rank_strips,
     straight_ahead,
@@ -168,3 +173,82 @@ def test_loiter_exit_when_the_excess_via_the_final_waypoint_runs_out() -> None:
         exit_excess_m(beside, 0.0, pl, GP) + 1.0
     assert exit_excess_m(at_t, 0.0, pl, GP, wp_radius_m=50.0) == pytest.approx(
         exit_excess_m(at_t, 0.0, pl, GP))  # on the line nothing is cut
+
+
+def test_l1_turn_direction_as_the_real_arduplane_turned_leaving_the_loiter() -> None:
+    """AP_L1 on the line loiter centre → final waypoint: Nu1 + Nu2 unwrapped, clamped.
+    Two exits of the real ArduPlane 4.7 (tests/test_firmware_glide_app.py logs, NE m from
+    home): the bearing 149° right, it turned left (nav_roll −34°); 148° left, it turned
+    right (+32°). The shorter way is the wrong way in both."""
+    assert l1_turn_direction((965.3, -252.9), 247.0, (1010.0, -272.0), (1026.0, -209.0),
+                             11.5) == -1
+    assert l1_turn_direction((925.4, -77.6), 50.0, (989.0, -123.0), (911.0, -183.0),
+                             11.3) == 1
+    # on the line, heading along it: no turn needed; just left of it: right
+    assert l1_turn_direction((0.0, -1.0), 0.0, (-100.0, 0.0), (100.0, 0.0), 11.0) == 1
+    assert l1_turn_direction((0.0, 5.0), 0.0, (-100.0, 0.0), (100.0, 0.0), 11.0) == -1
+
+
+def _fly_loiter(pl, gp, h0: float, margin: float, max_turn: float, laps: float = 1.5):
+    """The aircraft on the plan's circle from 1.5 laps before T, 1° steps, height lost at the
+    circle's sink: where (excess, turn-allowed) the exit rule fires."""
+    c, r, cw = pl.loiter_centre_ne_m, pl.loiter_radius_m, pl.clockwise
+    sgn = 1.0 if cw else -1.0
+    a_t = math.atan2(pl.tangent_ne_m[1] - c[1], pl.tangent_ne_m[0] - c[0])
+    s_r = gp.turn_sink_at_radius_mps(r)
+    dt = math.radians(1.0) * r / gp.best_glide_mps
+    n = int(360 * laps)
+    for i in range(n + 360):
+        ang = a_t - sgn * math.radians(n - i)
+        pos = (c[0] + r * math.cos(ang), c[1] + r * math.sin(ang))
+        crs = (math.degrees(ang) + (90.0 if cw else -90.0)) % 360.0
+        gs = GlideState(i * dt, pos, h0 - s_r * dt * i, gp.best_glide_mps, crs)
+        if loiter_exit_now(gs, crs, pl, gp, margin_m=margin, max_turn_deg=max_turn):
+            return exit_excess_m(gs, crs, pl, gp), i
+    return None
+
+
+def test_loiter_exit_looks_a_lap_ahead() -> None:
+    """The excess runs down to the margin inside the open exits: leave there. It would run
+    down where no exit is open (the turn too big): leave at the best open point before, a
+    little long, not a lap later far short (the CI run: +13 m before the closed arc, −23 m
+    after it)."""
+    ld = landing_for(site(), (0.0, 0.0), SP)
+    pl = plan_approach(state(h=400.0, hdg=0.0), ld, GP, SP)
+    assert pl is not None and not pl.direct and pl.loiter_radius_m > 0
+    h_lap = pl.lap_height_m
+    assert h_lap > 30.0
+    # the height at T that leaves exactly `margin` at T: excess(T) = h - need(T)
+    at_t = GlideState(0.0, pl.tangent_ne_m, 100.0, 12.0, ld.heading_deg)
+    need_t = 100.0 - exit_excess_m(at_t, ld.heading_deg, pl, GP)
+    lap_s = 2 * math.pi * pl.loiter_radius_m / GP.best_glide_mps
+    s_r = GP.turn_sink_at_radius_mps(pl.loiter_radius_m)
+    h_start = need_t + 1.5 * lap_s * s_r  # so that at T the excess is 0 after 1.5 laps
+    for extra, max_turn in ((0.0, 180.0), (0.0, 40.0)):
+        got = _fly_loiter(pl, GP, h_start + extra, 3.0, max_turn)
+        assert got is not None
+        assert 0.0 <= got[0] <= 4.5, got  # left with the margin, near the crossing
+    # +15 m at T and only ±40° of turn open: the crossing falls in the closed arc
+    got = _fly_loiter(pl, GP, h_start + 15.0, 3.0, 40.0)
+    assert got is not None and 3.0 < got[0] <= 16.0, got  # long, not a lap short
+    # the old rule (exit only at ≤ margin) had no exit in this window: every open exit is
+    # long; the next window is a lap (h_lap) lower, below the ground here
+    fc = exit_forecast(GlideState(0.0, pl.tangent_ne_m, need_t + 15.0, 12.0, ld.heading_deg),
+                       ld.heading_deg, pl, GP, 40.0)
+    assert fc and min(e for _k, e in fc) > 3.0
+    assert need_t + 15.0 - h_lap < 0.0
+    assert best_exit_excess_m(at_t, ld.heading_deg, pl, GP) == pytest.approx(
+        max(e for _k, e in exit_forecast(at_t, ld.heading_deg, pl, GP)))
+
+
+def test_a_new_strip_needs_a_margin_the_one_in_force_does_not() -> None:
+    gs = state(h=250.0, hdg=0.0, pos=(-400.0, 0.0))
+    sites = [site("a", (0.0, 0.0)), site("b", (-100.0, 150.0))]
+    plans, _ = rank_strips(gs, sites, GP, SP)
+    assert {p.landing.site.site_id for p in plans} == {"a", "b"}
+    need = max(p.margin_m for p in plans) + 1.0
+    plans, refused = rank_strips(gs, sites, GP, SP, min_margin_m=need, keep_site="a")
+    assert [p.landing.site.site_id for p in plans] == ["a"]
+    assert any(r.startswith("b: margin") and "for a new strip" in r for r in refused)
+    ch = choose(gs, sites, GP, SP, min_margin_m=need)
+    assert ch.plan is None and len(ch.refused) == 2

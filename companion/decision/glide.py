@@ -35,6 +35,7 @@ from companion.decision.model import (
     Purpose,
     RequestSelection,
     Sites,
+    State,
     StopCommanding,
     Tick,
     Trigger,
@@ -65,6 +66,7 @@ class GlideMemory:
     uploads: int = 0
     dropped: tuple[str, ...] = ()
     replans: int = 0
+    selects: int = 0  # selections asked again after an empty answer (GLIDE_SETUP)
 
 
 def _mem(m: Machine) -> GlideMemory:
@@ -78,6 +80,15 @@ def g_engine_out(m: Machine, ctx: Context, ev: Trigger) -> bool:
 
 def g_glide_select_timeout(m: Machine, ctx: Context, ev: Tick) -> bool:
     return m.awaiting is Awaiting.SELECT and ctx.t_s - m.await_t_s > ctx.params.select_timeout_s
+
+
+GLIDE_SELECT_TRIES = 3
+
+
+def g_glide_sites_empty_retry(m: Machine, ctx: Context, ev: Sites) -> bool:
+    """No strip in the answer (e.g. the frame unusable: banked, off the map) and tries left
+    (the select timeout still bounds them): ask again before planning straight ahead."""
+    return not ev.sites and _mem(m).selects < GLIDE_SELECT_TRIES
 
 
 def g_plan_found(m: Machine, ctx: Context, ev: GlidePlanned) -> bool:
@@ -113,11 +124,19 @@ def g_replan_due(m: Machine, ctx: Context, ev: Tick) -> bool:
 
 def g_keep(m: Machine, ctx: Context, ev: GlidePlanned) -> bool:
     """The plan in force still makes it (margin ≥ −``glide_keep_margin_m``, the approach
-    reserve), or straight ahead and still nothing."""
+    reserve) and does not land long (margin ≤ ``glide_long_margin_m``, or no fresh plan to
+    its strip fits better), or straight ahead and still nothing."""
     g = _mem(m)
     if g.straight:
         return ev.plan is None
-    return ev.keep_margin_m is not None and ev.keep_margin_m >= -ctx.params.glide_keep_margin_m
+    k = ev.keep_margin_m
+    if k is None or k < -ctx.params.glide_keep_margin_m:
+        return False
+    # long by more than glide_long_margin_m: a fresh plan to the same strip that fits better
+    # (its own residual smaller) replaces it
+    fresh = ev.plan
+    return not (k > ctx.params.glide_long_margin_m and fresh is not None
+                and ev.site_id == g.site_id and abs(fresh.excess_m) < k - 3.0)
 
 
 def g_press_on(m: Machine, ctx: Context, ev: GlidePlanned) -> bool:
@@ -125,6 +144,13 @@ def g_press_on(m: Machine, ctx: Context, ev: GlidePlanned) -> bool:
     reach: the strip ahead is the straight-ahead spot — its approach was seen on the way in,
     a fresh straight-ahead point lies at the footprint's edge in an unknown direction."""
     return ev.plan is None and not _mem(m).straight and bool(_mem(m).site_id)
+
+
+def g_glide_touchdown(m: Machine, ctx: Context, ev: Tick) -> bool:
+    """On the ground in any glide phase (touchdown on or off the mission's NAV_LAND)."""
+    v = ctx.vehicle
+    return (v is not None and v.position_ok and v.agl_m <= ctx.params.glide_touchdown_agl_m
+            and v.groundspeed_mps <= ctx.params.glide_touchdown_mps)
 
 
 def g_glide_failsafe(m: Machine, ctx: Context, ev: ModeChange) -> bool:
@@ -148,6 +174,11 @@ def h_glide_sites(m: Machine, ctx: Context, ev: Sites) -> Result:
     sites = tuple(s for s in ev.sites if not s.last_resort) or ev.sites
     m2 = replace(m, sites=sites, awaiting=Awaiting.NOTHING, await_t_s=ctx.t_s)
     return m2, [PlanGlide(sites, _mem(m).dropped)]
+
+
+def h_glide_reselect(m: Machine, ctx: Context, ev: Sites) -> Result:
+    g = _mem(m)
+    return replace(m, glide=replace(g, selects=g.selects + 1)), [RequestSelection(Purpose.SELECT)]
 
 
 def h_glide_no_sites(m: Machine, ctx: Context, ev: Tick) -> Result:
@@ -240,6 +271,13 @@ def h_drop_straight(m: Machine, ctx: Context, ev: GlidePlanned) -> Result:
     g = _mem(m)
     m = replace(m, glide=replace(g, dropped=g.dropped + ((g.site_id,) if g.site_id else ())))
     return h_glide_straight(m, ctx, ev)
+
+
+def h_glide_touchdown(m: Machine, ctx: Context, ev: Tick) -> Result:
+    g = _mem(m)
+    where = "on final" if m.state == State.FINAL else f"in {m.state.value.lower()}"
+    text = f"FL: touchdown {where}" + ("" if g.site_id or g.straight else " (no plan)")
+    return replace(m, awaiting=Awaiting.NOTHING), [_status(text, MAV_SEVERITY_WARNING)]
 
 
 def h_glide_resume(m: Machine, ctx: Context, ev: ModeChange) -> Result:

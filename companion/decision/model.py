@@ -148,6 +148,14 @@ class MachineParams:
     # approach reserve: after the loiter exit the margin is ~0 by design, and a strip must not
     # be dropped for the model's few metres of error)
     glide_keep_margin_m: float = 10.0
+    # a fixed-wing is on the ground below this height AGL (m) and ground speed (m/s: under
+    # the stall speed it cannot be flying); ArduPlane reports ON_GROUND ~10 s after a
+    # touchdown and stays armed after one off its NAV_LAND (plane/README.md)
+    # m: ... and re-planned to the same strip when it would leave this much height over at
+    # the aim point (landing long: ~40 m at L/D 4.7) and a fresh plan matches better
+    glide_long_margin_m: float = 8.0
+    glide_touchdown_agl_m: float = 1.0
+    glide_touchdown_mps: float = 6.0
 
     @staticmethod
     def from_config(cfg: Any) -> MachineParams:
@@ -167,6 +175,7 @@ class MachineParams:
             min_agl_m=s.min_agl_m,
             glide_replan_s=getattr(getattr(cfg, "fixed_wing", None), "replan_period_s", 3.0),
             glide_keep_margin_m=getattr(getattr(cfg, "fixed_wing", None), "reserve_m", 10.0),
+            glide_long_margin_m=getattr(getattr(cfg, "fixed_wing", None), "long_margin_m", 8.0),
         )
 
 

@@ -89,6 +89,9 @@ def exit_excess_m(gs: GlideState, course_deg: float, pl: ApproachPlan, gp: Glide
     return h - need
 
 
+FLIP_GUARD_DEG = 15.0  # an exit is no exit where the L1 way differs this much of course away
+
+
 def _exit_way(gs: GlideState, course_deg: float, pl: ApproachPlan) -> int:
     """The way the autopilot turns toward the final waypoint (+1 right, −1 left, 0 the
     shorter): within 90° of the bearing it converges the shorter way; beyond, the L1 law on
@@ -104,12 +107,17 @@ def _exit_way(gs: GlideState, course_deg: float, pl: ApproachPlan) -> int:
 
 
 def _exit_turn_deg(gs: GlideState, course_deg: float, pl: ApproachPlan) -> float:
-    """The turn (deg, ≥ 0) the autopilot flies toward the final waypoint leaving now."""
+    """The turn (deg, ≥ 0) the autopilot flies toward the final waypoint leaving now; inf
+    next to where the L1 way flips (the way at ``FLIP_GUARD_DEG`` more or less course
+    differs: which way the firmware goes, and the height it costs, is a coin toss there)."""
     f = pl.final_wp_ne_m
     brg = math.degrees(math.atan2(f[1] - gs.pos_ne_m[1], f[0] - gs.pos_ne_m[0]))
     way = _exit_way(gs, course_deg, pl)
     if way == 0:
         return abs((brg - course_deg + 180.0) % 360.0 - 180.0)
+    if any(_exit_way(gs, course_deg + d, pl) not in (0, way)
+           for d in (-FLIP_GUARD_DEG, FLIP_GUARD_DEG)):
+        return math.inf
     return (brg - course_deg) % 360.0 if way > 0 else (course_deg - brg) % 360.0
 
 
@@ -120,7 +128,7 @@ def exit_score(excess_m: float, margin_m: float) -> float:
 
 
 def exit_forecast(gs: GlideState, course_deg: float, pl: ApproachPlan, gp: GlideParams,
-                  max_turn_deg: float = 180.0, wp_radius_m: float = 0.0,
+                  max_turn_deg: float = 150.0, wp_radius_m: float = 0.0,
                   step_deg: float = 5.0) -> list[tuple[int, float]]:
     """The loiter exits open now (k = 0) and over the next lap: ``[(k, excess_m)]`` for the
     aircraft flown ahead ``k × step_deg`` on the plan's circle (about its centre at the
@@ -157,7 +165,7 @@ def exit_forecast(gs: GlideState, course_deg: float, pl: ApproachPlan, gp: Glide
 
 
 def best_exit_excess_m(gs: GlideState, course_deg: float, pl: ApproachPlan,
-                       gp: GlideParams, max_turn_deg: float = 180.0,
+                       gp: GlideParams, max_turn_deg: float = 150.0,
                        wp_radius_m: float = 0.0) -> float:
     """The most height the plan in force can still bring to the aim point from the loiter
     (the best exit now or over the next lap, :func:`exit_forecast`; −inf: none open)."""
@@ -167,7 +175,7 @@ def best_exit_excess_m(gs: GlideState, course_deg: float, pl: ApproachPlan,
 
 def expected_exit_excess_m(gs: GlideState, course_deg: float, pl: ApproachPlan,
                            gp: GlideParams, margin_m: float = 1.0,
-                           max_turn_deg: float = 180.0, wp_radius_m: float = 0.0) -> float:
+                           max_turn_deg: float = 150.0, wp_radius_m: float = 0.0) -> float:
     """The height the plan in force will bring to the aim point: the excess at the exit
     :func:`loiter_exit_now` will take (the best-scoring one now or over the next lap;
     −inf: none open). Far from ``margin_m`` either way, the plan no longer fits the energy:
@@ -179,7 +187,7 @@ def expected_exit_excess_m(gs: GlideState, course_deg: float, pl: ApproachPlan,
 
 
 def loiter_exit_now(gs: GlideState, course_deg: float, pl: ApproachPlan, gp: GlideParams,
-                    margin_m: float = 1.0, max_turn_deg: float = 180.0,
+                    margin_m: float = 1.0, max_turn_deg: float = 150.0,
                     wp_radius_m: float = 0.0, step_deg: float = 5.0,
                     hysteresis_m: float = 0.5) -> bool:
     """Leave the loiter now? The app's energy-managed exit, judged from the actual state on
@@ -195,5 +203,22 @@ def loiter_exit_now(gs: GlideState, course_deg: float, pl: ApproachPlan, gp: Gli
     fc = exit_forecast(gs, course_deg, pl, gp, max_turn_deg, wp_radius_m, step_deg)
     if not fc or fc[0][0] != 0:
         return False
+    if not on_circle(gs, course_deg, pl):  # still joining it: the forecast does not apply
+        return fc[0][1] <= margin_m
     now = exit_score(fc[0][1], margin_m)
     return all(exit_score(e, margin_m) >= now - hysteresis_m for _k, e in fc[1:])
+
+
+def on_circle(gs: GlideState, course_deg: float, pl: ApproachPlan,
+              tol_deg: float = 25.0) -> bool:
+    """Established on the loiter (within a quarter radius, ≥ 15 m, of the circle; course
+    within ``tol_deg`` of its tangent): where :func:`exit_forecast`'s future is the one that
+    will be flown. Joining it (from the entry, or across it), an exit that looks good now
+    can be one the forecast has no counterpart for (a sitl run left at +27 m there)."""
+    c, r = pl.loiter_centre_ne_m, pl.loiter_radius_m
+    d = math.dist(gs.pos_ne_m, c)
+    if abs(d - r) > max(15.0, 0.25 * r) and not r <= d <= 2.0 * r:
+        return False
+    ang = _bearing(c, gs.pos_ne_m)
+    tangent = math.degrees(ang) + (90.0 if pl.clockwise else -90.0)
+    return abs((course_deg - tangent + 180.0) % 360.0 - 180.0) <= tol_deg

@@ -90,7 +90,9 @@ def app_config(log_dir: Path, camera_wh: tuple[int, int] = (1280, 720)) -> AppCo
                               + fw.runout_m, footprint_width_m=fw.strip_width_m,
                               cruise_speed_mps=fw.best_glide_mps),
         camera=CameraConfig(width_px=camera_wh[0], height_px=camera_wh[1]),
-        selection=SelectionConfig(preselect_hz=0.5, min_agl_m=20.0),
+        # more sites than a copter's 5: the glide orders them itself (risk, reach in the
+        # wind) and plans the best MAX_STRIPS (a 10 m/s run's five were all upwind)
+        selection=SelectionConfig(preselect_hz=0.5, min_agl_m=20.0, max_sites=12),
         log=LogConfig(log_dir=str(log_dir)), fixed_wing=fw)
 
 

@@ -53,6 +53,7 @@ from companion.glide import (
     GlideState,
     footprint,
     glide_state_from,
+    reach_margin_m,
     wind_estimate,
 )
 from companion.glide_exit import exit_excess_m, expected_exit_excess_m, loiter_exit_now
@@ -82,6 +83,8 @@ log = logging.getLogger(__name__)
 
 ACTIONS = (GlideSetup, PlanGlide, FlyGlide, LeaveLoiter)
 MAX_STRIPS = 5  # strips planned per re-plan (each plan ≈ 0.1 s of CPU)
+# exits with bigger turns than this fly less like the model (glide_exit also closes the
+# exits next to where the firmware's L1 way flips)
 EXIT_MAX_TURN_DEG = 150.0
 
 
@@ -294,16 +297,24 @@ class GlideSupervisor:
         return math.degrees(math.atan2(p.vel_ned_mps[1], p.vel_ned_mps[0])) % 360.0
 
     def strips(self, sites: tuple[CandidateSite, ...], exclude: tuple[str, ...],
-               wind: tuple[float, float] | None = None) -> list[StripSite]:
+               wind: tuple[float, float] | None = None, gs: GlideState | None = None,
+               gp: GlideParams | None = None) -> list[StripSite]:
         st = self.app.tracker.state
         yaw = math.degrees(st.attitude.yaw_rad) if st.attitude is not None else 0.0
         v = self.app.cfg.vehicle
         out = []
         # the fixed-wing order, not the selector's (the copter's free-margin credit and
-        # distance): risk (surface class, people) first, then the nearer (more reach margin);
-        # the planner then ranks the planned ones (glide_plan.rank_key)
-        for s in sorted(sites, key=lambda s: (math.floor(s.risk / self.sp.risk_bin),
-                                              s.distance_m)):
+        # distance): risk (surface class, people) first, then the straight-glide reach margin
+        # in the wind (glide.reach_margin_m; else the distance); the MAX_STRIPS planned are
+        # then ranked by glide_plan.rank_key
+        def pre(s: CandidateSite) -> tuple[float, float]:
+            r = math.floor(s.risk / self.sp.risk_bin)
+            if gs is None or gp is None:
+                return (r, s.distance_m)
+            m = reach_margin_m(gs, self.ne(s.lat_deg, s.lon_deg), gp)
+            return (r, -m if math.isfinite(m) else math.inf)
+
+        for s in sorted(sites, key=pre):
             sid = site_id(s)
             if sid in exclude:
                 continue
@@ -364,7 +375,7 @@ class GlideSupervisor:
             self.app.post(GlidePlanned(self.app.now(), None, "", (0.0, 0.0), None,
                                        ("no position",)))
             return
-        strips = self.strips(a.sites, a.exclude, gs.wind_ne_mps)
+        strips = self.strips(a.sites, a.exclude, gs.wind_ne_mps, gs, glide_params(self.app.cfg))
         sp = self.sp
         cur = a.current if isinstance(a.current, ApproachPlan) else None
         base = glide_params(self.app.cfg)

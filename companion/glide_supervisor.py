@@ -86,6 +86,7 @@ MAX_STRIPS = 5  # strips planned per re-plan (each plan ≈ 0.1 s of CPU)
 # exits with bigger turns than this fly less like the model (glide_exit also closes the
 # exits next to where the firmware's L1 way flips)
 EXIT_MAX_TURN_DEG = 150.0
+STRONG_WIND_FRAC = 0.6  # wind above this fraction of the airspeed: straight-in plans may turn 180°
 
 
 def glide_params(cfg: Any) -> GlideParams:
@@ -102,7 +103,12 @@ def strip_params(cfg: Any) -> StripParams:
                        max_crosswind_mps=f.max_crosswind_mps,
                        aim_margin_m=max(0.0, f.aim_margin_m - f.flare_float_m),
                        final_min_m=f.final_min_m, loiter_radius_m=f.loiter_radius_m,
-                       loiter_radius_max_m=f.loiter_radius_max_m)
+                       loiter_radius_max_m=f.loiter_radius_max_m,
+                       # 20 m final-length steps: 0.7 s of CPU per 5-strip re-plan instead of
+                       # 3.2 s (same margins, residuals within 1 m); the plan's thread holds
+                       # the GIL, and on a loaded 2-core machine the app's ticks (the loiter
+                       # exit) starved behind it (real ArduPlane run, load average 15)
+                       step_m=20.0)
 
 
 def strip_params_for(sp: StripParams, gp: GlideParams, wind_mps: float) -> StripParams:
@@ -110,6 +116,10 @@ def strip_params_for(sp: StripParams, gp: GlideParams, wind_mps: float) -> Strip
     at the planned bank flown downwind, (V + w)² / (g tan φ) (smaller circles are not held:
     the plane drifts off them downwind and the energy model with them)."""
     r_min = (gp.best_glide_mps + wind_mps) ** 2 / (G_MPS2 * math.tan(math.radians(gp.bank_deg)))
+    if wind_mps >= STRONG_WIND_FRAC * gp.best_glide_mps:
+        # a ground circle is not held in this wind (its upwind side crawls): the circuit
+        # instead — downwind to T, the 180° turn, a long final into the wind
+        sp = dataclasses.replace(sp, direct_max_turn_deg=180.0)
     if r_min <= sp.loiter_radius_m:
         return sp
     r_min = min(r_min, 1000.0)

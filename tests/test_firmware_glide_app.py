@@ -159,9 +159,11 @@ def test_real_arduplane_app_detects_and_flies_the_glide(flown: dict[str, Any]) -
 
 
 @requires_firmware
-@pytest.mark.xfail(strict=False, reason="not yet reliable on the real firmware: 3 runs gave "
-                   "(-11.3, -0.2) m on the strip; a drop to straight ahead 11 m short; "
-                   "(-8.4, +53.3) m — beside the strip")
+@pytest.mark.xfail(strict=False, reason="on the strip in 6 of 6 runs on an idle or moderately "
+                   "loaded machine ((+25.5, -8.4), (+30.4, +2.4), (+19.1, +4.6), (-7.3, +0.1), "
+                   "(+28.1, +0.2) m, one pytest XPASS); not at load average 13-15: a first plan "
+                   "4-6 s late (-90.6 m), a late loiter exit (-133 m), no strip seen in the "
+                   "select timeout (straight ahead)")
 def test_real_arduplane_app_touchdown_on_the_strip(flown: dict[str, Any]) -> None:
     """One real landing on its strip (60 x 15 m footprint, aim 20 m past its near end), held to
     the bounds of the stand-alone real-firmware test."""

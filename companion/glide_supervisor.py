@@ -447,13 +447,16 @@ class GlideSupervisor:
             self.frame.lat0_deg, self.frame.lon0_deg, self.frame.alt0_m)
         # item 0 is home on ArduPilot only (PX4 flies its item 0 as a waypoint)
         home0 = home_t if self.first_seq == 1 else None
+        px4 = self.first_seq == 0  # PX4 refuses DO_LAND_START (MISSION_ACK UNSUPPORTED)
         if a.plan is not None:
             gp = self.gp_of(a.plan)
             return glide_mission(to_glide_approach(a.plan, self.frame, self.strip_alt_amsl_m,
-                                                   home_alt, gp.best_glide_mps), home0)
+                                                   home_alt, gp.best_glide_mps), home0,
+                                 with_land_start=not px4)
         la, lo = self.latlon(a.straight_ne_m)
-        return ([home_item(*home_t)] if home0 else []) + [
-            land_start(la, lo), land(la, lo, self.strip_alt_amsl_m - home_alt)]
+        return ([home_item(*home_t)] if home0 else []) + (
+            [] if px4 else [land_start(la, lo)]) + [
+            land(la, lo, self.strip_alt_amsl_m - home_alt)]
 
     @property
     def first_seq(self) -> int:

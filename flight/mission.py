@@ -180,12 +180,16 @@ class GlideApproach:
     # "turns" (NAV_LOITER_TURNS of laps) or "alt" (NAV_LOITER_TO_ALT)
 
 
-def glide_mission(ap: GlideApproach, home: tuple[float, float, float] | None) -> list[MissionItem]:
-    """Items for ``ap``; ``home`` (lat, lon, alt AMSL) adds item 0 (ArduPilot convention)."""
+def glide_mission(ap: GlideApproach, home: tuple[float, float, float] | None,
+                  with_land_start: bool = True) -> list[MissionItem]:
+    """Items for ``ap``; ``home`` (lat, lon, alt AMSL) adds item 0 (ArduPilot convention);
+    ``with_land_start`` False leaves DO_LAND_START out (the real PX4 1.16 SIH airplane
+    answers a mission with it MISSION_ACK UNSUPPORTED; probed)."""
     items: list[MissionItem] = []
     if home is not None:
         items.append(home_item(*home))
-    items.append(land_start(ap.land_lat_deg, ap.land_lon_deg))
+    if with_land_start:
+        items.append(land_start(ap.land_lat_deg, ap.land_lon_deg))
     if ap.airspeed_mps is not None:
         items.append(change_speed(ap.airspeed_mps))
     args = (ap.loiter_lat_deg, ap.loiter_lon_deg, ap.loiter_alt_rel_m)
@@ -235,6 +239,10 @@ def loiter_index(items: Sequence[MissionItem]) -> int | None:
     return None
 
 
+# MAV_FRAME_GLOBAL_INT (5) / GLOBAL_RELATIVE_ALT_INT (6) mean GLOBAL (0) / RELATIVE_ALT (3)
+_FRAME_INT_TWIN = {5: 0, 6: 3}
+
+
 def compare_items(want: Sequence[MissionItem], got: Sequence[MissionItem], start: int = 0,
                   pos_tol_deg: float = 2e-7, tol: float = 0.01) -> None:
     """Raise :class:`MissionMismatch` naming the first differing item/field (from ``start``;
@@ -247,6 +255,8 @@ def compare_items(want: Sequence[MissionItem], got: Sequence[MissionItem], start
             raise MissionMismatch(f"item {i} command {a.name}", b.name)
         for field in SIGNIFICANT.get(a.command, _ALL):
             x, y = _field(a, field), _field(b, field)
+            if field == "frame":  # PX4 reads GLOBAL(_RELATIVE_ALT) back as its _INT twin
+                x, y = (float(_FRAME_INT_TWIN.get(int(v), int(v))) for v in (x, y))
             t = pos_tol_deg if field in ("lat_deg", "lon_deg") else (0 if field == "frame" else tol)
             if math.isnan(x) and math.isnan(y):
                 continue

@@ -142,7 +142,8 @@ def flown(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 @requires_firmware
 def test_real_arduplane_app_detects_and_flies_the_glide(flown: dict[str, Any]) -> None:
     """The flow on the real firmware: detected, every message accepted, the mission flown to
-    the ground (held in 3 of 3 runs)."""
+    the ground through NAV_LAND (held in 15 of 16 runs, 5 of 5 of this code, at load average
+    12-17 with and without a busy process beside it)."""
     r = flown
     assert r["trigger"] is not None and r["trigger"].cause.value == "engine_out", r["states"]
     assert 0.0 < r["detect_latency_s"] <= 2.0
@@ -159,10 +160,10 @@ def test_real_arduplane_app_detects_and_flies_the_glide(flown: dict[str, Any]) -
 
 
 @requires_firmware
-@pytest.mark.xfail(strict=False, reason="on the strip in 6 of 6 runs on an idle or moderately "
-                   "loaded machine ((+25.5, -8.4), (+30.4, +2.4), (+19.1, +4.6), (-7.3, +0.1), "
-                   "(+28.1, +0.2) m, one pytest XPASS); not at load average 13-15: a first plan "
-                   "4-6 s late (-90.6 m), a late loiter exit (-133 m), no strip seen in the "
+@pytest.mark.xfail(strict=False, reason="on the strip in 9 of 16 runs ((+25.5, -8.4), (+30.4, "
+                   "+2.4), (+19.1, +4.6), (-7.3, +0.1), (+28.1, +0.2), (+23.5, +8.6) m, 3 "
+                   "XPASS); not with a busy loop beside it at load average 15: a first plan 4-6 "
+                   "s late (-90.6 m), beside the strip (-26 m cross), no strip seen within the "
                    "select timeout (straight ahead)")
 def test_real_arduplane_app_touchdown_on_the_strip(flown: dict[str, Any]) -> None:
     """One real landing on its strip (60 x 15 m footprint, aim 20 m past its near end), held to

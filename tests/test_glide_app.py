@@ -86,10 +86,10 @@ def test_demo_engine_out_flies_the_glide(demo: tuple) -> None:
     assert states[-2:] == ["FINAL", "LANDED"], states
 
 
-@pytest.mark.xfail(strict=False, reason="the site ranking's free-margin credit (issue 16) makes "
-                   "seed 1 pick another strip: 27 m short, 34 m beside it (85 % safe ground); "
-                   "with selection.margin_weight=0 it lands safe but 44 m short (the glide's "
-                   "along-track error, issue 17)")
+@pytest.mark.xfail(strict=False, reason="seed 1 (150 m, 5 m/s) now lands on safe ground "
+                   "(touchdown_safe, ok) but -32 m along, -14 m cross of its aim: after the "
+                   "loiter exit the energy model is 8-10 m of height optimistic in this wind "
+                   "(issue 17)")
 def test_demo_engine_out_lands_on_a_safe_strip(demo: tuple) -> None:
     res, _d, out = demo
     assert res["ok"] is True and res["touchdown_safe"] is True, res

@@ -246,3 +246,19 @@ def test_glide_switch_ardupilot_and_echo_mismatch() -> None:
     with pytest.raises(ParamRejected) as ei:
         run_with({"clamp": {"AIRSPEED_CRUISE": 10.0}}, clamp)
     assert (ei.value.want, ei.value.got) == (5.0, 10.0)
+
+
+def test_px4_read_back_frames_and_no_land_start() -> None:
+    """The real PX4 1.16 (SIH airplane, probed): WP + NAV_LAND accepted and read back with
+    frame 6 (GLOBAL_RELATIVE_ALT_INT) for 3; a mission with DO_LAND_START is UNSUPPORTED."""
+    from flight.mission import GlideApproach, compare_items, glide_mission, land, waypoint
+
+    want = [waypoint(47.4, 8.5, 40.0), land(47.401, 8.5, 0.0)]
+    got = [dataclasses.replace(it, frame=6) for it in want]
+    compare_items(want, got)
+    with pytest.raises(MissionMismatch):
+        compare_items(want, [dataclasses.replace(want[0], frame=0), got[1]])
+    ap = GlideApproach(47.4, 8.5, 60.0, 80.0, True, 47.401, 8.5, 20.0, 47.402, 8.5, 0.0, 12.0)
+    cmds = [it.command for it in glide_mission(ap, None, with_land_start=False)]
+    assert 189 not in cmds and cmds[-1] == 21
+    assert 189 in [it.command for it in glide_mission(ap, None)]

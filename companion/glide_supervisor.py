@@ -8,7 +8,7 @@
   glide_state_from`, wind from WIND or the wind triangle) and :func:`companion.glide_plan.choose`
   over the machine's strips (selector sites: footprint centre, long axis from the footprint
   polygon, risk), answered with :class:`GlidePlanned` (plus the margin of the plan in force
-  flown from here, :func:`companion.glide_plan.exit_excess_m`).
+  flown from here, :func:`companion.glide_exit.exit_excess_m`).
 - :class:`~companion.decision.model.FlyGlide` — the approach as a mission (DO_LAND_START,
   DO_CHANGE_SPEED, entry waypoint, NAV_LOITER_UNLIM, final waypoint, NAV_LAND; or straight
   ahead: DO_LAND_START + NAV_LAND), uploaded with the mission protocol, made current, AUTO
@@ -16,7 +16,7 @@
   answered with :class:`GlideUploaded`.
 - :class:`~companion.decision.model.LeaveLoiter` — the item after the loiter made current.
 - :meth:`GlideSupervisor.tick` watches MISSION_CURRENT and the energy: the loiter exit
-  (:func:`companion.glide_plan.loiter_exit_now`) and the final leg, as :class:`GlideProgress`.
+  (:func:`companion.glide_exit.loiter_exit_now`) and the final leg, as :class:`GlideProgress`.
 
 Nothing is sent once a pilot has the vehicle (the adapter's latch) or after a yield.
 The journal gets ``glide_plan`` records (footprint, planned path, aim, strip) for the report.
@@ -53,15 +53,15 @@ from companion.glide import (
     GlideState,
     footprint,
     glide_state_from,
+    reach_margin_m,
     wind_estimate,
 )
+from companion.glide_exit import exit_excess_m, expected_exit_excess_m, loiter_exit_now
 from companion.glide_plan import (
     ApproachPlan,
     StripParams,
     StripSite,
     choose,
-    exit_excess_m,
-    loiter_exit_now,
     to_glide_approach,
 )
 from flight.geodesy import LocalFrame
@@ -83,7 +83,10 @@ log = logging.getLogger(__name__)
 
 ACTIONS = (GlideSetup, PlanGlide, FlyGlide, LeaveLoiter)
 MAX_STRIPS = 5  # strips planned per re-plan (each plan ≈ 0.1 s of CPU)
+# exits with bigger turns than this fly less like the model (glide_exit also closes the
+# exits next to where the firmware's L1 way flips)
 EXIT_MAX_TURN_DEG = 150.0
+STRONG_WIND_FRAC = 0.6  # wind above this fraction of the airspeed: straight-in plans may turn 180°
 
 
 def glide_params(cfg: Any) -> GlideParams:
@@ -100,7 +103,12 @@ def strip_params(cfg: Any) -> StripParams:
                        max_crosswind_mps=f.max_crosswind_mps,
                        aim_margin_m=max(0.0, f.aim_margin_m - f.flare_float_m),
                        final_min_m=f.final_min_m, loiter_radius_m=f.loiter_radius_m,
-                       loiter_radius_max_m=f.loiter_radius_max_m)
+                       loiter_radius_max_m=f.loiter_radius_max_m,
+                       # 20 m final-length steps: 0.7 s of CPU per 5-strip re-plan instead of
+                       # 3.2 s (same margins, residuals within 1 m); the plan's thread holds
+                       # the GIL, and on a loaded 2-core machine the app's ticks (the loiter
+                       # exit) starved behind it (real ArduPlane run, load average 15)
+                       step_m=20.0)
 
 
 def strip_params_for(sp: StripParams, gp: GlideParams, wind_mps: float) -> StripParams:
@@ -108,6 +116,10 @@ def strip_params_for(sp: StripParams, gp: GlideParams, wind_mps: float) -> Strip
     at the planned bank flown downwind, (V + w)² / (g tan φ) (smaller circles are not held:
     the plane drifts off them downwind and the energy model with them)."""
     r_min = (gp.best_glide_mps + wind_mps) ** 2 / (G_MPS2 * math.tan(math.radians(gp.bank_deg)))
+    if wind_mps >= STRONG_WIND_FRAC * gp.best_glide_mps:
+        # a ground circle is not held in this wind (its upwind side crawls): the circuit
+        # instead — downwind to T, the 180° turn, a long final into the wind
+        sp = dataclasses.replace(sp, direct_max_turn_deg=180.0)
     if r_min <= sp.loiter_radius_m:
         return sp
     r_min = min(r_min, 1000.0)
@@ -295,12 +307,24 @@ class GlideSupervisor:
         return math.degrees(math.atan2(p.vel_ned_mps[1], p.vel_ned_mps[0])) % 360.0
 
     def strips(self, sites: tuple[CandidateSite, ...], exclude: tuple[str, ...],
-               wind: tuple[float, float] | None = None) -> list[StripSite]:
+               wind: tuple[float, float] | None = None, gs: GlideState | None = None,
+               gp: GlideParams | None = None) -> list[StripSite]:
         st = self.app.tracker.state
         yaw = math.degrees(st.attitude.yaw_rad) if st.attitude is not None else 0.0
         v = self.app.cfg.vehicle
         out = []
-        for s in sites:
+        # the fixed-wing order, not the selector's (the copter's free-margin credit and
+        # distance): risk (surface class, people) first, then the straight-glide reach margin
+        # in the wind (glide.reach_margin_m; else the distance); the MAX_STRIPS planned are
+        # then ranked by glide_plan.rank_key
+        def pre(s: CandidateSite) -> tuple[float, float]:
+            r = math.floor(s.risk / self.sp.risk_bin)
+            if gs is None or gp is None:
+                return (r, s.distance_m)
+            m = reach_margin_m(gs, self.ne(s.lat_deg, s.lon_deg), gp)
+            return (r, -m if math.isfinite(m) else math.inf)
+
+        for s in sorted(sites, key=pre):
             sid = site_id(s)
             if sid in exclude:
                 continue
@@ -311,7 +335,7 @@ class GlideSupervisor:
                 axis = into_wind_axis_deg(axis, length, width, s.free_margin_m, wind,
                                           self.sp.max_crosswind_mps)
             out.append(StripSite(sid, self.ne(s.lat_deg, s.lon_deg), axis, length, width,
-                                 s.risk))
+                                 s.risk, s.free_margin_m))
             if len(out) >= MAX_STRIPS:
                 break
         return out
@@ -361,7 +385,7 @@ class GlideSupervisor:
             self.app.post(GlidePlanned(self.app.now(), None, "", (0.0, 0.0), None,
                                        ("no position",)))
             return
-        strips = self.strips(a.sites, a.exclude, gs.wind_ne_mps)
+        strips = self.strips(a.sites, a.exclude, gs.wind_ne_mps, gs, glide_params(self.app.cfg))
         sp = self.sp
         cur = a.current if isinstance(a.current, ApproachPlan) else None
         base = glide_params(self.app.cfg)
@@ -369,13 +393,25 @@ class GlideSupervisor:
         speeds = [base] + ([fast] if fast.best_glide_mps > base.best_glide_mps + 0.5 else [])
         course = self.course_deg()
 
+        # a re-plan: a strip other than the one in force needs a margin (new_strip_margin_m)
+        keep_site = cur.landing.site.site_id if cur is not None else ""
+        min_margin = self.fw.new_strip_margin_m if a.current is not None else 0.0
+        in_loiter = (cur is not None and cur is self.plan and not cur.direct
+                     and not self._exit_sent and self.loiter_seq is not None
+                     and self.seq <= self.loiter_seq)
+
         def work() -> tuple[Any, GlideParams, float | None]:
             # the speed (best glide, or faster into the wind) whose plan keeps more margin
             w = math.hypot(*gs.wind_ne_mps)
-            chs = [(choose(gs, strips, g, strip_params_for(sp, g, w)), g) for g in speeds]
+            chs = [(choose(gs, strips, g, strip_params_for(sp, g, w), min_margin, keep_site),
+                    g) for g in speeds]
             ch, g = max(chs, key=lambda c: c[0].plan.margin_m if c[0].plan else -math.inf)
             keep = None
-            if cur is not None:
+            if cur is not None and in_loiter:  # the exit it will take (now or a lap on)
+                keep = expected_exit_excess_m(gs, course, cur, self.gp_of(cur),
+                                              self.fw.exit_margin_m, EXIT_MAX_TURN_DEG,
+                                              self.fw.wp_radius_m)
+            elif cur is not None:
                 keep = exit_excess_m(gs, course, cur, self.gp_of(cur),
                                      self.fw.wp_radius_m)
             return ch, g, keep
@@ -411,13 +447,16 @@ class GlideSupervisor:
             self.frame.lat0_deg, self.frame.lon0_deg, self.frame.alt0_m)
         # item 0 is home on ArduPilot only (PX4 flies its item 0 as a waypoint)
         home0 = home_t if self.first_seq == 1 else None
+        px4 = self.first_seq == 0  # PX4 refuses DO_LAND_START (MISSION_ACK UNSUPPORTED)
         if a.plan is not None:
             gp = self.gp_of(a.plan)
             return glide_mission(to_glide_approach(a.plan, self.frame, self.strip_alt_amsl_m,
-                                                   home_alt, gp.best_glide_mps), home0)
+                                                   home_alt, gp.best_glide_mps), home0,
+                                 with_land_start=not px4)
         la, lo = self.latlon(a.straight_ne_m)
-        return ([home_item(*home_t)] if home0 else []) + [
-            land_start(la, lo), land(la, lo, self.strip_alt_amsl_m - home_alt)]
+        return ([home_item(*home_t)] if home0 else []) + (
+            [] if px4 else [land_start(la, lo)]) + [
+            land(la, lo, self.strip_alt_amsl_m - home_alt)]
 
     @property
     def first_seq(self) -> int:
@@ -494,11 +533,11 @@ class GlideSupervisor:
         if gs is None or self.loiter_seq is None:
             return
         course = self.course_deg()
-        # the turn toward the final waypoint at most EXIT_MAX_TURN_DEG: near 180° the turn's
-        # direction (and with it the predicted excess) flips by tens of metres
+        # the turn toward the final waypoint (the way the firmware turns) at most
+        # EXIT_MAX_TURN_DEG: long turns fly less like the model
         if self.seq > self.loiter_seq or loiter_exit_now(
-                gs, course, self.plan, self.gp, max_turn_deg=EXIT_MAX_TURN_DEG,
-                wp_radius_m=self.fw.wp_radius_m):
+                gs, course, self.plan, self.gp, margin_m=self.fw.exit_margin_m,
+                max_turn_deg=EXIT_MAX_TURN_DEG, wp_radius_m=self.fw.wp_radius_m):
             self._exit_sent = True
             ex = exit_excess_m(gs, course, self.plan, self.gp, self.fw.wp_radius_m)
             self.app.post(GlideProgress("exit", ex if math.isfinite(ex) else 0.0, self.seq))

@@ -30,6 +30,7 @@ from companion.glide_supervisor import set_camera
 from companion.journal import Journal
 from flight.adapters import make_adapter
 from flight.camera import CameraIntrinsics, Mount
+from flight.geodesy import offset_latlon
 from flight.link import LinkConfig, MavLink
 from flight.params import set_param
 from flight.state import StateTracker
@@ -75,9 +76,13 @@ async def fly(fw: Any, log_dir: Path) -> dict[str, Any]:
         await _arm_when_ready(gcs, tr, 120.0)
         await tr.wait_for(lambda st: st.position is not None and st.position.alt_rel_m > 145,
                           240.0, "at 150 m")
-        p, h = tr.state.position, tr.state.home
-        assert p is not None and h is not None
-        world = await asyncio.to_thread(_world, SEED, (p.lat_deg, p.lon_deg, h.alt_amsl_m))
+        h = tr.state.home
+        assert h is not None
+        # centred on the TAKEOFF loiter (1000 m out on 353°: 994 m N, 122 m W of home,
+        # plane/README.md), where the engine fails: not where the climb passed 145 m (~435 m
+        # N), which left the loiter's frames half off the 1.6 km map ("frame unusable")
+        c_lat, c_lon = offset_latlon(h.lat_deg, h.lon_deg, 994.0, -122.0)
+        world = await asyncio.to_thread(_world, SEED, (c_lat, c_lon, h.alt_amsl_m))
         set_camera(app, WorldSource(world, intr, Mount(), pose_fn, cfg.camera.latency_s, SEED))
         await asyncio.sleep(6.0)  # a monitoring selection or two
         loop = asyncio.get_running_loop()
@@ -137,7 +142,8 @@ def flown(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
 @requires_firmware
 def test_real_arduplane_app_detects_and_flies_the_glide(flown: dict[str, Any]) -> None:
     """The flow on the real firmware: detected, every message accepted, the mission flown to
-    the ground (held in 3 of 3 runs)."""
+    the ground through NAV_LAND (held in 15 of 16 runs, 5 of 5 of this code, at load average
+    12-17 with and without a busy process beside it)."""
     r = flown
     assert r["trigger"] is not None and r["trigger"].cause.value == "engine_out", r["states"]
     assert 0.0 < r["detect_latency_s"] <= 2.0
@@ -154,9 +160,11 @@ def test_real_arduplane_app_detects_and_flies_the_glide(flown: dict[str, Any]) -
 
 
 @requires_firmware
-@pytest.mark.xfail(strict=False, reason="not yet reliable on the real firmware: 3 runs gave "
-                   "(-11.3, -0.2) m on the strip; a drop to straight ahead 11 m short; "
-                   "(-8.4, +53.3) m — beside the strip")
+@pytest.mark.xfail(strict=False, reason="on the strip in 9 of 16 runs ((+25.5, -8.4), (+30.4, "
+                   "+2.4), (+19.1, +4.6), (-7.3, +0.1), (+28.1, +0.2), (+23.5, +8.6) m, 3 "
+                   "XPASS); not with a busy loop beside it at load average 15: a first plan 4-6 "
+                   "s late (-90.6 m), beside the strip (-26 m cross), no strip seen within the "
+                   "select timeout (straight ahead)")
 def test_real_arduplane_app_touchdown_on_the_strip(flown: dict[str, Any]) -> None:
     """One real landing on its strip (60 x 15 m footprint, aim 20 m past its near end), held to
     the bounds of the stand-alone real-firmware test."""

@@ -99,7 +99,8 @@ def _line(name: str, truth: np.ndarray, pred: np.ndarray) -> dict[str, float]:
     return sc
 
 
-def train_cells(data: Path, out: Path | None, seed: int = 0, cell_m: float = 1.0) -> int:
+def train_cells(data: Path, out: Path | None, seed: int = 0, cell_m: float = 1.0,
+                hgb: bool = True) -> int:
     import cv2
 
     from vision.classifier import load_default
@@ -121,7 +122,7 @@ def train_cells(data: Path, out: Path | None, seed: int = 0, cell_m: float = 1.0
     print(f"cell model training: {len(train)} images, {len(y)} cells "
           f"({', '.join(f'{c} {n}' for c, n in zip(CLASS_NAMES, np.bincount(y, minlength=6), strict=True))})")
     mlp = fit_mlp(x, y, seed=seed)
-    hgb = fit_hgb(x, y, seed=seed)
+    hgb_model = fit_hgb(x, y, seed=seed) if hgb else None
     pnn = load_default()
     all_t: dict[str, list[np.ndarray]] = {"pnn": [], "mlp": [], "hgb": [], "truth": [],
                                           "pnn_truth": []}
@@ -131,19 +132,20 @@ def train_cells(data: Path, out: Path | None, seed: int = 0, cell_m: float = 1.0
         print(f"held out by image: {name}")
         _line("baseline HSV+Gabor PCA PNN", pt, pp)
         pm = mlp.predict_proba(xt).argmax(axis=1)
-        ph = hgb.predict(xt[:, list(MODEL_COLUMNS)]).astype(int)
         _line("cell MLP (shipped)", yt, pm)
-        _line("HistGradientBoosting", yt, ph)
+        if hgb_model is not None:
+            ph = hgb_model.predict(xt[:, list(MODEL_COLUMNS)]).astype(int)
+            _line("HistGradientBoosting", yt, ph)
+            all_t["hgb"].append(ph)
         all_t["pnn"].append(pp)
         all_t["pnn_truth"].append(pt)
         all_t["mlp"].append(pm)
-        all_t["hgb"].append(ph)
         all_t["truth"].append(yt)
-    cat = {k: np.concatenate(v) for k, v in all_t.items()}
+    cat = {k: np.concatenate(v) for k, v in all_t.items() if v}
     print("all held-out real imagery:")
     b = _line("baseline HSV+Gabor PCA PNN", cat["pnn_truth"], cat["pnn"])
     m = _line("cell MLP (shipped)", cat["truth"], cat["mlp"])
-    h = _line("HistGradientBoosting", cat["truth"], cat["hgb"])
+    h = _line("HistGradientBoosting", cat["truth"], cat["hgb"]) if "hgb" in cat else None
     from vision.classifier import confusion
 
     conf = confusion(cat["truth"], cat["mlp"])
@@ -156,10 +158,11 @@ def train_cells(data: Path, out: Path | None, seed: int = 0, cell_m: float = 1.0
     print(f"cell model -> {path} ({path.stat().st_size} bytes); {time.perf_counter() - t0:.0f} s")
     import json
 
-    print(json.dumps({"baseline_accuracy": b["accuracy"],
-                      "baseline_severity_weighted": b["severity_weighted_score"],
-                      "shipped_accuracy": m["accuracy"],
-                      "shipped_severity_weighted": m["severity_weighted_score"],
-                      "hgb_accuracy": h["accuracy"],
-                      "hgb_severity_weighted": h["severity_weighted_score"]}))
+    summary = {"baseline_accuracy": b["accuracy"],
+               "baseline_severity_weighted": b["severity_weighted_score"],
+               "shipped_accuracy": m["accuracy"],
+               "shipped_severity_weighted": m["severity_weighted_score"]}
+    if h is not None:
+        summary.update(hgb_accuracy=h["accuracy"], hgb_severity_weighted=h["severity_weighted_score"])
+    print(json.dumps(summary))
     return 0

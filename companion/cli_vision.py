@@ -70,6 +70,8 @@ def register(sub: Any) -> None:
                    help="train the cell surface model of the surroundings stage instead and "
                         "compare it with the PNN baseline and gradient boosting on real "
                         "imagery held out by image (companion/cell_training.py)")
+    p.add_argument("--skip-hgb", action="store_true",
+                   help="with --cells: leave out the gradient-boosting comparison (slow)")
     p.set_defaults(func=_cmd_train)
 
 
@@ -382,7 +384,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.cells:
         from companion.cell_training import train_cells
 
-        return train_cells(args.data, args.out, seed=args.seed)
+        return train_cells(args.data, args.out, seed=args.seed, hgb=not args.skip_hgb)
     items = _load_labelled(args.data)
     if not items:
         print(f"no labelled images under {args.data}", file=sys.stderr)

@@ -227,3 +227,48 @@ def test_painted_marks_in_a_row_reject_scattered_strokes_do_not() -> None:
             assert a.reject is not None and a.reject.startswith("painted marks"), a
         else:
             assert a.reject is None, a
+
+
+def test_footprint_posterior_and_the_cell_model_as_site_classifier() -> None:
+    """Assessment.probs is the mean cell posterior under the footprint; with
+    ``cell_class_weight`` 1 a site's class is the cell model's (the PNN is not run), with 0
+    it is the PNN's."""
+    cls = np.full((40, 40), GRASS)
+    cls[:, :19] = WATER  # a 2 m footprint centred on the boundary: half its cells water
+    a = assess(_ctx(cls), _centre(19.0, 20.0), 2.0, GSD, 1.0, P)
+    assert a.probs is not None and a.probs.shape == (len(CLASS_NAMES),)
+    assert abs(float(a.probs.sum()) - 1.0) < 1e-5 and 0.2 < a.probs[WATER] < 0.8
+
+    from dataclasses import replace
+
+    from vision.classifier import load_default
+    from vision.selection import select_sites
+    from vision.texture import N_FEATURES, CellModel
+
+    bare = CLASS_NAMES.index("bare_soil")
+    b2 = np.full(len(CLASS_NAMES), -5.0, np.float32)
+    b2[bare] = 5.0  # a model that calls every cell bare soil
+    model = CellModel(np.zeros(N_FEATURES, np.float32), np.ones(N_FEATURES, np.float32),
+                      np.zeros((N_FEATURES, 4), np.float32), np.zeros(4, np.float32),
+                      np.zeros((4, len(CLASS_NAMES)), np.float32), b2,
+                      np.arange(N_FEATURES))
+    rng = np.random.default_rng(3)
+    yy, xx = np.mgrid[0:360, 0:640]
+    shade = 12.0 * np.sin(xx / 40.0) * np.cos(yy / 55.0)  # gentle undulation, no edges
+    frame = np.clip(rng.normal(0, 4, (360, 640, 3)) + shade[:, :, None]
+                    + np.array([60.0, 140.0, 80.0]), 0, 255
+                    ).astype(np.uint8)  # a green lawn, 32 x 18 m at 5 cm/px
+    params = SelectionParams(footprint_length_m=2.0, footprint_width_m=2.0, buffer_m=1.0)
+    only_cells = replace(params, surround=replace(params.surround, cell_class_weight=1.0))
+
+    class NoPnn:
+        def predict_proba(self, features: np.ndarray) -> np.ndarray:
+            raise AssertionError("the PNN ran with cell_class_weight 1")
+
+    res = select_sites(frame, GSD, only_cells, classifier=NoPnn(),  # type: ignore[arg-type]
+                       cell_model=model)
+    assert res.sites and all(s.class_name == "bare_soil" for s in res.sites)
+    assert res.sites[0].class_probs["bare_soil"] > 0.99
+    with_pnn = replace(params, surround=replace(params.surround, cell_class_weight=0.0))
+    pnn = select_sites(frame, GSD, with_pnn, classifier=load_default(), cell_model=model)
+    assert pnn.sites and pnn.sites[0].class_probs["bare_soil"] < 0.99

@@ -263,6 +263,10 @@ class SurroundParams:
     paint_contrast: float = 25.0  # [grey] top-hat contrast of a painted mark, range [1, 255]
     ground_min: float = 0.0  # [-] mean P(grass or bare soil) the footprint's cells need (positive
     # evidence of open ground; 0 = off), range [0, 1]
+    cell_class_weight: float = 1.0  # [-] weight of the cell model's footprint posterior in a
+    # site's class posterior (normalised geometric blend with the PNN's; 1 = the cell model
+    # alone, the PNN is not run: dev seeds 101-120 top-1 safe 87.1 % vs 86.4 % with the PNN,
+    # and ~6 ms less per 1280x720 frame), range [0, 1]
 
     def __post_init__(self) -> None:
         check_range("cell_m", self.cell_m, 0.1, 100.0)
@@ -286,6 +290,7 @@ class SurroundParams:
         check_range("smooth_cells", self.smooth_cells, 0, 10)
         check_range("smooth_z", self.smooth_z, 0.1, 50.0)
         check_range("ground_min", self.ground_min, 0.0, 1.0)
+        check_range("cell_class_weight", self.cell_class_weight, 0.0, 1.0)
         check_range("paint_marks", self.paint_marks, 0, 100)
         check_range("paint_contrast", self.paint_contrast, 1.0, 255.0)
 

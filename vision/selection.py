@@ -71,6 +71,7 @@ class _Cand:
     relaxed: bool = False
     homogeneity: float = 1.0  # min over the footprint's squares of P(pooled class)
     ring_risk: float = 0.0  # risk from what lies around it (vision.surroundings)
+    cell_probs: np.ndarray | None = None  # (C,) cell-model posterior of the footprint
 
 
 def _analysis_factor(width_px: float, params: SelectionParams) -> int:
@@ -117,9 +118,11 @@ def _estimate_homography(prev: np.ndarray, cur: np.ndarray) -> np.ndarray | None
     return hom
 
 
-def _polygon_count(mask: np.ndarray, poly_a: np.ndarray) -> int:
+def _polygon_count(mask: np.ndarray, poly_a: np.ndarray, sat: np.ndarray | None = None
+                   ) -> int:
     """Set pixels of (h, w) bool ``mask`` whose centres lie inside the rectangle ``poly_a``
-    (4, 2) (analysis px)."""
+    (4, 2) (analysis px). ``sat``: the (h+1, w+1) integral image of ``mask``, when there is
+    one: a bounding box with no set pixel answers 0 at once (the usual case)."""
     h, w = mask.shape
     c = poly_a.mean(axis=0)
     e1, e2 = poly_a[1] - poly_a[0], poly_a[2] - poly_a[1]
@@ -129,6 +132,8 @@ def _polygon_count(mask: np.ndarray, poly_a: np.ndarray) -> int:
     x1 = min(w, int(np.ceil(poly_a[:, 0].max())) + 1)
     y1 = min(h, int(np.ceil(poly_a[:, 1].max())) + 1)
     if x1 <= x0 or y1 <= y0:
+        return 0
+    if sat is not None and sat[y1, x1] - sat[y0, x1] - sat[y1, x0] + sat[y0, x0] == 0:
         return 0
     ys, xs = np.nonzero(mask[y0:y1, x0:x1])
     if len(ys) == 0:
@@ -259,6 +264,7 @@ def select_sites(
     secs_first = None
     acc_first = None
     small_hits: np.ndarray | None = None  # small-object ratio test per analysis pixel
+    small_sat: np.ndarray | None = None  # its integral image
     ctx: FrameContext | None = None  # surroundings maps (first pass's edges)
     for attempt in (False, True):
         t = time.perf_counter()
@@ -273,6 +279,7 @@ def select_sites(
         to_classify: list[_Cand] = []
         if small_hits is None and cands:
             small_hits = detection_map(gray_a, gsd_a, p.small_objects)
+            small_sat = cv2.integral(small_hits.view(np.uint8), sdepth=cv2.CV_32S)
         verdicts: list[Assessment] | None = None
         if p.surround.enabled and p.footprint_length_m <= p.surround.max_footprint_m and cands:
             t = tick("small_objects", t)
@@ -290,7 +297,7 @@ def select_sites(
                     rejected.append(rest)
                 break
             assert small_hits is not None
-            n_hits = _polygon_count(small_hits, (cd.polygon + 0.5) / k - 0.5)
+            n_hits = _polygon_count(small_hits, (cd.polygon + 0.5) / k - 0.5, small_sat)
             if n_hits > p.small_objects.max_detections:
                 cd.rejected = True
                 cd.reasons.append(f"small objects ({n_hits} detections)")
@@ -301,9 +308,12 @@ def select_sites(
                     cd.reasons.append(f"motion after alignment ({100 * frac:.1f} % of footprint)")
             if not cd.rejected and verdicts is not None:
                 _surround_apply(cd, verdicts[idx], p.surround)
+                cd.cell_probs = verdicts[idx].probs
             (rejected if cd.rejected else to_classify).append(cd)
         t = tick("small_objects", t)
-        if classifier is not None and to_classify:
+        w_cell = p.surround.cell_class_weight if verdicts is not None and ctx is not None \
+            and ctx.probs is not None else 0.0
+        if classifier is not None and to_classify and w_cell < 1.0:
             if stats is None:
                 stats = frame_stats(color)
             # a footprint is as good as its worst part: classify ceil(L/W) (<= 3) squares
@@ -329,6 +339,9 @@ def select_sites(
                     e = np.exp(lg - lg.max())
                     cd.probs = e / e.sum()
                     cd.homogeneity = float(pr[:, int(np.argmax(cd.probs))].min())
+        if classifier is not None and w_cell > 0.0:
+            for cd in to_classify:
+                _blend_cell_probs(cd, w_cell)
         t = tick("classification", t)
         for cd in to_classify:
             cd.relaxed = attempt
@@ -470,6 +483,20 @@ def _surround_apply(cd: _Cand, a: Assessment, sp) -> None:
         return
     cd.ring_risk = a.risk
     cd.reasons.append(f"ring risk {a.risk:.2f}, built {a.built:.2f}, clear {a.clear_m:.1f} m")
+
+
+def _blend_cell_probs(cd: _Cand, w: float) -> None:
+    """Site class posterior from the PNN's and the cell model's footprint posterior: the
+    normalised geometric blend p_pnn^(1-w) p_cell^w (``w`` = 1: the cell model alone)."""
+    if cd.cell_probs is None:
+        return
+    cell = np.maximum(np.asarray(cd.cell_probs, np.float64), 1e-6)
+    if cd.probs is None or w >= 1.0:
+        cd.probs = cell / cell.sum()
+        return
+    lg = (1.0 - w) * np.log(np.maximum(cd.probs, 1e-6)) + w * np.log(cell)
+    e = np.exp(lg - lg.max())
+    cd.probs = e / e.sum()
 
 
 def _class_weights(p) -> np.ndarray:

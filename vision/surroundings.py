@@ -64,13 +64,16 @@ class FrameContext:
 class Assessment:
     """``reject``: reason (None = kept); ``risk`` in [0, 1]; ``built`` mean P(road or
     building) of the footprint; ``sides`` straight-edge sides around it; ``clear_m`` the
-    distance from the footprint edge to the nearest hazard/boundary cell seen in the ring."""
+    distance from the footprint edge to the nearest hazard/boundary cell seen in the ring;
+    ``probs`` (C,) the cell model's mean class posterior over the footprint's cells (None
+    without a cell model)."""
 
     reject: str | None
     risk: float
     built: float
     sides: int
     clear_m: float
+    probs: np.ndarray | None = None
 
 
 def frame_context(frame_bgr: np.ndarray, gsd_m: float, edges_a: np.ndarray, k: int,
@@ -195,16 +198,6 @@ def region_average(probs: np.ndarray, desc: np.ndarray, radius: int, z: float) -
     return acc / np.maximum(wsum, 1e-6)[:, :, None]
 
 
-def _seg_distance(cx: float, cy: float, seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distances (K,) from (cx, cy) to the segments and the nearest points (K, 2)."""
-    a, b = seg[:, :2], seg[:, 2:]
-    ab = b - a
-    t = np.clip(((np.array([cx, cy]) - a) * ab).sum(1) / np.maximum((ab * ab).sum(1), 1e-9),
-                0.0, 1.0)
-    q = a + t[:, None] * ab
-    return np.hypot(q[:, 0] - cx, q[:, 1] - cy), q
-
-
 def assess(ctx: FrameContext, centre_px: tuple[float, float], length_m: float, gsd_m: float,
            buffer_m: float, p: SurroundParams) -> Assessment:
     """Judge one candidate footprint (see :func:`assess_many`)."""
@@ -254,8 +247,10 @@ def assess_many(ctx: FrameContext, centres_px: np.ndarray, length_m: float, gsd_
     clear = np.full(n, float(ring_m))
     built = np.zeros(n)
     risk = np.zeros(n)
+    fprobs: np.ndarray | None = None
     if ctx.probs is not None:
         pr = ctx.probs[ic[:, :, None], jc[:, None, :]]  # (N, S, S, C)
+        fprobs = (pr * foot[..., None]).sum(axis=(1, 2)) / nf[:, None]
         bp = pr[..., _IDX["road"]] + pr[..., _IDX["building"]]
         built = (bp * foot).sum(axis=(1, 2)) / nf
         margins = (("water", p.margin_water), ("road", p.margin_road),
@@ -310,25 +305,30 @@ def assess_many(ctx: FrameContext, centres_px: np.ndarray, length_m: float, gsd_
             if row >= p.paint_marks:
                 reasons[i] = f"painted marks around ({row} in a row: car park or road)"
     sides: list[int] = [0] * n
-    if len(ctx.segments):
-        for i in range(n):
-            if reasons[i] is not None:
+    todo = np.array([r is None for r in reasons])
+    if len(ctx.segments) and todo.any():
+        # all candidates x segments at once: distances (n, K) and nearest points (n, K, 2)
+        a, ab = ctx.segments[:, :2], ctx.segments[:, 2:] - ctx.segments[:, :2]
+        rel = centres[:, None, :] - a[None]
+        t = np.clip((rel * ab[None]).sum(2) / np.maximum((ab * ab).sum(1), 1e-9), 0.0, 1.0)
+        q = a[None] + t[:, :, None] * ab[None]
+        vx, vy = q[:, :, 0] - centres[:, :1], q[:, :, 1] - centres[:, 1:]
+        sd_m = np.hypot(vx, vy) * gsd_m - half_m
+        quad = np.floor((np.arctan2(vy, vx) + np.pi) / (np.pi / 2)).astype(int) % 4
+        close = sd_m <= p.enclosure_m
+        n_sides = np.stack([(close & (quad == j)).any(axis=1) for j in range(4)]).sum(axis=0)
+        too_near = sd_m.min(axis=1) < buffer_m * p.margin_building
+        for i in map(int, np.flatnonzero(todo)):
+            if too_near[i]:
+                reasons[i] = f"straight edge {max(0.0, float(sd_m[i].min())):.1f} m away"
                 continue
-            sd, q = _seg_distance(centres[i, 0], centres[i, 1], ctx.segments)
-            sd_m = sd * gsd_m - half_m
-            if (sd_m < buffer_m * p.margin_building).any():
-                reasons[i] = f"straight edge {max(0.0, float(sd_m.min())):.1f} m away"
-                continue
-            close = sd_m <= p.enclosure_m
-            if close.any():
-                ang = np.arctan2(q[close, 1] - centres[i, 1], q[close, 0] - centres[i, 0])
-                n_sides = len(np.unique(np.floor((ang + np.pi) / (np.pi / 2)).astype(int) % 4))
-                sides[i] = n_sides
-                if n_sides >= 3:
-                    reasons[i] = f"enclosed by straight edges on {n_sides} sides (roof?)"
+            sides[i] = int(n_sides[i])
+            if n_sides[i] >= 3:
+                reasons[i] = f"enclosed by straight edges on {int(n_sides[i])} sides (roof?)"
     has = dun < big
     clear = np.where(has, np.minimum(clear, np.maximum(0.0, dun)), clear)
     risk = np.where(has, 1.0 - (1.0 - risk) * (1.0 - 0.5 * np.exp(-np.maximum(0.0, dun)
                                                                   / p.decay_m)), risk)
     return [Assessment(reasons[i], 1.0 if reasons[i] else float(risk[i]), float(built[i]),
-                       int(sides[i]), float(clear[i])) for i in range(n)]
+                       int(sides[i]), float(clear[i]),
+                       None if fprobs is None else fprobs[i]) for i in range(n)]

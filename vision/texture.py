@@ -1,13 +1,19 @@
 """Dense texture / context features on a metric cell grid and a small MLP surface model.
 
 Per cell (side ``cell_m``; the frame is area-resampled so a cell is :data:`CELL_PX` px) the
-features are statistics at the cell and at a 3x3-cell context: grey and opponent-colour
-means and grey std, excess green, HSV saturation, mean gradient magnitude, structure-tensor coherence
+features are statistics at three scales, the cell and its 3x3- and 7x7-cell context (a car
+park, a roof or a river is judged with what surrounds the cell): grey and opponent-colour
+means, grey std, excess green, chroma, mean gradient magnitude, structure-tensor coherence
 (straight lines: roof edges, painted bays, rows of cars; soil and lawn are isotropic), Canny
 edge density, Laplacian energy (fine texture), dark fraction (cast shadows), local binary
-pattern uniformity (LBP-style: the fraction of pixels brighter than the 3x3 mean), and L
-relative to the frame median. Block means per cell, a 3x3 box of them for the context; one
-pass per frame (a few ms at 1280x720 on one core).
+pattern uniformity (LBP-style: the fraction of pixels brighter than the 3x3 mean); colour
+ratios r/(r+g+b), b/(r+g+b) (brightness-free), opponent-colour std (paint on asphalt,
+mottled soil), bright fraction (painted marks, cars), gradient-magnitude variation and the
+coefficient of variation of grey (smooth paving vs textured ground); then cell and 7x7
+context grey, colour, contrast and Laplacian relative to the frame's median cell (a camera
+or light that shifts every cell does not shift these), and L relative to the frame median.
+Block means per cell, box filters of them for the contexts; one pass per frame (a few ms at
+1280x720 on one core).
 
 The model (:class:`CellModel`) is a one-hidden-layer perceptron trained with scikit-learn
 (:mod:`vision.train_cells`) and run here in numpy (no scikit-learn import at run time: a
@@ -26,14 +32,13 @@ import numpy as np
 from vision.params import CLASS_NAMES
 
 CELL_PX = 4  # [px] side of one cell on the resampled grid
-N_FEATURES = 26
+SCALES = (1, 3, 7)  # [cells] context windows of the features
+_PER_SCALE = 19  # features per scale
+N_FEATURES = _PER_SCALE * len(SCALES) + 2
 CELL_MODEL = "cell_mlp.npz"
-COLOUR_COLUMNS = (1, 2, 5, 13, 14, 17)  # opponent colour and chroma at both scales
 MODEL_COLUMNS = tuple(range(N_FEATURES))
-"""The shipped model's inputs: every feature. Leaving colour out generalised slightly better
-across training domains (leave-one-domain-out: 28.6 % vs 24.6 % mean accuracy on the left-out
-domain) but took the simulator's lawns for calm water (same texture, colour tells them
-apart), so colour stays in."""
+"""The shipped model's inputs: every feature (colour included: without it the simulator's
+lawns read as calm water)."""
 
 
 def _box(img: np.ndarray, side: int) -> np.ndarray:
@@ -60,7 +65,7 @@ def cell_grid_image(frame_bgr: np.ndarray, gsd_m: float, cell_m: float) -> tuple
 def dense_features(small_bgr: np.ndarray) -> np.ndarray:
     """(gh, gw, N_FEATURES) float32 features of every :data:`CELL_PX` cell of ``small_bgr``
     (the output of :func:`cell_grid_image`); cell (i, j) covers rows i*CELL_PX ... Cell
-    statistics are block means; the 3x3-cell context is a box filter of the block means."""
+    statistics are block means; the contexts are box filters of the block means."""
     c = CELL_PX
     h, w = small_bgr.shape[:2]
     gh, gw = h // c, w // c
@@ -68,33 +73,50 @@ def dense_features(small_bgr: np.ndarray) -> np.ndarray:
     b, g, r = (img[:, :, i].astype(np.float32) for i in range(3))
     g8 = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     gray = g8.astype(np.float32)
-    a = 0.5 * (r - g)  # opponent colour (red-green, yellow-blue): cheap stand-ins for Lab
-    bb = 0.25 * (r + g) - 0.5 * b
-    exg = 2 * g - r - b
-    chroma = np.sqrt(a * a + bb * bb)
-    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
-    mag = np.sqrt(gx * gx + gy * gy)
-    lap = np.abs(cv2.Laplacian(gray, cv2.CV_32F, ksize=1))
     sub = g8[::2, ::2]
     med = float(np.median(sub))
-    lo = float(np.percentile(sub, 20))
-    canny = cv2.Canny(g8, 40, 100).astype(np.float32) * np.float32(1 / 255)
-    dark = (gray < min(lo, 0.6 * med)).astype(np.float32)
-    lbp = (gray > cv2.blur(gray, (3, 3)) + 2.0).astype(np.float32)
-    planes = (gray, a, bb, gray * gray, exg, chroma, mag, gx * gx, gy * gy, gx * gy, canny,
-              lap, dark, lbp)
-    stack = np.ascontiguousarray(np.stack(planes, axis=2))
-    m1 = cv2.resize(stack, (gw, gh), interpolation=cv2.INTER_AREA).reshape(gh, gw, -1)
-    m3 = cv2.blur(m1, (3, 3), borderType=cv2.BORDER_REFLECT).reshape(gh, gw, -1)
-    out = []
-    for m in (m1, m3):
-        ll, aa, b_, l2, eg, ch, mg, jxx, jyy, jxy, ed, lp, dk, lb = (m[:, :, i] for i in
-                                                                   range(len(planes)))
+    lo, hi = (float(v) for v in np.percentile(sub, (20, 80)))
+    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
+    planes = np.empty((gh * c, gw * c, 20), np.float32)
+    a = planes[:, :, 1]
+    np.multiply(r - g, 0.5, out=a)  # opponent colour (red-green, yellow-blue): Lab stand-ins
+    bb = planes[:, :, 2]
+    np.subtract(0.25 * (r + g), 0.5 * b, out=bb)
+    planes[:, :, 0] = gray
+    planes[:, :, 3] = gray * gray
+    planes[:, :, 4] = 2 * g - r - b  # excess green
+    planes[:, :, 5] = np.sqrt(a * a + bb * bb)  # chroma
+    mag = planes[:, :, 6]
+    np.sqrt(gx * gx + gy * gy, out=mag)
+    planes[:, :, 7] = gx * gx
+    planes[:, :, 8] = gy * gy
+    planes[:, :, 9] = gx * gy
+    planes[:, :, 10] = cv2.Canny(g8, 40, 100) * np.float32(1 / 255)
+    planes[:, :, 11] = np.abs(cv2.Laplacian(gray, cv2.CV_32F, ksize=1))
+    planes[:, :, 12] = gray < min(lo, 0.6 * med)  # dark: cast shadows
+    planes[:, :, 13] = gray > cv2.blur(gray, (3, 3)) + 2.0  # LBP-style uniformity
+    tot = r + g + b + 1.0
+    planes[:, :, 14] = r / tot
+    planes[:, :, 15] = b / tot
+    planes[:, :, 16] = a * a
+    planes[:, :, 17] = bb * bb
+    planes[:, :, 18] = gray > max(hi, 1.4 * med)  # bright: paint, cars
+    planes[:, :, 19] = mag * mag
+    m1 = cv2.resize(planes, (gw, gh), interpolation=cv2.INTER_AREA).reshape(gh, gw, -1)
+    out: list[np.ndarray] = []
+    for sc in SCALES:
+        m = m1 if sc == 1 else cv2.blur(m1, (sc, sc), borderType=cv2.BORDER_REFLECT
+                                         ).reshape(gh, gw, -1)
+        ll, aa, b_, l2, eg, ch, mg, jxx, jyy, jxy, ed, lp, dk, lb, rr, bl, a2, b2, br, m2 = (
+            m[:, :, i] for i in range(20))
         std = np.sqrt(np.maximum(l2 - ll * ll, 0.0))
         coh = np.sqrt((jxx - jyy) ** 2 + 4 * jxy * jxy) / (jxx + jyy + 1e-3)
         out.extend([ll / 255, aa / 64, b_ / 64, std / 64, eg / 128, ch / 64,
-                    np.log1p(mg) / 6, coh, ed, np.log1p(lp) / 5, dk, lb])
+                    np.log1p(mg) / 6, coh, ed, np.log1p(lp) / 5, dk, lb,
+                    rr * 3, bl * 3, np.sqrt(np.maximum(a2 - aa * aa, 0.0)) / 16,
+                    np.sqrt(np.maximum(b2 - b_ * b_, 0.0)) / 16, br,
+                    np.sqrt(np.maximum(m2 - mg * mg, 0.0)) / (mg + 1.0), std / (ll + 8.0)])
     out.append(out[0] - med / 255.0)  # L relative to the frame
     out.append(np.full((gh, gw), med / 255.0, np.float32))
     return np.stack(out, axis=2).astype(np.float32)
@@ -104,7 +126,10 @@ def dense_features(small_bgr: np.ndarray) -> np.ndarray:
 class CellModel:
     """One-hidden-layer MLP on the feature ``columns`` (K,): ``mean``/``scale`` (K,), ``w1``
     (K, H), ``b1`` (H,), ``w2`` (H, C), ``b2`` (C,); ReLU, softmax over
-    :data:`vision.params.CLASS_NAMES`."""
+    :data:`vision.params.CLASS_NAMES`. ``quantiles`` (Q, K) with ``quantile_z`` (Q,): when
+    set, each input is mapped through its training quantiles to a standard normal score
+    (a rank-Gauss transform, piecewise linear) instead of the z-score: the inputs' outliers
+    and skew (edge densities, dark fractions) do not dominate the first layer."""
 
     mean: np.ndarray
     scale: np.ndarray
@@ -113,11 +138,23 @@ class CellModel:
     w2: np.ndarray
     b2: np.ndarray
     columns: np.ndarray
+    quantiles: np.ndarray | None = None
+    quantile_z: np.ndarray | None = None
+
+    def inputs(self, x: np.ndarray) -> np.ndarray:
+        """(N, N_FEATURES) features -> (N, K) normalised model inputs."""
+        xc = x[:, self.columns]
+        if self.quantiles is None or self.quantile_z is None:
+            return (xc - self.mean) / self.scale
+        z = np.empty(xc.shape, np.float32)
+        for j in range(xc.shape[1]):
+            z[:, j] = np.interp(xc[:, j], self.quantiles[:, j], self.quantile_z)
+        return z
 
     def predict_proba(self, x: np.ndarray) -> np.ndarray:
         """(..., N_FEATURES) features -> (..., C) posteriors."""
         shp = x.shape[:-1]
-        z = (x.reshape(-1, x.shape[-1])[:, self.columns] - self.mean) / self.scale
+        z = self.inputs(x.reshape(-1, x.shape[-1]))
         hid = np.maximum(z @ self.w1 + self.b1, 0.0)
         lg = hid @ self.w2 + self.b2
         lg -= lg.max(axis=1, keepdims=True)
@@ -126,9 +163,11 @@ class CellModel:
 
     def save_bytes(self) -> bytes:
         buf = io.BytesIO()
+        extra = {} if self.quantiles is None or self.quantile_z is None else {
+            "quantiles": self.quantiles, "quantile_z": self.quantile_z}
         np.savez_compressed(buf, mean=self.mean, scale=self.scale, w1=self.w1, b1=self.b1,
                             w2=self.w2, b2=self.b2, columns=self.columns,
-                            class_names=np.array(CLASS_NAMES))
+                            class_names=np.array(CLASS_NAMES), **extra)
         return buf.getvalue()
 
     @staticmethod
@@ -139,8 +178,14 @@ class CellModel:
                 raise ValueError(f"cell model classes: want {CLASS_NAMES}, got {names}")
             cols = z["columns"].astype(np.int64) if "columns" in z else \
                 np.arange(N_FEATURES)
+            if len(z["mean"]) != len(cols) or int(cols.max()) >= N_FEATURES:
+                raise ValueError(f"cell model inputs: want columns of the {N_FEATURES} "
+                                 f"features, got {len(cols)} up to {int(cols.max())}")
             a = {k: z[k].astype(np.float32) for k in ("mean", "scale", "w1", "b1", "w2", "b2")}
-            return CellModel(a["mean"], a["scale"], a["w1"], a["b1"], a["w2"], a["b2"], cols)
+            q = z["quantiles"].astype(np.float32) if "quantiles" in z else None
+            qz = z["quantile_z"].astype(np.float32) if "quantile_z" in z else None
+            return CellModel(a["mean"], a["scale"], a["w1"], a["b1"], a["w2"], a["b2"], cols,
+                             q, qz)
 
 
 def load_cell_model() -> CellModel | None:

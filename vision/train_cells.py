@@ -100,11 +100,16 @@ def _balanced_weights(y: np.ndarray) -> np.ndarray:
     return (len(y) / np.maximum(counts, 1) / len(CLASS_NAMES))[y]
 
 
-def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int = 32, seed: int = 0,
-            columns: tuple[int, ...] = MODEL_COLUMNS) -> CellModel:
-    """A one-hidden-layer MLP (scikit-learn ``MLPClassifier``, Adam, L2 1e-3, early
-    stopping) on the z-scored feature ``columns``, class-balanced by resampling; exported to
-    numpy."""
+def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int = 64, seed: int = 0,
+            columns: tuple[int, ...] = MODEL_COLUMNS, alpha: float = 3e-2,
+            quantile: bool = True) -> CellModel:
+    """A one-hidden-layer MLP (scikit-learn ``MLPClassifier``, Adam, L2 ``alpha``, early
+    stopping) on the feature ``columns``, rank-Gauss normalised (``quantile``: 101 training
+    quantiles per input; else z-scored), class-balanced by resampling; exported to numpy.
+    Chosen on real imagery held out by image (ds of train-classifier --cells): 32 units,
+    L2 1e-3, z-scores 55.3 % / 89.4 % severity-weighted; 64 units, 3e-2: 62.5 % / 93.2 %;
+    with the rank-Gauss inputs 62.3 % / 94.9 % (fewer roads taken for grass)."""
+    from scipy.special import ndtri
     from sklearn.neural_network import MLPClassifier
 
     cols = np.asarray(columns, np.int64)
@@ -113,10 +118,18 @@ def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int = 32, seed: int = 0,
     scale = x.std(axis=0)
     scale[scale < 1e-6] = 1.0
     rng = np.random.default_rng(seed)
+    quant = qz = None
+    if quantile:
+        probs = np.linspace(0.0, 1.0, 101)
+        sub = x[rng.permutation(len(x))[:50000]]
+        quant = np.quantile(sub, probs, axis=0).astype(np.float32)
+        qz = ndtri(np.clip(probs, 0.001, 0.999)).astype(np.float32)
     p = _balanced_weights(y)
     idx = rng.choice(len(y), size=min(len(y) * 2, 60000), p=p / p.sum())
-    z = (x[idx] - mean) / scale
-    clf = MLPClassifier(hidden_layer_sizes=(hidden,), alpha=1e-3, max_iter=200,
+    tmp = CellModel(mean.astype(np.float32), scale.astype(np.float32), np.zeros((1, 1)),
+                    np.zeros(1), np.zeros((1, 1)), np.zeros(1), np.arange(len(cols)), quant, qz)
+    z = tmp.inputs(x[idx])
+    clf = MLPClassifier(hidden_layer_sizes=(hidden,), alpha=alpha, max_iter=200,
                         early_stopping=True, random_state=seed)
     clf.fit(z, y[idx])
     w2 = np.zeros((hidden, len(CLASS_NAMES)), np.float32)
@@ -126,7 +139,7 @@ def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int = 32, seed: int = 0,
         b2[int(c)] = clf.intercepts_[1][j] if len(clf.classes_) > 2 else 0.0
     return CellModel(mean.astype(np.float32), scale.astype(np.float32),
                      clf.coefs_[0].astype(np.float32), clf.intercepts_[0].astype(np.float32),
-                     w2, b2, cols)
+                     w2, b2, cols, quant, qz)
 
 
 def fit_hgb(x: np.ndarray, y: np.ndarray, seed: int = 0):  # type: ignore[no-untyped-def]

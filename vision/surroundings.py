@@ -176,25 +176,30 @@ def region_average(probs: np.ndarray, desc: np.ndarray, radius: int, z: float) -
     a boundary to another surface."""
     gh, gw, nc = probs.shape
     r = int(radius)
-    pp = np.pad(probs.astype(np.float32), ((r, r), (r, r), (0, 0)), mode="edge")
-    dp = np.pad(desc.astype(np.float32), ((r, r), (r, r), (0, 0)), mode="edge")
+    pr = probs.astype(np.float32)
     d0 = desc.astype(np.float32)
-    valid = np.pad(np.ones((gh, gw), np.float32), r)  # cells beyond the grid weigh nothing
-    acc = np.zeros((gh, gw, nc), np.float32)
-    wsum = np.zeros((gh, gw), np.float32)
+    acc = pr.copy()  # the cell itself, weight 1
+    wsum = np.ones((gh, gw), np.float32)
     inv = np.float32(-0.5 / (z * z * desc.shape[2]))
     # offsets: the 3x3 neighbourhood plus, beyond r = 3, a stride-2 lattice inside the disc
-    # (21 instead of 49 at r = 4: the same extent, less than half the work)
+    # (21 instead of 49 at r = 4: the same extent, less than half the work); the weight of
+    # a pair of cells is symmetric, so each pair is weighed once for both (cells beyond the
+    # grid weigh nothing)
     step = 2 if r > 3 else 1
     offs = {(dy, dx) for dy in range(-r, r + 1, step) for dx in range(-r, r + 1, step)
             if dx * dx + dy * dy <= r * r}
     offs |= {(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if r >= 1}
-    for dy, dx in sorted(offs):
-        diff = dp[r + dy:r + dy + gh, r + dx:r + dx + gw] - d0
-        w = np.exp(inv * np.einsum("ijk,ijk->ij", diff, diff)) * \
-            valid[r + dy:r + dy + gh, r + dx:r + dx + gw]
-        acc += w[:, :, None] * pp[r + dy:r + dy + gh, r + dx:r + dx + gw]
-        wsum += w
+    for dy, dx in sorted(o for o in offs if o > (0, 0)):
+        if dy >= gh or abs(dx) >= gw:
+            continue
+        a = (slice(0, gh - dy), slice(max(0, -dx), gw - max(0, dx)))
+        b = (slice(dy, gh), slice(max(0, dx), gw - max(0, -dx)))
+        diff = d0[b] - d0[a]
+        w = np.exp(inv * np.einsum("ijk,ijk->ij", diff, diff))
+        acc[a] += w[:, :, None] * pr[b]
+        wsum[a] += w
+        acc[b] += w[:, :, None] * pr[a]
+        wsum[b] += w
     return acc / np.maximum(wsum, 1e-6)[:, :, None]
 
 

@@ -23,19 +23,21 @@ few matrix products for every cell of a frame).
 from __future__ import annotations
 
 import io
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 
 import cv2
 import numpy as np
 
 from vision.params import CLASS_NAMES
+from vision.sectioning import median_u16, sorted_value_u16
 
 CELL_PX = 4  # [px] side of one cell on the resampled grid
 SCALES = (1, 3, 7)  # [cells] context windows of the features
 _PER_SCALE = 19  # features per scale
 N_FEATURES = _PER_SCALE * len(SCALES) + 2
 CELL_MODEL = "cell_mlp.npz"
+LUT_BINS = 256  # even bins of the tabulated rank-Gauss input map
 MODEL_COLUMNS = tuple(range(N_FEATURES))
 """The shipped model's inputs: every feature (colour included: without it the simulator's
 lawns read as calm water)."""
@@ -74,8 +76,8 @@ def dense_features(small_bgr: np.ndarray) -> np.ndarray:
     g8 = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     gray = g8.astype(np.float32)
     sub = g8[::2, ::2]
-    med = float(np.median(sub))
-    lo, hi = (float(v) for v in np.percentile(sub, (20, 80)))
+    med = median_u16(sub)  # = np.median / np.percentile, from a histogram
+    lo, hi = (sorted_value_u16(sub, f * (sub.size - 1)) for f in (0.2, 0.8))
     gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
     planes = np.empty((gh * c, gw * c, 20), np.float32)
@@ -140,16 +142,32 @@ class CellModel:
     columns: np.ndarray
     quantiles: np.ndarray | None = None
     quantile_z: np.ndarray | None = None
+    _lut: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(
+        default=None, repr=False, compare=False)  # (lo (K,), bins per unit (K,), (K, B) z)
+
+    def __post_init__(self) -> None:
+        if self.quantiles is None or self.quantile_z is None:
+            return
+        # the rank-Gauss map tabulated on LUT_BINS even bins per input (one gather for all
+        # inputs at once instead of an interpolation per input)
+        q = np.asarray(self.quantiles, np.float64)
+        lo, hi = q[0], q[-1]
+        span = np.maximum(hi - lo, 1e-9)
+        centres = lo[:, None] + (np.arange(LUT_BINS) + 0.5)[None, :] * (span / LUT_BINS)[:, None]
+        lut = np.stack([np.interp(centres[j], q[:, j], self.quantile_z)
+                        for j in range(q.shape[1])]).astype(np.float32)
+        object.__setattr__(self, "_lut", (lo.astype(np.float32),
+                                          (LUT_BINS / span).astype(np.float32), lut))
 
     def inputs(self, x: np.ndarray) -> np.ndarray:
         """(N, N_FEATURES) features -> (N, K) normalised model inputs."""
         xc = x[:, self.columns]
-        if self.quantiles is None or self.quantile_z is None:
+        if self._lut is None:
             return (xc - self.mean) / self.scale
-        z = np.empty(xc.shape, np.float32)
-        for j in range(xc.shape[1]):
-            z[:, j] = np.interp(xc[:, j], self.quantiles[:, j], self.quantile_z)
-        return z
+        lo, inv, lut = self._lut
+        idx = np.clip(((xc - lo) * inv).astype(np.int32), 0, LUT_BINS - 1)
+        idx += (np.arange(len(lo), dtype=np.int32) * LUT_BINS)[None, :]
+        return lut.ravel()[idx]
 
     def predict_proba(self, x: np.ndarray) -> np.ndarray:
         """(..., N_FEATURES) features -> (..., C) posteriors."""

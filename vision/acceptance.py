@@ -2,8 +2,9 @@
 
 A placement (centre pixel, heading) is a candidate when no obstacle pixel lies under the
 rotated footprint rectangle. For heading ``t`` the obstacle map is rotated once so that
-rectangles at ``t`` and ``t + 90`` deg are axis-aligned; one summed-area table then gives the
-obstacle count of every placement in O(1) (four look-ups), vectorised over the whole grid.
+rectangles at ``t`` and ``t + 90`` deg are axis-aligned; an erosion of the free map with the
+rectangle (separable min filter, the same answer as a summed-area table's zero counts) then
+gives every placement at once.
 Headings 0/90 use the unrotated map and are exact; rotated headings dilate the obstacles by
 one pixel before nearest-neighbour resampling, so resampling can only reject, never accept.
 """
@@ -55,6 +56,19 @@ def box_counts(sat: np.ndarray, rows: int, cols: int) -> np.ndarray:
     return out
 
 
+def _free_boxes(free: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """(h, w) uint8 1 where the ``rows x cols`` box placed as in :func:`box_counts` (anchor
+    ``rows // 2, cols // 2``) lies inside the image and holds only free pixels of the (h, w)
+    uint8 0/1 map ``free``: an erosion with a rectangle (van Herk, separable), the same
+    answer as ``box_counts(integral(1 - free)) == 0`` in a fraction of the time."""
+    h, w = free.shape
+    if rows > h or cols > w:
+        return np.zeros((h, w), np.uint8)
+    return cv2.erode(free, cv2.getStructuringElement(cv2.MORPH_RECT, (cols, rows)),
+                     anchor=(cols // 2, rows // 2), borderType=cv2.BORDER_CONSTANT,
+                     borderValue=0)
+
+
 def _rotation(shape: tuple[int, int], angle_deg: float) -> tuple[np.ndarray, tuple[int, int]]:
     """Affine (2x3) rotating the image by ``angle_deg`` (counter-clockwise on screen) into a
     canvas that holds all of it, and the canvas size (w, h)."""
@@ -100,9 +114,9 @@ def feasibility(
     for k in range(half):
         t = headings[k]
         if k == 0:
-            sat = cv2.integral(obstacle, sdepth=cv2.CV_32S)
-            feas[0] = box_counts(sat, L, W) == 0
-            feas[half] = box_counts(sat, W, L) == 0
+            free = (obstacle == 0).view(np.uint8)
+            feas[0] = _free_boxes(free, L, W) > 0
+            feas[half] = _free_boxes(free, W, L) > 0
             continue
         if dil is None:
             dil = cv2.dilate(obstacle, np.ones((3, 3), np.uint8))
@@ -111,10 +125,10 @@ def feasibility(
             dil, m, (cw, ch), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
             borderValue=1,
         )
-        sat = cv2.integral(rot, sdepth=cv2.CV_32S)
+        free = (rot == 0).view(np.uint8)
         minv = cv2.invertAffineTransform(m)
         for idx, (rows, cols) in ((k, (L, W)), (k + half, (W, L))):
-            ok = (box_counts(sat, rows, cols) == 0).astype(np.uint8)
+            ok = _free_boxes(free, rows, cols)
             back = cv2.warpAffine(
                 ok, minv, (w, h), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
                 borderValue=0,

@@ -263,6 +263,8 @@ class SurroundParams:
     paint_contrast: float = 25.0  # [grey] top-hat contrast of a painted mark, range [1, 255]
     ground_min: float = 0.0  # [-] mean P(grass or bare soil) the footprint's cells need (positive
     # evidence of open ground; 0 = off), range [0, 1]
+    hazard_class_rejects: bool = True  # a footprint whose mean cell posterior is most likely
+    # water, canopy, road or building is rejected (a hazard's own surface is no site)
     cell_class_weight: float = 1.0  # [-] weight of the cell model's footprint posterior in a
     # site's class posterior (normalised geometric blend with the PNN's; 1 = the cell model
     # alone, the PNN is not run: dev seeds 101-120 top-1 safe 87.1 % vs 86.4 % with the PNN,

@@ -42,6 +42,7 @@ _IDX = {c: i for i, c in enumerate(CLASS_NAMES)}
 _SEVERITY = np.array([0.0, 0.6, 0.9, 0.9, 1.0, 0.0], np.float32)  # grass trees water road
 # building bare: order of CLASS_NAMES
 _DESC = (0, 1, 2, 3, 4, 5, 8)  # dense feature columns of the surface descriptor
+_SAFE_IDX = (_IDX["grass"], _IDX["bare_soil"])
 
 
 @dataclass(frozen=True, slots=True)
@@ -256,6 +257,11 @@ def assess_many(ctx: FrameContext, centres_px: np.ndarray, length_m: float, gsd_
     if ctx.probs is not None:
         pr = ctx.probs[ic[:, :, None], jc[:, None, :]]  # (N, S, S, C)
         fprobs = (pr * foot[..., None]).sum(axis=(1, 2)) / nf[:, None]
+        if p.hazard_class_rejects:
+            top = fprobs.argmax(axis=1)
+            for i in map(int, np.flatnonzero(~np.isin(top, _SAFE_IDX))):
+                reasons[i] = (f"{CLASS_NAMES[int(top[i])]} under the footprint "
+                              f"(P {fprobs[i, top[i]]:.2f})")
         bp = pr[..., _IDX["road"]] + pr[..., _IDX["building"]]
         built = (bp * foot).sum(axis=(1, 2)) / nf
         margins = (("water", p.margin_water), ("road", p.margin_road),

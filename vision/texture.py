@@ -37,7 +37,6 @@ SCALES = (1, 3, 7)  # [cells] context windows of the features
 _PER_SCALE = 19  # features per scale
 N_FEATURES = _PER_SCALE * len(SCALES) + 2
 CELL_MODEL = "cell_mlp.npz"
-LUT_BINS = 256  # even bins of the tabulated rank-Gauss input map
 MODEL_COLUMNS = tuple(range(N_FEATURES))
 """The shipped model's inputs: every feature (colour included: without it the simulator's
 lawns read as calm water)."""
@@ -142,32 +141,24 @@ class CellModel:
     columns: np.ndarray
     quantiles: np.ndarray | None = None
     quantile_z: np.ndarray | None = None
-    _lut: tuple[np.ndarray, np.ndarray, np.ndarray] | None = field(
-        default=None, repr=False, compare=False)  # (lo (K,), bins per unit (K,), (K, B) z)
+    _qt: np.ndarray | None = field(default=None, repr=False, compare=False)  # (K, Q)
+    # contiguous quantiles per input (set in __post_init__)
 
     def __post_init__(self) -> None:
-        if self.quantiles is None or self.quantile_z is None:
-            return
-        # the rank-Gauss map tabulated on LUT_BINS even bins per input (one gather for all
-        # inputs at once instead of an interpolation per input)
-        q = np.asarray(self.quantiles, np.float64)
-        lo, hi = q[0], q[-1]
-        span = np.maximum(hi - lo, 1e-9)
-        centres = lo[:, None] + (np.arange(LUT_BINS) + 0.5)[None, :] * (span / LUT_BINS)[:, None]
-        lut = np.stack([np.interp(centres[j], q[:, j], self.quantile_z)
-                        for j in range(q.shape[1])]).astype(np.float32)
-        object.__setattr__(self, "_lut", (lo.astype(np.float32),
-                                          (LUT_BINS / span).astype(np.float32), lut))
+        if self.quantiles is not None and self.quantile_z is not None:
+            object.__setattr__(self, "_qt", np.ascontiguousarray(
+                np.asarray(self.quantiles, np.float32).T))
 
     def inputs(self, x: np.ndarray) -> np.ndarray:
         """(N, N_FEATURES) features -> (N, K) normalised model inputs."""
         xc = x[:, self.columns]
-        if self._lut is None:
+        if self._qt is None or self.quantile_z is None:
             return (xc - self.mean) / self.scale
-        lo, inv, lut = self._lut
-        idx = np.clip(((xc - lo) * inv).astype(np.int32), 0, LUT_BINS - 1)
-        idx += (np.arange(len(lo), dtype=np.int32) * LUT_BINS)[None, :]
-        return lut.ravel()[idx]
+        xt = np.ascontiguousarray(xc.T)
+        z = np.empty(xt.shape, np.float32)
+        for j in range(len(xt)):  # piecewise-linear through the training quantiles
+            z[j] = np.interp(xt[j], self._qt[j], self.quantile_z)
+        return z.T
 
     def predict_proba(self, x: np.ndarray) -> np.ndarray:
         """(..., N_FEATURES) features -> (..., C) posteriors."""

@@ -49,7 +49,7 @@ def register(sub: Any) -> None:
     p.add_argument("--worlds", choices=("report", "tune"), default=None,
                    help="the held-out ('report') or tuning split of sitl.realworld")
     p.add_argument("--seeds", type=_seed_range, default=None, metavar="A-B",
-                   help="world seeds (default: the split's, report 101-120, tune 1-20)")
+                   help="world seeds (default: the split's, report 201-220, tune 1-20)")
     p.add_argument("--margin-m", type=float, default=1.0,
                    help="hazard margin around the footprint for scoring, m")
     p.add_argument("--no-baseline", action="store_true", help="skip the baseline run")

@@ -172,11 +172,13 @@ class CellModel:
 
     def save_bytes(self) -> bytes:
         buf = io.BytesIO()
-        extra = {} if self.quantiles is None or self.quantile_z is None else {
-            "quantiles": self.quantiles, "quantile_z": self.quantile_z}
-        np.savez_compressed(buf, mean=self.mean, scale=self.scale, w1=self.w1, b1=self.b1,
-                            w2=self.w2, b2=self.b2, columns=self.columns,
-                            class_names=np.array(CLASS_NAMES), **extra)
+        arrays: dict[str, np.ndarray] = {
+            "mean": self.mean, "scale": self.scale, "w1": self.w1, "b1": self.b1,
+            "w2": self.w2, "b2": self.b2, "columns": self.columns,
+            "class_names": np.array(CLASS_NAMES)}
+        if self.quantiles is not None and self.quantile_z is not None:
+            arrays.update(quantiles=self.quantiles, quantile_z=self.quantile_z)
+        np.savez_compressed(buf, allow_pickle=False, **arrays)
         return buf.getvalue()
 
     @staticmethod

@@ -49,7 +49,7 @@ def register(sub: Any) -> None:
     p.add_argument("--worlds", choices=("report", "tune"), default=None,
                    help="the held-out ('report') or tuning split of sitl.realworld")
     p.add_argument("--seeds", type=_seed_range, default=None, metavar="A-B",
-                   help="world seeds (default: the split's, report 101-120, tune 1-20)")
+                   help="world seeds (default: the split's, report 201-220, tune 1-20)")
     p.add_argument("--margin-m", type=float, default=1.0,
                    help="hazard margin around the footprint for scoring, m")
     p.add_argument("--no-baseline", action="store_true", help="skip the baseline run")
@@ -77,6 +77,8 @@ def register(sub: Any) -> None:
                    help="train the cell surface model of the surroundings stage instead and "
                         "compare it with the PNN baseline and gradient boosting on real "
                         "imagery held out by image (companion/cell_training.py)")
+    p.add_argument("--skip-hgb", action="store_true",
+                   help="with --cells: leave out the gradient-boosting comparison (slow)")
     p.set_defaults(func=_cmd_train)
 
 
@@ -350,7 +352,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
     if args.cells:
         from companion.cell_training import train_cells
 
-        return train_cells(args.data, args.out, seed=args.seed)
+        return train_cells(args.data, args.out, seed=args.seed, hgb=not args.skip_hgb)
     items = _load_labelled(args.data)
     if not items:
         print(f"no labelled images under {args.data}", file=sys.stderr)

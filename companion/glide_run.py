@@ -33,7 +33,8 @@ from companion.app import ForcedLandingApp
 from companion.camera_source import WorldSource
 from companion.config import AppConfig, CameraConfig, LogConfig, SelectionConfig, VehicleConfig
 from companion.glide_supervisor import set_camera
-from companion.journal import Journal
+from companion.journal import Journal, save_map
+from companion.scenario_specs import ScenarioResult
 from companion.sim_links import app_links
 from companion.statemachine import State
 from flight.camera import CameraIntrinsics, Mount
@@ -182,8 +183,6 @@ async def run_glide_async(res: Any, name: str, autopilot: str, seed: int, log_pa
             _score(res, app, sim, world, cfg, t_fail, links)
             res.notes.append(f"world centred at the loiter {centre[0]:.6f}, {centre[1]:.6f}")
     finally:
-        from companion.scenarios import save_map  # (scenarios imports this module)
-
         if world is not None:
             with contextlib.suppress(Exception):
                 save_map(world, log_path, 0.0, 0.0, 750.0, m_per_px=2.0)
@@ -262,8 +261,6 @@ def _score(res: Any, app: Any, sim: Any, world: Any, cfg: AppConfig, t_fail: flo
 def run_glide(case: GlideCase, seed: int, autopilot: str = "ardupilot",
               log_dir: str | Path | None = None) -> Any:
     """One run of ``case`` on virtual time (a :class:`companion.scenarios.ScenarioResult`)."""
-    from companion.scenarios import ScenarioResult
-
     res = ScenarioResult("engine_out", autopilot, seed)
     path = Path(log_dir) if log_dir else Path(tempfile.mkdtemp(prefix="fl-glide-"))
     path.mkdir(parents=True, exist_ok=True)

@@ -29,6 +29,7 @@ from companion.glide_plan import (
     StripParams,
     StripSite,
     choose,
+    landing_for,
     to_glide_approach,
 )
 from flight.errors import LinkTimeout
@@ -227,8 +228,6 @@ async def _run(sc: GlideScenario) -> GlideResult:
             items = glide_mission(to_glide_approach(pl, frame, home.alt_amsl_m, home.alt_amsl_m,
                                                     gp.best_glide_mps), home_t)
         else:
-            from companion.glide_plan import landing_for
-
             ld = landing_for(site, gs.wind_ne_mps, sp)
             assert not isinstance(ld, str), ld
             aim, heading = ld.aim_ne_m, ld.heading_deg

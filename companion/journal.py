@@ -228,3 +228,33 @@ def read_journal(log_dir: str | Path) -> list[dict[str, Any]]:
         except json.JSONDecodeError:
             log.warning("journal %s: skipped a torn line", p)
     return out
+
+
+def save_map(world: Any, log_dir: Path, n_c: float, e_c: float, half_m: float,
+             m_per_px: float = 0.3) -> None:
+    """A north-up crop of the world image (``map.png``) around (n_c, e_c) ± half_m and its
+    extent (``map.json``) for the report."""
+    import cv2
+
+    n_max, n_min, e_min, e_max = n_c + half_m, n_c - half_m, e_c - half_m, e_c + half_m
+    c0, r0 = (float(x) for x in world.ned_to_px(n_max, e_min))
+    c1, r1 = (float(x) for x in world.ned_to_px(n_min, e_max))
+    x0, x1 = sorted((int(round(c0)), int(round(c1))))
+    y0, y1 = sorted((int(round(r0)), int(round(r1))))
+    h, w = world.image_bgr.shape[:2]
+    cx0, cy0, cx1, cy1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
+    if cx1 - cx0 < 2 or cy1 - cy0 < 2:
+        return
+    crop = world.image_bgr[cy0:cy1, cx0:cx1]
+    # the extent actually covered after clipping to the world
+    n_top, e_left = (float(x) for x in world.px_to_ned(cx0, cy0))
+    n_bot, e_right = (float(x) for x in world.px_to_ned(cx1, cy1))
+    out_w = max(2, int(round((e_right - e_left) / m_per_px)))
+    out_h = max(2, int(round((n_top - n_bot) / m_per_px)))
+    cv2.imwrite(str(log_dir / "map.png"), cv2.resize(crop, (out_w, out_h),
+                                                     interpolation=cv2.INTER_AREA))
+
+    (log_dir / "map.json").write_text(json.dumps({
+        "origin_lat_deg": world.origin_lat_deg, "origin_lon_deg": world.origin_lon_deg,
+        "north_max_m": n_top, "north_min_m": n_bot, "east_min_m": e_left,
+        "east_max_m": e_right}))

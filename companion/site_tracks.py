@@ -41,8 +41,10 @@ import numpy as np
 import numpy.typing as npt
 from scipy.stats import chi2
 
+from companion.depth import load_depth
 from companion.site_geo import camera_pose_of, fits_margin, to_autopilot_frame  # noqa: F401
 from flight.camera import CameraIntrinsics, Mount, r_ned_from_cam, rays_cam_from_pixels
+from flight.geodesy import horizontal_m
 from flight.geometry import CameraPose
 from flight.intersection import TangentFrame
 from flight.uncertainty import Ellipse, ellipse_from_cov
@@ -401,8 +403,6 @@ class AppSiteTracks:
         ``[terrain] dem_file``, a bad file raising ConfigError) gives the ground height under
         each site and its slope / roughness / step checks."""
         if isinstance(depth, str):
-            from companion.depth import load_depth
-
             depth = load_depth(cfg)
         f = cfg.fusion
         p = TrackParams(assoc_radius_m=min(f.track_radius_m, cfg.selection.memory_radius_m),
@@ -514,8 +514,6 @@ class AppSiteTracks:
             return res
         if not self.enabled:
             return self._shifted(res, offset_ne_m)  # (the depth checks are in _shifted too)
-        from flight.geodesy import horizontal_m
-
         cp = camera_pose_of(pose)
         tr = self.tracks
         if tr.frame is None:

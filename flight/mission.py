@@ -51,6 +51,7 @@ CMD_DO_CHANGE_SPEED = 178
 CMD_DO_SET_MISSION_CURRENT = 224
 FRAME_GLOBAL = 0
 FRAME_GLOBAL_RELATIVE_ALT = 3
+FRAME_MISSION = 2  # a non-NAV item (PX4 refuses a DO_ item in a global frame)
 MISSION_TYPE_MISSION = 0
 MISSION_RESULTS = {
     0: "ACCEPTED", 1: "ERROR", 2: "UNSUPPORTED_FRAME", 3: "UNSUPPORTED", 4: "NO_SPACE",
@@ -109,8 +110,11 @@ def land_start(lat_deg: float, lon_deg: float) -> MissionItem:
 
 
 def change_speed(airspeed_mps: float) -> MissionItem:
-    """DO_CHANGE_SPEED: speed type 0 (airspeed), throttle −1 (no change)."""
-    return MissionItem(CMD_DO_CHANGE_SPEED, FRAME_GLOBAL_RELATIVE_ALT, (0.0, airspeed_mps, -1.0, 0.0))
+    """DO_CHANGE_SPEED: speed type 0 (airspeed), throttle −1 (no change), in MAV_FRAME_MISSION:
+    the real PX4 1.16 refuses the whole upload when it comes in a global frame ("IGN
+    MISSION_ITEM: Invalid item", MISSION_ACK UNSUPPORTED; probed on sihsim_airplane);
+    ArduPlane ignores the frame of a DO_ item."""
+    return MissionItem(CMD_DO_CHANGE_SPEED, FRAME_MISSION, (0.0, airspeed_mps, -1.0, 0.0))
 
 
 def loiter_to_alt(lat_deg: float, lon_deg: float, alt_rel_m: float, radius_m: float,

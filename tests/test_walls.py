@@ -192,10 +192,7 @@ def _module_name(path: Path) -> str:
 # shrinks): glide_run -> companion.scenarios hides the cycle scenarios -> glide_run (scenarios
 # imports glide_run at its bottom) until scenarios.py is split (issue 15); site_tracks' and
 # glide_scenario's import blocks are rewritten by the fusion and glide branches
-PENDING = {("companion/glide_run.py", "companion.scenarios"),
-           ("companion/glide_scenario.py", "companion.glide_plan"),
-           ("companion/site_tracks.py", "flight.geodesy"),
-           ("companion/site_tracks.py", "companion.depth")}
+PENDING: set[tuple[str, str]] = set()
 
 
 @pytest.mark.parametrize("package", ["vision", "companion"])

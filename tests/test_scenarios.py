@@ -179,6 +179,7 @@ def _glide(r: ScenarioResult) -> bool:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("whole_suite")  # one worker: the module fixture runs once
 def test_the_whole_suite_meets_the_issue(whole_suite) -> None:
     """Each run ends as its spec expects, none crashed, the pilot override is yielded within
     one control cycle; the multicopter landings: ≥ 95 % on ground-truth-safe ground, median
@@ -198,6 +199,7 @@ def test_the_whole_suite_meets_the_issue(whole_suite) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("whole_suite")
 @pytest.mark.xfail(strict=False, reason="issue 17: bench/glide.py's safe rate is 0.80 on the report "
                    "seeds (target 0.95); on seed 1 engine_out lands partly off safe ground and "
                    "engine_out_high (10 m/s wind, 400 m) ~105 m long of its aim")

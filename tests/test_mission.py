@@ -26,6 +26,7 @@ from flight.mission import (
     MissionItem,
     MissionMismatch,
     MissionRejected,
+    change_speed,
     glide_mission,
 )
 from flight.params import ParamRejected, glide_params, glide_switch, set_param
@@ -267,7 +268,5 @@ def test_px4_read_back_frames_and_no_land_start() -> None:
 def test_a_speed_change_goes_in_the_mission_frame() -> None:
     """PX4 1.16 refuses a whole upload whose DO_CHANGE_SPEED is in a global frame (MISSION_ACK
     UNSUPPORTED on the real sihsim_airplane); MAV_FRAME_MISSION is 2."""
-    from flight.mission import change_speed
-
     it = change_speed(12.5)
     assert (it.frame, it.params) == (2, (0.0, 12.5, -1.0, 0.0))

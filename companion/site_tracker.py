@@ -17,12 +17,14 @@ Errors are split in two: the part that differs from frame to frame (pixel noise,
 part of the attitude and position error) is in the ray weights and averages down as views add
 up; the part common to all the track's frames (the correlated GPS error of the fused position,
 the slowly varying attitude error) does not average down and is added to the reported
-covariance as ``cov_common = P_pos,ne + r^2 s_c^2 I``. The attitude error is a Gauss–Markov
-process (variance ``s_a^2 = s_att,white^2 + s_att,common^2``, correlation time ``att_tau_s``):
-the mean of it over a track whose rays span T has variance ``s_a^2 g(T / tau)``,
-``g(x) = 2 (x - 1 + e^-x) / x^2`` (1 for one view, ~2 tau / T for long tracks), of which the
-ray weights already count ``s_att,white^2 / n``: ``s_c^2`` is the rest. The 95 % ellipse is from the
-sum. A new ray whose perpendicular miss of the current point exceeds the chi2(2) gate of its
+covariance as ``cov_common = P_pos,ne g(T / tau_pos) + r^2 s_c^2 I``. Both are Gauss–Markov
+processes: the mean of one (variance ``s^2``, correlation time ``tau``) over a track whose rays
+span T has variance ``s^2 g(T / tau)``, ``g(x) = 2 (x - 1 + e^-x) / x^2`` (1 for one view,
+~2 tau / T for long tracks; Gelb 1974 §4.8). The fused position's error follows the GPS error
+(``pos_tau_s``, the fusion's ``gps_tau_s``: 30 s, so a 10 s track keeps ~90 % of ``P_pos``).
+The attitude error (variance ``s_a^2 = s_att,white^2 + s_att,common^2``, ``att_tau_s``) is in
+the ray weights as ``s_att,white^2 / n``: ``s_c^2`` is the rest of ``s_a^2 g``. The 95 % ellipse
+is from the sum. A new ray whose perpendicular miss of the current point exceeds the chi2(2) gate of its
 predicted variance is an outlier (counted, not used). Tracks unseen for ``max_age_s`` end.
 
 The app's use of it (refined positions into a FinderResult, ellipse vs margin, the DEM's
@@ -68,6 +70,7 @@ class TrackParams:
     alias_radius_m: a track's caller position (its alias) follows a new detection's only
       within this (the caller's own "same site" radius), (0, 50] m.
     att_tau_s: correlation time of the attitude error, (0, 1e4] s.
+    pos_tau_s: correlation time of the fused position's error (the GPS's), (0, 1e4] s.
     """
 
     assoc_radius_m: float = 1.5
@@ -83,6 +86,7 @@ class TrackParams:
     forget_tau_s: float = 10.0
     alias_radius_m: float = 1.5
     att_tau_s: float = 3.0
+    pos_tau_s: float = 30.0
 
     def __post_init__(self) -> None:
         check_range("TrackParams.assoc_radius_m", self.assoc_radius_m, 0.0, 50.0, lo_open=True)
@@ -99,6 +103,7 @@ class TrackParams:
         check_range("TrackParams.forget_tau_s", self.forget_tau_s, 0.0, 1e6, lo_open=True)
         check_range("TrackParams.alias_radius_m", self.alias_radius_m, 0.0, 50.0, lo_open=True)
         check_range("TrackParams.att_tau_s", self.att_tau_s, 0.0, 1e4, lo_open=True)
+        check_range("TrackParams.pos_tau_s", self.pos_tau_s, 0.0, 1e4, lo_open=True)
 
 
 @dataclass(frozen=True, slots=True)
@@ -352,19 +357,25 @@ class SiteTracks:
         if k.n == 1:
             k.first_ray_t = t
 
+    def _mean_factor(self, k: _Track, tau_s: float) -> float:
+        """g(T / tau): the variance of a Gauss–Markov error's mean over the track's views
+        relative to its own (module doc)."""
+        span = min(k.last_ray_t - k.first_ray_t, 2.0 * self.params.forget_tau_s)  # older fade
+        x = max(0.0, span) / tau_s if k.n > 1 else 0.0
+        return 1.0 if x < 1e-6 else 2.0 * (x - 1.0 + math.exp(-x)) / (x * x)
+
     def _att_common2(self, k: _Track) -> float:
         """The attitude error variance (rad^2) common to the track's views (module doc)."""
         p = self.params
         sw2 = p.att_white_sigma_rad**2
-        span = min(k.last_ray_t - k.first_ray_t, 2.0 * p.forget_tau_s)  # older views fade
-        x = max(0.0, span) / p.att_tau_s if k.n > 1 else 0.0
-        g = 1.0 if x < 1e-6 else 2.0 * (x - 1.0 + math.exp(-x)) / (x * x)
+        g = self._mean_factor(k, p.att_tau_s)
         return max(0.0, (sw2 + p.att_common_sigma_rad**2) * g - sw2 / max(1, k.n))
 
     def _estimate(self, k: _Track, o: F64, cpos: F64, t: float) -> SiteEstimate:
         assert self.frame is not None
         rng = float(np.linalg.norm(k.x - o))
-        common = cpos + np.eye(2) * (rng * rng * self._att_common2(k))
+        common = cpos * self._mean_factor(k, self.params.pos_tau_s) + np.eye(2) * (
+            rng * rng * self._att_common2(k))
         cov = 0.5 * (k.cov[:2, :2] + k.cov[:2, :2].T) + common
         lat, lon, alt = self.frame.to_geodetic(k.x)
         return SiteEstimate(k.tid, t, (float(k.x[0]), float(k.x[1]), float(k.x[2])), cov,

@@ -60,7 +60,8 @@ class AppSiteTracks:
         f = cfg.fusion
         p = TrackParams(assoc_radius_m=min(f.track_radius_m, cfg.selection.memory_radius_m),
                         pixel_sigma_px=f.pixel_sigma_px,
-                        alias_radius_m=cfg.selection.memory_radius_m)
+                        alias_radius_m=cfg.selection.memory_radius_m,
+                        pos_tau_s=f.gps_tau_s)
         fp = max(cfg.vehicle.footprint_length_m, cfg.vehicle.footprint_width_m)
         check = None if depth is None else (
             lambda la, lo: depth.check_site(la, lo, fp))  # noqa: E731
@@ -177,8 +178,11 @@ class AppSiteTracks:
         est: list[SiteEstimate | None] = [None] * len(sites)
         for i, g in enumerate(sites):
             sn, se, _ = frame.to_ned(g.site.lat_deg, g.site.lon_deg, 0.0)
-            # detected in this frame: the finder's own (flat) view of the pixel lands on it
-            sv = tr.single_view_ne(cp, g.center_px, g.site.ground_alt_amsl_m)
+            # detected in this frame: its pixel is from this frame (a remembered site keeps
+            # the pixel of the frame that last found it: that pixel seen from this pose is
+            # another ground point) and the finder's own (flat) view of it lands on it
+            sv = tr.single_view_ne(cp, g.center_px, g.site.ground_alt_amsl_m) \
+                if _this_frame(g, pose.t_s) else None
             if sv is not None and math.hypot(sv[0] - sn, sv[1] - se) <= tr.params.assoc_radius_m:
                 h = g.site.ground_alt_amsl_m
                 if self.ground_alt_fn is not None:  # depth: the terrain under the ray
@@ -255,3 +259,10 @@ class AppSiteTracks:
         if fallback is None:
             return None
         return to_autopilot_frame(fallback[0], fallback[1], offset_ne_m)
+
+
+def _this_frame(g: Any, t_s: float) -> bool:
+    """Whether the GeoSite ``g``'s centre pixel is from the frame captured at ``t_s`` (its
+    ``t_s``; a GeoSite without one — NaN — is taken as this frame's)."""
+    t = getattr(g, "t_s", math.nan)
+    return bool(math.isnan(t) or abs(t - t_s) < 1e-6)

@@ -56,6 +56,7 @@ class GeoSite:
     site: CandidateSite
     polygon_latlon: tuple[tuple[float, float], ...]
     center_px: tuple[float, float]
+    t_s: float = math.nan  # issue 15: capture time of the frame center_px is in (NaN: unknown)
 
 
 @dataclass(frozen=True, slots=True)
@@ -299,7 +300,7 @@ class SiteFinder:
                 ellipse_95_m=semi if math.isfinite(semi) else 0.0, relaxed=bool(s.relaxed),
                 heading_deg=float(s.heading_deg), free_margin_m=float(s.free_margin_m))
             obs.append((n_v + dn, e_v + de, s, GeoSite(cs, poly, (float(s.center_px[0]),
-                                                                  float(s.center_px[1])))))
+                                                                  float(s.center_px[1])), pose.t_s)))
         t2 = time.perf_counter()
         timing["geolocate"] = (t2 - t1) * 1e3
         cands = self._remember(obs, pose, (n_v, e_v), reach, res.obstacle, float(res.scale))

@@ -159,6 +159,33 @@ def test_app_tracks_refuse_a_site_whose_ellipse_outgrows_its_margin_when_gps_goe
     assert not s.reachable and s.ellipse_95_m > 12.0 and lost.refused == 1
 
 
+def test_app_tracks_take_no_ray_from_a_remembered_sites_old_pixel() -> None:
+    """A site the finder only remembers carries the pixel of the frame that found it (its
+    ``t_s``). Seen from this frame's pose (rolled 2.5 deg) that pixel is another ground point
+    1.3 m away — within the association radius: it must not start a track there (suite
+    seed 1 motor_failure: a stale pixel moved the aim 1.1 m toward unsafe ground). The same
+    site found in this frame does add its ray."""
+    from companion.sites import FinderResult, PoseAtCapture
+
+    lat0, lon0, alt0 = FRAME.to_geodetic((0.0, 0.0, -30.0))
+    pose = PoseAtCapture(2.0, lat0, lon0, alt0, math.radians(2.5), 0.0, 0.0, HOME[2],
+                         pos_sigma_m=0.5)
+    site_lat, site_lon, _ = FRAME.to_geodetic((0.0, 0.0, 0.0))
+    res = _finder_result(site_lat, site_lon, (640.0, 360.0), 2.0)
+    g = res.sites[0]  # type: ignore[attr-defined]
+    for t_px, rays in ((1.0, 0), (2.0, 1)):
+        app = AppSiteTracks(CAM, MOUNT, None, buffer_m=1.0)
+        fr = replace(res, t_s=2.0, sites=(replace(g, t_s=t_px),))  # type: ignore[type-var]
+        out = app.apply(fr, pose, np.eye(2) * 0.25)
+        assert isinstance(out, FinderResult)
+        n, e, _ = FRAME.to_ned(out.sites[0].site.lat_deg, out.sites[0].site.lon_deg, HOME[2])
+        if rays:  # this frame's pixel: the ray from the rolled pose, 30 m * tan(2.5 deg) aside
+            assert abs(e) == pytest.approx(30.0 * math.tan(math.radians(2.5)), abs=0.05)
+        else:  # the old pixel: the finder's own position, no track
+            assert (n, e) == pytest.approx((0.0, 0.0), abs=0.01)
+        assert sum(k.n for k in app.tracks._tracks) == rays
+
+
 def test_app_tracks_command_in_the_autopilot_frame() -> None:
     """A site geolocated in the fused frame is commanded moved by the autopilot's frame
     offset; fused_site() undoes it for the finder."""

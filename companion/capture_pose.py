@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -140,7 +141,9 @@ class CapturePose:
     """Fed every tracker update (:meth:`observe`); :meth:`at` answers for a capture time, or
     None when the buffered samples do not bracket it (the caller falls back).
     ``ground_alt_fn()``: the ground height (m AMSL) under the vehicle for the rangefinder
-    update, or None (no rangefinder update)."""
+    update, or None (no rangefinder update). ``terrain_fn(lat, lon)``: the DEM's ground height
+    (m AMSL, None = unknown there), or None: :meth:`ground_under` the vehicle for its height
+    above ground (set by :meth:`companion.site_tracks.AppSiteTracks.bind`)."""
 
     def __init__(self, params: PoseBufferParams | None = None,
                  fusion: CaptureFusionParams | None = None,
@@ -151,6 +154,7 @@ class CapturePose:
         self.buffer: PoseBuffer | None = None
         self.fusion: PoseFusion | None = None
         self.ground_alt_fn = ground_alt_fn
+        self.terrain_fn: Callable[[float, float], float | None] | None = None
         self._pos_t = -math.inf
         self._att_t = -math.inf
         self._rf_t = -math.inf
@@ -252,6 +256,13 @@ class CapturePose:
         fus.update_rangefinder(rf * math.cos(tilt), float(g), self.fusion_params.rangefinder_sigma_m)
 
     # ------------------------------------------------------------------ output
+    def ground_under(self, lat_deg: float, lon_deg: float, default_m: float) -> float:
+        """The ground height (m AMSL) under (lat, lon): the DEM's (``terrain_fn``), else
+        ``default_m`` (the home altitude: the flat-ground assumption)."""
+        fn = self.terrain_fn
+        h = fn(lat_deg, lon_deg) if fn is not None else None
+        return float(h) if h is not None and math.isfinite(h) else float(default_m)
+
     def at(self, t_s: float) -> CameraPose | None:
         if self.buffer is None:
             return None

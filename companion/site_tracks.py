@@ -73,8 +73,11 @@ class AppSiteTracks:
 
     def bind(self, capture: Any) -> AppSiteTracks:
         """Take the fused position covariance and the autopilot's frame offset from
-        ``capture`` (a :class:`companion.capture_pose.CapturePose`) in the ``*_frame`` calls."""
+        ``capture`` (a :class:`companion.capture_pose.CapturePose`) in the ``*_frame`` calls;
+        give it the DEM (the vehicle's own height above the ground under it, not home)."""
         self.capture = capture
+        if self.ground_alt_fn is not None and hasattr(capture, "terrain_fn"):
+            capture.terrain_fn = self.ground_alt_fn
         return self
 
     def depth_note(self) -> str:

@@ -109,6 +109,7 @@ class FramePoses:
         g = ground_alt_m(st)
         if p is None or att is None or g is None:
             return None
+        g = self.capture.ground_under(p.lat_deg, p.lon_deg, g)  # issue 15: a DEM's, not home's
         cp = self.capture.at(t_s) if self.use_capture_pose else None
         if cp is not None:
             sig = float(math.sqrt(max(0.0, (cp.cov_pos_ned_m2[0, 0] + cp.cov_pos_ned_m2[1, 1])

@@ -319,3 +319,33 @@ def test_with_a_dem_a_site_on_the_slope_is_not_flown_to_and_its_height_is_the_de
         assert s.ground_alt_amsl_m == pytest.approx(want, abs=0.5)
     assert AppSiteTracks.from_config(AppConfig(), CAM, MOUNT).depth_note().startswith(
         "FL: no depth")
+
+
+def test_with_a_dem_the_frame_pose_stands_on_the_ground_under_the_vehicle() -> None:
+    """Issue 15: on a hillside the pose's ground (so its height above ground, the finder's
+    GSD and flat geolocation) is the DEM's under the vehicle once the tracks are bound to the
+    capture pose; without a DEM, and where the DEM has no height, it is home's."""
+    from types import SimpleNamespace
+
+    from companion.vision_worker import FramePoses
+    from flight.telemetry import Attitude, Home, Position, VehicleState
+
+    lat, lon, alt = FRAME.to_geodetic((0.0, 40.0, -60.0))
+    st = VehicleState(t_s=1.0, position=Position(1.0, lat, lon, alt, 60.0, (0.0, 0.0, 0.0)),
+                      attitude=Attitude(1.0, 0.0, 0.0, 0.0), home=Home(0.0, *HOME))
+    poses = FramePoses(SimpleNamespace(state=st), False)  # type: ignore[arg-type]
+    pose = poses.at(1.0)
+    assert pose is not None and pose.agl_m == pytest.approx(60.0, abs=0.01)  # home's
+    hill = HOME[2] + 21.5
+    app = AppSiteTracks(CAM, MOUNT, None, buffer_m=1.0,
+                        ground_alt_fn=lambda la, lo: hill if lo > HOME[1] else None)
+    app.bind(poses.capture)
+    pose = poses.at(1.0)
+    assert pose is not None and pose.ground_alt_amsl_m == pytest.approx(hill)
+    assert pose.agl_m == pytest.approx(60.0 - 21.5, abs=0.01)
+    w_lat, w_lon, w_alt = FRAME.to_geodetic((0.0, -40.0, -60.0))  # west: no DEM height
+    st2 = replace(st, position=Position(1.0, w_lat, w_lon, w_alt, 60.0, (0.0, 0.0, 0.0)))
+    poses2 = FramePoses(SimpleNamespace(state=st2), False)  # type: ignore[arg-type]
+    app.bind(poses2.capture)
+    pose = poses2.at(1.0)
+    assert pose is not None and pose.ground_alt_amsl_m == pytest.approx(HOME[2])

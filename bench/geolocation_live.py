@@ -29,15 +29,21 @@ it, descends through 15 m and 6 m re-sending the refined position, and lands
 
 Site errors are |estimate - true site| of every detection (refined: its track's estimate
 after that frame); coverage95_refined: the share of refined estimates whose true site lies in
-their 95 % ellipse. Seeds: BENCH_SEEDS (default 1001-1008); development used seeds 1-4.
+their 95 % ellipse. Each episode's errors are dominated by its one or two draws of the GPS
+error (30 s correlation, 40 s search), so the coverage needs many episodes: BENCH_SEEDS
+(default 3001-3024, 24 episodes, ``"a-b"`` or a list) in BENCH_WORKERS (default 2) processes.
+Development used seeds 1-25 (the common-mode model: 2-25); 1001-1008 were the previous
+round's report seeds and are no longer reported.
 """
 
 from __future__ import annotations
 
 import math
+import multiprocessing
 import os
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
@@ -62,8 +68,24 @@ from sitl.sim import SimConfig, Simulator  # noqa: E402
 from sitl.vehicle import CopterParams, WindParams  # noqa: E402
 
 M = mavlink
-SEEDS = [int(s) for s in os.environ.get("BENCH_SEEDS", "1001,1002,1003,1004,1005,1006,1007,"
-                                        "1008").split(",") if s.strip()]
+
+
+def _seeds(text: str) -> list[int]:
+    """``"3001-3024"`` or ``"2,3,5"`` (or both, comma-separated)."""
+    out: list[int] = []
+    for part in (p.strip() for p in text.split(",")):
+        if "-" in part:
+            a, b = part.split("-")
+            out += list(range(int(a), int(b) + 1))
+        elif part:
+            out.append(int(part))
+    if not out:
+        raise SystemExit(f"BENCH_SEEDS={text!r}: no seeds")
+    return out
+
+
+SEEDS = _seeds(os.environ.get("BENCH_SEEDS", "3001-3024"))
+WORKERS = max(1, min(int(os.environ.get("BENCH_WORKERS", "2")), len(SEEDS)))
 AGL_M = 30.0
 CAM_HZ = 5.0
 SEARCH_S = 40.0
@@ -295,40 +317,51 @@ class Episode:
         return out
 
 
+def _episode(seed: int) -> tuple[dict[str, float], dict[str, list[float]], list[float], float,
+                                   float]:
+    """One episode (in a worker process): its summary, errors, Mahalanobis^2, wind, latency."""
+    ep = Episode(seed)
+    s = ep.run()
+    return s, ep.err, ep.m2, ep.wind_mps, ep.latency_s
+
+
 def main() -> int:
     w0 = time.perf_counter()
     all_err: dict[str, list[float]] = {"latest": [], "fused": [], "refined": []}
     m2: list[float] = []
     tds: list[float] = []
-    print(f"seeds {SEEDS}; PX4 sim copter at {AGL_M:g} m, camera 1280x720 80 deg nadir "
+    print(f"seeds {SEEDS[0]}-{SEEDS[-1]} ({len(SEEDS)} episodes, {WORKERS} workers); PX4 sim "
+          f"copter at {AGL_M:g} m, search {SEARCH_S:g} s, camera 1280x720 80 deg nadir "
           f"{CAM_HZ:g} Hz, pixel noise {PIXEL_SIGMA_PX} px, GPS GM 1 m / 30 s, attitude GM "
           "0.5 deg / 3 s")
     print(f"{'seed':>5s} {'wind':>5s} {'lat_ms':>6s} {'yaw_dps':>7s} {'n_obs':>6s} "
           f"{'p50_latest':>10s} {'p50_fused':>9s} {'p50_refined':>11s} {'cov95':>6s} "
           f"{'td_err_m':>8s} {'site_at_td':>10s} {'pos_rms':>7s} {'pos_sig':>7s}")
-    for seed in SEEDS:
-        ep = Episode(seed)
-        s = ep.run()
-        for k in all_err:
-            all_err[k] += ep.err[k]
-        m2 += ep.m2
-        tds.append(s["touchdown"])
-        print(f"{seed:5d} {ep.wind_mps:5.1f} {1e3 * ep.latency_s:6.0f} "
-              f"{s['yaw_rate_max_dps']:7.1f} {len(ep.err['refined']):6d} {s['p50_latest']:10.3f} "
-              f"{s['p50_fused']:9.3f} {s['p50_refined']:11.3f} {s['cov95']:6.3f} "
-              f"{s['touchdown']:8.3f} {s['final_site_err']:10.3f} "
-              f"{s['fused_pos_rms']:7.3f} {s['fused_pos_sig']:7.3f}", flush=True)
+    with ProcessPoolExecutor(WORKERS, mp_context=multiprocessing.get_context("spawn")) as ex:
+        for seed, (s, err, em2, wind, lat) in zip(SEEDS, ex.map(_episode, SEEDS),
+                                                   strict=True):
+            for k in all_err:
+                all_err[k] += err[k]
+            m2 += em2
+            tds.append(s["touchdown"])
+            print(f"{seed:5d} {wind:5.1f} {1e3 * lat:6.0f} "
+                  f"{s['yaw_rate_max_dps']:7.1f} {len(err['refined']):6d} "
+                  f"{s['p50_latest']:10.3f} {s['p50_fused']:9.3f} {s['p50_refined']:11.3f} "
+                  f"{s['cov95']:6.3f} {s['touchdown']:8.3f} {s['final_site_err']:10.3f} "
+                  f"{s['fused_pos_rms']:7.3f} {s['fused_pos_sig']:7.3f}", flush=True)
     p50 = {k: float(np.median(v)) for k, v in all_err.items()}
     p95r = float(np.percentile(all_err["refined"], 95))
     cov = float(np.mean(np.array(m2) <= CHI2_2DOF_95))
     td = float(np.nanmedian(tds))
-    print(f"mean Mahalanobis^2 of the refined estimates (ideal 2): {np.mean(m2):.2f}")
+    print(f"mean Mahalanobis^2 of the refined estimates (ideal 2): {np.mean(m2):.2f}, median "
+          f"{np.median(m2):.2f} (ideal 1.39)")
     print(f"refined p50 {100 * (1 - p50['refined'] / p50['latest']):.0f} % below latest; "
           f"{len(all_err['refined'])} site observations, {len(SEEDS)} episodes, "
           f"{time.perf_counter() - w0:.0f} s wall")
     print(f"site_err_m_p50_latest={p50['latest']:.3f} site_err_m_p50_fused={p50['fused']:.3f} "
           f"site_err_m_p50_refined={p50['refined']:.3f} site_err_m_p95_refined={p95r:.3f} "
-          f"coverage95_refined={cov:.3f} touchdown_err_true_m_p50={td:.3f}")
+          f"coverage95_refined={cov:.3f} touchdown_err_true_m_p50={td:.3f} "
+          f"seeds={SEEDS[0]}-{SEEDS[-1]}")
     return 0
 
 

@@ -279,7 +279,8 @@ class ForcedLandingApp(_TickWatches):
 
     # ------------------------------------------------------------------ context
     def _vehicle(self, st: VehicleState) -> sm.Vehicle | None:
-        return observe(st, self.cfg, self._touch.landed)
+        return observe(st, self.cfg, self._touch.landed,
+                       self.vision.poses.capture.ground_under)  # issue 15: the DEM's ground
 
     def _urgent(self) -> bool:
         tr = self.machine.trigger

@@ -71,6 +71,8 @@ class _TickWatches:
         if p is None:
             return
         g = ground_alt_m(st)
+        if g is not None:  # issue 15: a DEM's ground under the vehicle (default: home's)
+            g = self.vision.poses.capture.ground_under(p.lat_deg, p.lon_deg, g)
         agl = p.alt_amsl_m - g if g is not None else p.alt_rel_m
         self._touch, landed = self._touch.update(now, agl, p.vel_ned_mps,
                                                  self.machine.state in sm.ACTIVE)

@@ -5,6 +5,7 @@ the live app and ``forcedland replay``."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from companion.config import AppConfig
 from companion.statemachine import Vehicle
@@ -30,13 +31,18 @@ def position_ok(st: VehicleState, cfg: AppConfig) -> bool:
     return not (st.estimator is not None and not st.estimator.pos_horiz_ok)
 
 
-def observe(st: VehicleState, cfg: AppConfig, own_landed: bool = False) -> Vehicle | None:
+def observe(st: VehicleState, cfg: AppConfig, own_landed: bool = False,
+            ground_fn: Callable[[float, float, float], float] | None = None) -> Vehicle | None:
     """The vehicle as the decision core sees it (None without a position). ``own_landed``: the
-    app's own touchdown detector (an autopilot may never report ON_GROUND)."""
+    app's own touchdown detector (an autopilot may never report ON_GROUND). ``ground_fn(lat,
+    lon, home_alt_m)``: the ground height under the vehicle (a DEM's,
+    :meth:`companion.capture_pose.CapturePose.ground_under`; default: home's)."""
     p = st.position
     if p is None:
         return None
     g = ground_alt_m(st)
+    if g is not None and ground_fn is not None:  # issue 15: on a hillside, not home's
+        g = ground_fn(p.lat_deg, p.lon_deg, g)
     agl = p.alt_amsl_m - g if g is not None else p.alt_rel_m
     gs = st.groundspeed_mps
     if gs is None or not math.isfinite(gs):

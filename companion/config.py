@@ -271,13 +271,11 @@ class FusionConfig(_Section):
 
     enabled: bool = _f(True, doc="position at capture time from the fusion filter "
                        "(flight.fusion, covariance grows without GPS); false: raw samples")
-    refine_sites: bool = _f(False, doc="one track per ground site over frames: position from "
+    refine_sites: bool = _f(True, doc="one track per ground site over frames: position from "
                             "the multi-ray intersection, 95 % ellipse shrinking with views; "
-                            "sites whose ellipse exceeds their margin are not flown to (on "
-                            "whenever [terrain] dem_file is set; off by default: on, the suite's "
-                            "motor_failure ArduPilot seed 1 touched down 94 % safe vs 99 %: "
-                            "the refined site 0.9 m from the single-view one, the spinning quad "
-                            "3 m short of either; seeds 2-7 the same both ways)")
+                            "sites whose ellipse exceeds their margin are not flown to (always "
+                            "on when [terrain] dem_file is set); false: each frame's sites "
+                            "stand alone")
     gps_h_sigma_m: float = _f(1.0, 0.01, 100.0, "m", "correlated horizontal error of the "
                               "autopilot's GPS-aided position (1-sigma)")
     gps_tau_s: float = _f(30.0, 0.1, 3600.0, "s", "its correlation time")

@@ -49,6 +49,7 @@ from companion.camera_source import FrameSource
 from companion.capture_pose import CaptureFusionParams
 from companion.config import AppConfig
 from companion.controllability import ControllabilityParams, ResponseCheck, assess
+from companion.decision import model as dm
 from companion.executor import COMMAND_KINDS, CommandExecutor, Motion
 from companion.glide_supervisor import attach as attach_glide
 from companion.journal import Journal
@@ -109,7 +110,7 @@ class ForcedLandingApp(_TickWatches):
         self.mount = mount or mnt
         self.finder = finder or SiteFinder(cfg, self.intrinsics, self.mount,
                                            overlays=cfg.log.overlays)
-        self.params = sm.MachineParams.from_config(cfg)
+        self.params = dm.MachineParams.from_config(cfg)
         self.monitor = TriggerMonitor(cfg.triggers, cfg.vehicle.motor_count,
                                       cfg.vehicle.battery_cells)
         self.ctl_params = ControllabilityParams(link_timeout_s=cfg.triggers.link_timeout_s)
@@ -278,7 +279,7 @@ class ForcedLandingApp(_TickWatches):
         self.journal.write("operator", self.now(), reason=self._operator)
 
     # ------------------------------------------------------------------ context
-    def _vehicle(self, st: VehicleState) -> sm.Vehicle | None:
+    def _vehicle(self, st: VehicleState) -> dm.Vehicle | None:
         return observe(st, self.cfg, self._touch.landed)
 
     def _urgent(self) -> bool:
@@ -394,29 +395,29 @@ class ForcedLandingApp(_TickWatches):
 
     # ------------------------------------------------------------------ actions
     def _status(self, text: str, severity: int) -> None:
-        self._execute(sm.SendStatus(text, severity), self._ctx())
+        self._execute(dm.SendStatus(text, severity), self._ctx())
 
     def _execute(self, a: Any, ctx: sm.Context) -> Any:
         """Run one action; returns a follow-up event to dispatch at once (or None)."""
-        if not isinstance(a, (sm.CheckControllability, *COMMAND_KINDS)):
+        if not isinstance(a, (dm.CheckControllability, *COMMAND_KINDS)):
             self._trace_action(ctx.t_s, a)  # (motion commands: as sent, in _command)
         if self.glide is not None and self.glide.handles(a):  # fixed-wing glide hook
             return self.glide.execute(a, ctx)
-        if isinstance(a, sm.SendStatus):
+        if isinstance(a, dm.SendStatus):
             self.journal.write("status", ctx.t_s, text=a.text, severity=a.severity)
             try:
                 self.link.send_statustext(a.text, a.severity)
             except Exception as e:  # noqa: BLE001
                 log.warning("STATUSTEXT not sent: %s", e)
             return None
-        if isinstance(a, sm.CheckControllability):
+        if isinstance(a, dm.CheckControllability):
             v = assess(self.tracker.state, ctx.t_s, self.ctl_params)
             self.journal.write("controllability", ctx.t_s, ok=v.ok, detail=v.detail)
             return sm.Controllability(v.ok, v.detail)
-        if isinstance(a, sm.RequestSelection):
+        if isinstance(a, dm.RequestSelection):
             self._request_vision(a)
             return None
-        if isinstance(a, sm.StopCommanding):
+        if isinstance(a, dm.StopCommanding):
             # a pilot took over: nothing more is sent until the next flight; otherwise (the
             # autopilot's own LAND flies) only the command in flight is dropped
             if self.machine.state == sm.State.YIELDED:
@@ -426,12 +427,12 @@ class ForcedLandingApp(_TickWatches):
             self.vision.cancel()
             self.journal.write("yield", ctx.t_s, reason=a.reason)
             return None
-        if isinstance(a, sm.ResumeCommanding):
+        if isinstance(a, dm.ResumeCommanding):
             self._silenced = False
             self.adapter.release_to_companion(a.reason)
             self.journal.write("resume", ctx.t_s, reason=a.reason)
             return None
-        if isinstance(a, (sm.Reposition, sm.LandHere, sm.DeployParachute)):
+        if isinstance(a, (dm.Reposition, dm.LandHere, dm.DeployParachute)):
             self._command(a, ctx.t_s)
             return None
         log.warning("unknown action %r", a)
@@ -456,7 +457,7 @@ class ForcedLandingApp(_TickWatches):
             self.stats.first_reposition_t_s = t
             self.stats.first_command_wall_s = time.perf_counter()
             self.stats.charged_at_command_s = self._compute.charged_s
-        if (isinstance(a, sm.Reposition) and a.purpose is sm.MotionPurpose.SITE
+        if (isinstance(a, dm.Reposition) and a.purpose is dm.MotionPurpose.SITE
                 and self._urgent() and self.cfg.vehicle.motor_failure_aim_off):
             st = self.tracker.state
             a, aim = self.thrust.aim_off(a, t, st, self._vehicle(st))
@@ -469,7 +470,7 @@ class ForcedLandingApp(_TickWatches):
         self.journal.write("command", t, cmd=kind, action=sm.action_to_dict(a),
                            state=self.machine.state)
         self._trace_action(t, a)
-        if isinstance(a, sm.Reposition) and self._response is None and not self._urgent():
+        if isinstance(a, dm.Reposition) and self._response is None and not self._urgent():
             # (after a thrust loss the vehicle is sluggish by nature: no response check)
             self._response = ResponseCheck(self.ctl_params)
             v = self._vehicle(self.tracker.state)

@@ -11,6 +11,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from companion import statemachine as sm
+from companion.decision import model as dm
 from companion.observe import ground_alt_m
 from companion.policies import (
     closing,
@@ -57,7 +58,7 @@ class _TickWatches:
         @property
         def camera_ok(self) -> bool: ...
         def now(self) -> float: ...
-        def _vehicle(self, st: VehicleState) -> sm.Vehicle | None: ...
+        def _vehicle(self, st: VehicleState) -> dm.Vehicle | None: ...
         def _urgent(self) -> bool: ...
         def _ctx(self) -> sm.Context: ...
         def _truth(self) -> dict[str, Any] | None: ...
@@ -135,10 +136,10 @@ class _TickWatches:
         if purpose is None:
             return
         self._last_recheck_t = now
-        self._request_vision(sm.RequestSelection(purpose, m.site))
+        self._request_vision(dm.RequestSelection(purpose, m.site))
 
-    def _request_vision(self, req: sm.RequestSelection) -> None:
-        if req.purpose is sm.Purpose.SELECT and self._use_preselect():
+    def _request_vision(self, req: dm.RequestSelection) -> None:
+        if req.purpose is dm.Purpose.SELECT and self._use_preselect():
             return
         self.vision.request(req)
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 
 from companion.config import AppConfig
-from companion.statemachine import Vehicle
+from companion.decision.model import Vehicle
 from flight.telemetry import LandedState, VehicleState
 
 

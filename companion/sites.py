@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 
 from companion.config import AppConfig
+from companion.decision.model import CandidateSite
 from companion.site_geo import FlatGeolocation, PoseAtCapture, geolocate_flat
-from companion.statemachine import CandidateSite
 from flight.camera import (
     CameraIntrinsics,
     Mount,

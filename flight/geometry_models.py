@@ -15,6 +15,7 @@ import numpy.typing as npt
 from flight.camera import euler_zyx_from_quat_wxyz
 from flight.errors import FlightError, TelemetryInvalid
 from flight.geodesy import LocalFrame
+from flight.pose import GeoPose
 
 F64 = npt.NDArray[np.float64]
 
@@ -46,8 +47,8 @@ def _finite3x3(name: str, m: npt.ArrayLike | None) -> F64:
 
 
 @dataclass(frozen=True, slots=True, eq=False)
-class CameraPose:
-    """Vehicle pose at a frame's capture time.
+class CameraPose(GeoPose):
+    """Vehicle pose at a frame's capture time (the :class:`flight.pose.GeoPose` fields first).
 
     lat_deg, lon_deg, alt_amsl_m: vehicle reference point (WGS84; m); roll/pitch/yaw_rad:
     body FRD in NED, ZYX Euler (autopilot ATTITUDE); t_s: capture time (companion clock, s);
@@ -56,12 +57,6 @@ class CameraPose:
     Any non-finite value raises :class:`flight.errors.TelemetryInvalid`.
     """
 
-    lat_deg: float
-    lon_deg: float
-    alt_amsl_m: float
-    roll_rad: float
-    pitch_rad: float
-    yaw_rad: float
     t_s: float = 0.0
     cov_pos_ned_m2: F64 = field(default_factory=lambda: np.zeros((3, 3)))
     cov_att_rad2: F64 = field(default_factory=lambda: np.zeros((3, 3)))

@@ -117,7 +117,8 @@ class _FieldDecoders:
         la, lg, alt, r, p, y, vn, ve, vd = (float(v) for v in vals)  # type: ignore[arg-type]
         if abs(la) > 90 or abs(lg) > 180:
             return self._bad("SIM_STATE lat/lon")
-        self._set(t_s, sim_truth=SimTruth(t_s, la, lg, alt, r, p, y, (vn, ve, vd), "SIM_STATE"))
+        self._set(t_s, sim_truth=SimTruth(la, lg, alt, r, p, y, t_s=t_s, vel_ned_mps=(vn, ve, vd),
+                                                   source="SIM_STATE"))
 
     def _hil_state_quaternion(self, msg: Any, t_s: float) -> None:
         """PX4 SIH's ground truth (degE7, mm, cm/s, attitude quaternion)."""
@@ -128,8 +129,9 @@ class _FieldDecoders:
         w, x, y, z = (float(v) for v in q)  # type: ignore[arg-type]
         roll, pitch, yaw = _euler(w, x, y, z)
         vel = (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0)
-        self._set(t_s, sim_truth=SimTruth(t_s, lat / 1e7, lon / 1e7, alt / 1000.0,  # type: ignore[operator]
-                                          roll, pitch, yaw, vel, "HIL_STATE_QUATERNION"))
+        self._set(t_s, sim_truth=SimTruth(lat / 1e7, lon / 1e7, alt / 1000.0,  # type: ignore[operator]
+                                          roll, pitch, yaw, t_s=t_s, vel_ned_mps=vel,
+                                          source="HIL_STATE_QUATERNION"))
 
     def _gps(self, msg: Any, t_s: float) -> None:
         lat = _f(msg.lat)

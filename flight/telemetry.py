@@ -14,6 +14,8 @@ import enum
 import math
 from dataclasses import dataclass, field
 
+from flight.pose import GeoPose
+
 # MAV_TYPE values of fixed-wing airframes: MAV_TYPE_FIXED_WING and the VTOLs
 FIXED_WING_TYPES = frozenset({1, 19, 20, 21, 22, 23, 24, 25})
 
@@ -95,19 +97,14 @@ class Attitude:
     quat_wxyz: tuple[float, float, float, float] | None = None
 
 
-@dataclass(frozen=True, slots=True)
-class SimTruth:
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SimTruth(GeoPose):
     """The simulator's own truth, when a SITL sends it: ArduPilot SITL ``SIM_STATE`` (asked for
     with SET_MESSAGE_INTERVAL), PX4 SIH ``HIL_STATE_QUATERNION`` (its ground-truth topics).
-    Never sent by a real aircraft."""
+    Never sent by a real aircraft. The pose fields (positional) of :class:`GeoPose`, then these
+    by keyword."""
 
     t_s: float  # companion arrival time
-    lat_deg: float
-    lon_deg: float
-    alt_amsl_m: float
-    roll_rad: float
-    pitch_rad: float
-    yaw_rad: float
     vel_ned_mps: tuple[float, float, float]
     source: str  # "SIM_STATE" / "HIL_STATE_QUATERNION"
 

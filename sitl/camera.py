@@ -31,6 +31,7 @@ from flight.camera import (
     rot_body_to_ned,
 )
 from flight.geodesy import LocalFrame
+from flight.pose import GeoPose
 from flight.validation import check_range
 from sitl.world import UNLABELED, World
 
@@ -71,8 +72,8 @@ class SensorParams:
                 check_range(f"SensorParams.{name}[{k}]", int(v), 0, 255)
 
 
-@dataclass(frozen=True, slots=True)
-class CameraFrame:
+@dataclass(frozen=True, slots=True, kw_only=True)
+class CameraFrame(GeoPose):
     """One rendered frame. ``t_s`` capture time (s, sim clock); ``available_t_s`` = t_s +
     latency; pose of the *vehicle* (lat/lon deg, alt AMSL m, roll/pitch/yaw rad) the frame
     was rendered from; image_bgr (H, W, 3) uint8; labels_gt (H, W) uint8 coarse class ids
@@ -81,12 +82,6 @@ class CameraFrame:
 
     t_s: float
     image_bgr: U8
-    lat_deg: float
-    lon_deg: float
-    alt_amsl_m: float
-    roll_rad: float
-    pitch_rad: float
-    yaw_rad: float
     intrinsics: CameraIntrinsics
     mount: Mount
     available_t_s: float

@@ -10,30 +10,32 @@ import pytest
 
 from companion.config import AppConfig, ConfigError, config_from_dict
 from companion.decision.glide import GlideMemory, site_id
+from companion.decision.model import (
+    CandidateSite,
+    FlyGlide,
+    GlideSetup,
+    LeaveLoiter,
+    MachineParams,
+    PlanGlide,
+    RequestSelection,
+    SendStatus,
+    StopCommanding,
+    Vehicle,
+)
 from companion.glide import GlideState
 from companion.glide_plan import StripParams, StripSite, choose
 from companion.glide_supervisor import glide_params, polygon_axis_deg, speed_to_fly
 from companion.statemachine import (
-    CandidateSite,
     Context,
-    FlyGlide,
     GlidePlanned,
     GlideProgress,
-    GlideSetup,
     GlideUploaded,
-    LeaveLoiter,
     Machine,
-    MachineParams,
     ModeChange,
-    PlanGlide,
-    RequestSelection,
-    SendStatus,
     Sites,
     State,
-    StopCommanding,
     Tick,
     Trigger,
-    Vehicle,
     step,
 )
 from companion.triggers import Cause, Severity, TriggerEvent

@@ -7,8 +7,9 @@ import math
 
 import numpy as np
 
+from companion.decision.model import Reposition
 from companion.journal import GEOJSON_NAME, Journal, jsonable, read_journal
-from companion.statemachine import Reposition, State
+from companion.statemachine import State
 from companion.triggers import Cause, Severity, TriggerEvent
 
 

@@ -130,8 +130,8 @@ def test_the_margin_grows_with_the_ellipse() -> None:
 
 
 def _finder_result(lat: float, lon: float, px: tuple[float, float], margin_m: float) -> object:
+    from companion.decision.model import CandidateSite
     from companion.sites import FinderResult, GeoSite
-    from companion.statemachine import CandidateSite
 
     cs = CandidateSite(rank=1, lat_deg=lat, lon_deg=lon, ground_alt_amsl_m=HOME[2],
                        class_name="grass", suitability=0.9, risk=0.1, distance_m=0.0,

@@ -179,8 +179,8 @@ def test_low_altitude_recheck_compares_with_the_site_memory() -> None:
 
 
 def test_more_free_margin_wins_over_a_little_nearer_when_both_are_reachable() -> None:
+    from companion.decision.model import CandidateSite
     from companion.sites import GeoSite
-    from companion.statemachine import CandidateSite
 
     f = SiteFinder(AppConfig(), CAM, Mount(), classifier=None, overlays=False)
 

@@ -5,8 +5,9 @@ ones too, read from the source, not from what happens to be loaded):
 - ``flight`` nothing of ``companion``, ``sitl`` or ``vision``;
 - ``vision`` nothing of ``companion`` or ``sitl``, and of ``flight`` only the pure camera /
   geometry model (``flight.camera``, ``flight.geometry`` and what they build on:
-  ``flight.geometry_models``, ``flight.geodesy``, ``flight.uncertainty``, the shared range check ``flight.validation``, the
-  typed errors ``flight.errors``), which itself imports nothing else of ``flight`` and no I/O;
+  ``flight.geometry_models``, the pose record ``flight.pose``, ``flight.geodesy``,
+  ``flight.uncertainty``, the shared range check ``flight.validation``, the typed errors
+  ``flight.errors``), which itself imports nothing else of ``flight`` and no I/O;
 - a function imports a module only where an optional heavy package needs it (the module is
   one, or pulls one in at import); everything else is imported at the top, so a cycle cannot
   hide in a function.
@@ -22,7 +23,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("companion", "flight", "sitl", "vision")
-PURE_FLIGHT = {"flight.camera", "flight.geometry", "flight.geometry_models", "flight.geodesy",
+PURE_FLIGHT = {"flight.camera", "flight.geometry", "flight.geometry_models", "flight.geodesy", "flight.pose",
                "flight.uncertainty", "flight.validation", "flight.errors"}
 # optional or heavy third-party packages a function may import where it needs them (the
 # default install stays light and fast to start); everything else is imported at the top

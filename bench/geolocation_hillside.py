@@ -103,8 +103,8 @@ def run_seed(seed: int, dem: DemDepth) -> dict[str, list[float]]:
             told = CameraPose(tl, tn, alt, r + da[0], p + da[1], yaw + da[2], float(k),
                               np.eye(3) * 0.09, np.eye(3) * math.radians(0.5) ** 2)
             if k == 0 or est is None:
-                pac = PoseAtCapture(float(k), tl, tn, alt, told.roll_rad, told.pitch_rad,
-                                    told.yaw_rad, HOME[2])
+                pac = PoseAtCapture(tl, tn, alt, told.roll_rad, told.pitch_rad, told.yaw_rad,
+                                    t_s=float(k), ground_alt_amsl_m=HOME[2])
                 geo = geolocate_flat(CAM, MOUNT, pac, np.array([px]))
                 if geo.valid[0]:
                     out["flat"].append(float(np.hypot(n + dp[0] + geo.ne_m[0, 0] - sn,

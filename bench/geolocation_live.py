@@ -87,9 +87,9 @@ def latest_pose(st: VehicleState, t_s: float, ground_alt_m: float) -> PoseAtCapt
     lat, lon, alt = pymap3d.ned2geodetic(vn * dt, ve * dt, vd * dt, p.lat_deg, p.lon_deg,
                                          p.alt_amsl_m)
     eph = st.gps.eph_m if st.gps is not None and st.gps.eph_m else 1.0
-    return PoseAtCapture(t_s, float(lat), float(lon), float(alt), att.roll_rad, att.pitch_rad,
-                         att.yaw_rad, ground_alt_m, pos_sigma_m=min(5.0, max(0.3, eph)),
-                         vel_ned_mps=p.vel_ned_mps)
+    return PoseAtCapture(float(lat), float(lon), float(alt), att.roll_rad, att.pitch_rad,
+                         att.yaw_rad, t_s=t_s, ground_alt_amsl_m=ground_alt_m,
+                         pos_sigma_m=min(5.0, max(0.3, eph)), vel_ned_mps=p.vel_ned_mps)
 
 
 class Episode:
@@ -172,8 +172,8 @@ class Episode:
         cp = self.cap.at(stamp)
         if la is None or cp is None:
             return
-        fused = PoseAtCapture(stamp, cp.lat_deg, cp.lon_deg, cp.alt_amsl_m, cp.roll_rad,
-                              cp.pitch_rad, cp.yaw_rad, self.ground_alt_m,
+        fused = PoseAtCapture(cp.lat_deg, cp.lon_deg, cp.alt_amsl_m, cp.roll_rad, cp.pitch_rad,
+                              cp.yaw_rad, t_s=stamp, ground_alt_amsl_m=self.ground_alt_m,
                               vel_ned_mps=cp.vel_ned_mps)
         for name, pose in (("latest", la), ("fused", fused)):
             geo = geolocate_flat(CAM, MOUNT, pose, px)

@@ -136,7 +136,8 @@ def _cpu_worker(directory: Path, seconds: float = 8.0, fps: float = 10.0) -> dic
 
     for i in range(3):  # warm-up (first-call allocations, lazy imports), not measured
         la, lo, jpg = frames[i % len(frames)]
-        finder.find(decode(jpg), PoseAtCapture(0.0, la, lo, 614.0, 0.0, 0.0, 0.3, 584.0),
+        finder.find(decode(jpg), PoseAtCapture(la, lo, 614.0, 0.0, 0.0, 0.3, t_s=0.0,
+                                               ground_alt_amsl_m=584.0),
                     lambda dn, de, a: True, overlay=False)
 
     async def loop() -> dict[str, float]:
@@ -172,7 +173,8 @@ def _cpu_worker(directory: Path, seconds: float = 8.0, fps: float = 10.0) -> dic
             la, lo, jpg = frames[n % len(frames)]
             img = decode(jpg)  # the camera's decode is the companion's CPU too
             poses.at(t0)  # the capture-time pose lookup (slerp + fused position)
-            pose = PoseAtCapture(t0, la, lo, 584.0 + 30.0, 0.0, 0.0, 0.3, 584.0)
+            pose = PoseAtCapture(la, lo, 584.0 + 30.0, 0.0, 0.0, 0.3, t_s=t0,
+                                 ground_alt_amsl_m=584.0)
             res = finder.find(img, pose, lambda dn, de, a: True, overlay=False)
             tf = time.monotonic()
             res = tracks.apply_frame(res, pose)

@@ -17,19 +17,15 @@ import numpy as np
 from flight.camera import CameraIntrinsics, Mount, rays_cam_from_pixels, rot_body_to_ned
 from flight.geodesy import offset_latlon
 from flight.geometry import CameraPose
+from flight.pose import GeoPose
 
 
-@dataclass(frozen=True, slots=True)
-class PoseAtCapture:
-    """Vehicle pose at the frame's capture time, with its uncertainty (1-sigma)."""
+@dataclass(frozen=True, slots=True, kw_only=True)
+class PoseAtCapture(GeoPose):
+    """Vehicle pose at the frame's capture time, with its uncertainty (1-sigma): the
+    :class:`flight.pose.GeoPose` fields (positional), then these by keyword."""
 
     t_s: float
-    lat_deg: float
-    lon_deg: float
-    alt_amsl_m: float
-    roll_rad: float
-    pitch_rad: float
-    yaw_rad: float
     ground_alt_amsl_m: float
     pos_sigma_m: float = 1.0
     att_sigma_rad: float = math.radians(0.5)

@@ -113,17 +113,17 @@ class FramePoses:
         if cp is not None:
             sig = float(math.sqrt(max(0.0, (cp.cov_pos_ned_m2[0, 0] + cp.cov_pos_ned_m2[1, 1])
                                       / 2.0)))
-            return PoseAtCapture(t_s, cp.lat_deg, cp.lon_deg, cp.alt_amsl_m, cp.roll_rad,
-                                 cp.pitch_rad, cp.yaw_rad, g, pos_sigma_m=sig,
+            return PoseAtCapture(cp.lat_deg, cp.lon_deg, cp.alt_amsl_m, cp.roll_rad, cp.pitch_rad,
+                                 cp.yaw_rad, t_s=t_s, ground_alt_amsl_m=g, pos_sigma_m=sig,
                                  vel_ned_mps=cp.vel_ned_mps)
         dt = max(-0.5, min(0.5, t_s - p.t_s))
         vn, ve, vd = p.vel_ned_mps
         lat, lon, alt = pymap3d.ned2geodetic(vn * dt, ve * dt, vd * dt, p.lat_deg, p.lon_deg,
                                              p.alt_amsl_m)
         eph = st.gps.eph_m if st.gps is not None and st.gps.eph_m else 1.0
-        return PoseAtCapture(t_s, float(lat), float(lon), float(alt), att.roll_rad,
-                             att.pitch_rad, att.yaw_rad, g, pos_sigma_m=min(5.0, max(0.3, eph)),
-                             vel_ned_mps=p.vel_ned_mps)
+        return PoseAtCapture(float(lat), float(lon), float(alt), att.roll_rad, att.pitch_rad,
+                             att.yaw_rad, t_s=t_s, ground_alt_amsl_m=g,
+                             pos_sigma_m=min(5.0, max(0.3, eph)), vel_ned_mps=p.vel_ned_mps)
 
 
 class SelectionRecorder:

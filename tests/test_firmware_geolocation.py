@@ -71,7 +71,8 @@ def test_site_error_latest_vs_refined_on_real_arducopter(capsys: Any) -> None:
             dt = max(-0.5, min(0.5, t_exp - p.t_s))
             la, lo, al = f.to_geodetic(np.add(f.to_ned(p.lat_deg, p.lon_deg, p.alt_amsl_m),
                                               np.multiply(p.vel_ned_mps, dt)))
-            latest = PoseAtCapture(t_exp, la, lo, al, a.roll_rad, a.pitch_rad, a.yaw_rad, g)
+            latest = PoseAtCapture(la, lo, al, a.roll_rad, a.pitch_rad, a.yaw_rad, t_s=t_exp,
+                                   ground_alt_amsl_m=g)
             px = np.array([(u, v) for _, u, v in dets])
             truth = grid[0][[i for i, _, _ in dets]]
             geo = geolocate_flat(cam, mount, latest, px)

@@ -146,7 +146,8 @@ def test_app_tracks_refuse_a_site_whose_ellipse_outgrows_its_margin_when_gps_goe
     from companion.sites import PoseAtCapture
 
     lat0, lon0, alt0 = FRAME.to_geodetic((0.0, 0.0, -30.0))
-    pose = PoseAtCapture(1.0, lat0, lon0, alt0, 0.0, 0.0, 0.0, HOME[2], pos_sigma_m=0.5)
+    pose = PoseAtCapture(lat0, lon0, alt0, 0.0, 0.0, 0.0, t_s=1.0, ground_alt_amsl_m=HOME[2],
+                         pos_sigma_m=0.5)
     site_lat, site_lon, _ = FRAME.to_geodetic((0.0, 0.0, 0.0))
     res = _finder_result(site_lat, site_lon, (640.0, 360.0), margin_m=2.0)
     good = AppSiteTracks(CAM, MOUNT, None, buffer_m=1.0)
@@ -165,7 +166,8 @@ def test_app_tracks_command_in_the_autopilot_frame() -> None:
     from companion.sites import PoseAtCapture
 
     lat0, lon0, alt0 = FRAME.to_geodetic((0.0, 0.0, -30.0))
-    pose = PoseAtCapture(1.0, lat0, lon0, alt0, 0.0, 0.0, 0.0, HOME[2], pos_sigma_m=0.5)
+    pose = PoseAtCapture(lat0, lon0, alt0, 0.0, 0.0, 0.0, t_s=1.0, ground_alt_amsl_m=HOME[2],
+                         pos_sigma_m=0.5)
     site_lat, site_lon, _ = FRAME.to_geodetic((0.0, 0.0, 0.0))
     app = AppSiteTracks(CAM, MOUNT, None, buffer_m=1.0)
     out = app.apply(_finder_result(site_lat, site_lon, (640.0, 360.0), 2.0), pose,
@@ -279,7 +281,8 @@ def test_with_a_dem_a_site_on_the_slope_is_not_flown_to_and_its_height_is_the_de
         app = AppSiteTracks.from_config(cfg, CAM, MOUNT)
         assert "depth from DEM" in app.depth_note()
         lat0, lon0, alt0 = FRAME.to_geodetic((0.0, east, -60.0))
-        pose = PoseAtCapture(1.0, lat0, lon0, alt0, 0.0, 0.0, 0.0, HOME[2], pos_sigma_m=0.3)
+        pose = PoseAtCapture(lat0, lon0, alt0, 0.0, 0.0, 0.0, t_s=1.0, ground_alt_amsl_m=HOME[2],
+                             pos_sigma_m=0.3)
         site_lat, site_lon, _ = FRAME.to_geodetic((0.0, east, 0.0))
         out = app.apply(_finder_result(site_lat, site_lon, (639.5, 359.5), 5.0), pose,
                         np.eye(2) * 0.09)

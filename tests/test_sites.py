@@ -22,7 +22,7 @@ CAM = CameraIntrinsics.from_fov(640, 360, 80.0)
 
 
 def pose(t: float = 0.0, agl: float = 20.0) -> PoseAtCapture:
-    return PoseAtCapture(t, LAT, LON, GROUND + agl, 0.0, 0.0, 0.0, GROUND)
+    return PoseAtCapture(LAT, LON, GROUND + agl, 0.0, 0.0, 0.0, t_s=t, ground_alt_amsl_m=GROUND)
 
 
 def frame(block: tuple[tuple[int, int], tuple[int, int]] | None = None) -> np.ndarray:
@@ -59,7 +59,8 @@ class StubClassifier:
 
 def test_batch_geolocation_matches_the_unscented_reference() -> None:
     mount = Mount(lever_arm_m=(0.1, 0.0, 0.05))
-    p = PoseAtCapture(0.0, LAT, LON, GROUND + 30.0, 0.05, -0.03, 0.7, GROUND, pos_sigma_m=1.0)
+    p = PoseAtCapture(LAT, LON, GROUND + 30.0, 0.05, -0.03, 0.7, t_s=0.0, ground_alt_amsl_m=GROUND,
+                      pos_sigma_m=1.0)
     px = np.array([[320.0, 180.0], [20.0, 10.0], [630.0, 350.0], [400.0, 100.0]])
     g = geolocate_flat(CAM, mount, p, px)
     cp = CameraPose(p.lat_deg, p.lon_deg, p.alt_amsl_m, p.roll_rad, p.pitch_rad, p.yaw_rad,

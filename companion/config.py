@@ -241,11 +241,12 @@ class SelectionConfig(_Section):
                                   "a remembered site this close to one found occupied in the "
                                   "latest frame is no candidate either (a parked car, a person "
                                   "walking, a vehicle moving among the sites)")
-    surroundings: bool = _f(False, doc="judge each site by what lies around it (hazards in "
-                            "the ring, margins by class, roofs; vision.surroundings, issue 16); "
-                            "off: it pays on the real-texture worlds (eval-sites) but in the "
-                            "scenario suite it found no site on px4 seed 17 (battery_cold, "
-                            "autopilot_land fell back to landing in place) where off landed safe")
+    surroundings: bool = _f(True, doc="judge each site by what lies around it (hazards in "
+                            "the ring, margins by class, roofs; vision.surroundings, issue 16). "
+                            "Off, beside the real ArduCopter over a mosaic of held-out real "
+                            "textures (tests/test_firmware_real_worlds.py) the app landed on an "
+                            "asphalt car park and twice on a flat roof; on, all three on safe "
+                            "ground")
     lowalt_verify_agl_m: float = _f(10.0, 0.0, 200.0, "m",
                                     "below this a site re-check looks at the frame at the "
                                     "resolution the site was confirmed with from higher up "

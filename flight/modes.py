@@ -13,7 +13,11 @@ recordings in ``../shared/data/sitl``):
   heartbeat, or a failsafe STATUSTEXT that no earlier change used came up to
   ``text_before_s`` before it or ``text_after_s`` after it (ArduPilot sends "Battery
   Failsafe" / "GCS Failsafe" / "EKF Failsafe…" / "Radio Failsafe" in the same millisecond
-  right *after* its mode heartbeat; PX4 sends "Failsafe activated" 0.1–0.7 s *before*);
+  right *after* its mode heartbeat; PX4 sends "Failsafe activated" 0.1–0.7 s *before*), or —
+  PX4 only — system_status rose to CRITICAL/EMERGENCY up to ``status_before_s`` before it and
+  no earlier change used that rise: PX4 holds for COM_FAIL_ACT_T (5 s) before its failsafe
+  action (battery: Hold, then Land), and on its onboard link (where a companion sits) it sends
+  no STATUSTEXT at all (measured beside the real PX4 1.16 SIH), so the rise is its only word;
 - texts that end a failsafe ("Radio Failsafe Cleared", "… restored", "… OK") never count;
 - everything else is a **pilot** (RC mode switch, GCS): when in doubt, it is the pilot.
 
@@ -42,6 +46,7 @@ log = logging.getLogger(__name__)
 
 MAV_STATE_CRITICAL = 5
 MAV_STATE_EMERGENCY = 6
+_FAILSAFE_STATES = (MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY)
 
 
 class Word(str, enum.Enum):
@@ -123,10 +128,14 @@ def is_failsafe_text(text: str) -> bool:
 class AttributionParams:
     text_before_s: float = 2.0  # s, 0..10: a failsafe text this long before a change counts
     text_after_s: float = 0.3  # s, 0..2: ... and this long after it (the change is pending)
+    # s, 0..30: PX4: a system_status rise this long before a change into a failsafe mode
+    # counts (its failsafe delay COM_FAIL_ACT_T is 5 s by default)
+    status_before_s: float = 6.0
 
     def __post_init__(self) -> None:
         check_range("AttributionParams.text_before_s", self.text_before_s, 0.0, 10.0)
         check_range("AttributionParams.text_after_s", self.text_after_s, 0.0, 2.0)
+        check_range("AttributionParams.status_before_s", self.status_before_s, 0.0, 30.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -151,6 +160,7 @@ class ModeAttributor:
         self.pending: ModeChange | None = None
         self.history: list[ModeAttribution] = []
         self._texts: list[StatusText] = []  # failsafe texts not yet used by a change
+        self._rises: list[float] = []  # t_s of system_status rises not yet used by a change
         self._listeners: list[Callable[[ModeAttribution], None]] = []
 
     # -- wiring ----------------------------------------------------------------------------
@@ -158,6 +168,7 @@ class ModeAttributor:
         """Feed from a :class:`flight.state.StateTracker` (live or replay alike)."""
         tracker.add_mode_listener(self.on_change)
         tracker.add_text_listener(self.on_text)
+        tracker.add_status_listener(self.on_status)
         tracker.add_update_listener(self.poll)
         return self
 
@@ -208,6 +219,13 @@ class ModeAttributor:
             self._texts.remove(text)
             self._decide(text.t_s, ch, ModeCause.FAILSAFE, f"failsafe text {text.text!r}")
 
+    def on_status(self, t_s: float, old: int, new: int) -> None:
+        """A heartbeat's system_status changed: a rise into CRITICAL / EMERGENCY is kept as
+        evidence (for ``status_before_s``) until a change uses it."""
+        if new in _FAILSAFE_STATES and (old not in _FAILSAFE_STATES or new > old):
+            self._rises = [r for r in self._rises if t_s - r <= self.params.status_before_s]
+            self._rises.append(t_s)
+
     def poll(self, t_s: float) -> None:
         ch = self.pending
         if ch is not None and t_s - ch.t_s > self.params.text_after_s:
@@ -229,9 +247,10 @@ class ModeAttributor:
         if not eligible:
             self._decide(ch.t_s, ch, ModeCause.PILOT, f"{ch.new_name} is no failsafe action")
             return
-        rose = (ch.system_status in (MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY)
-                and ch.old_system_status not in (MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY))
+        rose = (ch.system_status in _FAILSAFE_STATES
+                and ch.old_system_status not in _FAILSAFE_STATES)
         if rose:
+            self._rises = [r for r in self._rises if r != ch.t_s]  # used by this change
             self._decide(ch.t_s, ch, ModeCause.FAILSAFE, "system_status rose to CRITICAL")
             return
         recent = [s for s in self._texts
@@ -239,6 +258,13 @@ class ModeAttributor:
         if recent:
             self._texts.remove(recent[-1])
             self._decide(ch.t_s, ch, ModeCause.FAILSAFE, f"failsafe text {recent[-1].text!r}")
+            return
+        rises = [r for r in self._rises if 0.0 <= ch.t_s - r <= self.params.status_before_s]
+        if rises and ch.autopilot is Autopilot.PX4 and ch.system_status in _FAILSAFE_STATES:
+            self._rises.remove(rises[-1])
+            self._decide(ch.t_s, ch, ModeCause.FAILSAFE,
+                         f"system_status CRITICAL since {ch.t_s - rises[-1]:.1f} s "
+                         "(PX4's failsafe delay)")
             return
         self.pending = ch  # ArduPilot's text follows its heartbeat: wait a moment
 

@@ -108,6 +108,7 @@ class StateTracker(_FieldDecoders):
         self._mode_subs: list[Any] = []
         self._mode_listeners: list[Callable[[ModeChange], None]] = []
         self._text_listeners: list[Callable[[StatusText], None]] = []
+        self._status_listeners: list[Callable[[float, int, int], None]] = []
         self._update_listeners: list[Callable[[float], None]] = []
         self._waiters: list[tuple[Callable[[VehicleState], bool], asyncio.Future[VehicleState]]] = []
         self._link: Any = None
@@ -186,6 +187,11 @@ class StateTracker(_FieldDecoders):
     def add_mode_listener(self, fn: Callable[[ModeChange], None]) -> None:
         """Call ``fn(ModeChange)`` synchronously at the HEARTBEAT that shows a new mode."""
         self._mode_listeners.append(fn)
+
+    def add_status_listener(self, fn: Callable[[float, int, int], None]) -> None:
+        """Call ``fn(t_s, old, new)`` synchronously at the HEARTBEAT whose system_status
+        (MAV_STATE) differs from the one before (before the mode listeners of that heartbeat)."""
+        self._status_listeners.append(fn)
 
     def add_text_listener(self, fn: Callable[[StatusText], None]) -> None:
         """Call ``fn(StatusText)`` synchronously for each complete STATUSTEXT of the autopilot
@@ -336,6 +342,9 @@ class StateTracker(_FieldDecoders):
             mode_raw=int(msg.custom_mode), mode_name=name, system_status=int(msg.system_status),
             base_mode=int(msg.base_mode),
         )
+        if self._hb_count and old_status != msg.system_status:
+            for fn in self._status_listeners:
+                fn(t_s, old_status, int(msg.system_status))
         if self._hb_count and old_raw != msg.custom_mode:
             ch = ModeChange(t_s, old_mode, mode, old_raw, int(msg.custom_mode), name,
                             int(msg.system_status), armed, old_status, ap, int(msg.type))

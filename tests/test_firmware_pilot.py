@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from tests.firmware_gcs import Gcs
 from tests.firmware_sitl import requires_firmware, start_firmware
 
 pytestmark = requires_firmware
@@ -22,64 +23,6 @@ pytestmark = requires_firmware
 SPEEDUP = 4.0
 HOME = (-35.363261, 149.165230, 584.0)
 LOITER, GUIDED, RTL = 5, 4, 6
-
-
-class Gcs:
-    """A ground station on SERIAL0 (sysid 255 = SYSID_MYGCS): heartbeats, streams, RC
-    override, and what the vehicle says (modes, texts, position)."""
-
-    def __init__(self, url: str) -> None:
-        from pymavlink import mavutil
-
-        self.m = mavutil.mavlink
-        self.mav = mavutil.mavlink_connection(url.replace("tcpout://", "tcp:"),
-                                              source_system=255, source_component=190)
-        self.mode: int | None = None
-        self.armed = False
-        self.rel_alt_m = 0.0
-        self.texts: list[tuple[float, str]] = []
-        self.modes: list[tuple[float, int]] = []  # (wall time, custom_mode) of each change
-        self.rc: list[int] | None = None
-        self._hb_t = self._rc_t = 0.0
-
-    def pump(self, seconds: float, until: Any = None) -> bool:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            now = time.monotonic()
-            if now - self._hb_t >= 1.0 / SPEEDUP:
-                self._hb_t = now
-                self.mav.mav.heartbeat_send(self.m.MAV_TYPE_GCS, self.m.MAV_AUTOPILOT_INVALID,
-                                            0, 0, 0)
-            if self.rc is not None and now - self._rc_t >= 0.1 / SPEEDUP:
-                self._rc_t = now
-                self.mav.mav.rc_channels_override_send(1, 1, *self.rc)
-            msg = self.mav.recv_match(blocking=True, timeout=0.02)
-            if msg is not None and msg.get_srcSystem() == 1:
-                self._take(msg, now)
-            if until is not None and until():
-                return True
-        return until is None
-
-    def _take(self, msg: Any, now: float) -> None:
-        name = msg.get_type()
-        if name == "HEARTBEAT" and msg.get_srcComponent() == 1:
-            if msg.custom_mode != self.mode:
-                self.modes.append((now, msg.custom_mode))
-            self.mode, self.armed = msg.custom_mode, bool(msg.base_mode & 0x80)
-        elif name == "STATUSTEXT":
-            self.texts.append((now, msg.text))
-        elif name == "GLOBAL_POSITION_INT":
-            self.rel_alt_m = msg.relative_alt / 1000.0
-
-    def command(self, cmd: int, *p: float) -> None:
-        ps = list(p) + [0.0] * (7 - len(p))
-        self.mav.mav.command_long_send(1, 1, cmd, 0, *ps)
-
-    def param(self, name: str, value: float) -> None:
-        self.mav.mav.param_set_send(1, 1, name.encode(), value, self.m.MAV_PARAM_TYPE_REAL32)
-
-    def saw(self, text: str) -> bool:
-        return any(text in t for _, t in self.texts)
 
 
 def _cli(*args: str, **kw: Any) -> subprocess.Popen[bytes]:
@@ -96,7 +39,7 @@ def test_pilot_after_rc_failsafe_on_real_arducopter(tmp_path: Path) -> None:
     # the firmware's own battery failsafe off: the RTL below is the radio failsafe's
     no_batt_fs = {"BATT_FS_LOW_ACT": 0, "BATT_FS_CRT_ACT": 0}
     with start_firmware("arducopter", speedup=SPEEDUP, params=no_batt_fs) as fw:
-        gcs = Gcs(fw.gcs_url)
+        gcs = Gcs(fw.gcs_url, SPEEDUP)
         app_log = (tmp_path / "app.log").open("wb")
         app = _cli("run", "--connect", fw.url, "--camera", f"world:{world}", "--log-dir",
                    str(logs), "--config", str(cfg), stdout=app_log, stderr=subprocess.STDOUT,
@@ -138,7 +81,7 @@ def test_pilot_after_rc_failsafe_on_real_arducopter(tmp_path: Path) -> None:
             except subprocess.TimeoutExpired:
                 app.kill()
             app_log.close()
-            gcs.mav.close()
+            gcs.close()
     from companion.journal import read_journal
 
     recs = read_journal(logs)

@@ -172,6 +172,37 @@ def test_cleared_text_never_explains_a_change() -> None:
     assert [x.cause for x in b.history] == [ModeCause.FAILSAFE, ModeCause.OURS, ModeCause.PILOT]
 
 
+def test_px4_failsafe_action_after_its_delay_is_the_failsafe() -> None:
+    """Beside the real PX4 1.16 SIH (tests/test_firmware_real_worlds.py): battery failure →
+    system_status CRITICAL at a heartbeat whose mode stays Hold (its failsafe's "Hold for 5 s"),
+    then AUTO.LAND with the status already CRITICAL, and no STATUSTEXT on the onboard link.
+    That Land is PX4's failsafe (the rise 5 s before, once); beyond status_before_s, on
+    ArduPilot (no failsafe delay), or a second change on the same rise: the pilot's."""
+    from flight.state import ModeChange
+    from flight.telemetry import Autopilot
+
+    def run(autopilot: Autopilot, dt_s: float) -> list[ModeCause]:
+        a = ModeAttributor()
+        a.expect({FlightMode.HOLD})
+        a.on_status(10.0, 4, 5)  # MAV_STATE_ACTIVE -> CRITICAL, mode unchanged
+        a.on_change(ModeChange(10.0 + dt_s, FlightMode.HOLD, FlightMode.LAND, 0, 0, "LAND", 5,
+                               True, 5, autopilot, 2))
+        a.poll(10.0 + dt_s + 0.5)
+        if a.pilot is None:  # ours again, then PX4 lands again on the same evidence
+            a.on_change(ModeChange(11.0 + dt_s, FlightMode.LAND, FlightMode.HOLD, 0, 0, "HOLD",
+                                   5, True, 5, autopilot, 2))
+            a.on_change(ModeChange(12.0 + dt_s, FlightMode.HOLD, FlightMode.LAND, 0, 0, "LAND",
+                                   5, True, 5, autopilot, 2))
+            a.poll(12.6 + dt_s)
+        return [x.cause for x in a.history]
+
+    assert run(Autopilot.PX4, 5.0) == [ModeCause.FAILSAFE, ModeCause.OURS, ModeCause.PILOT]
+    assert run(Autopilot.PX4, 6.5) == [ModeCause.PILOT]  # beyond status_before_s (6 s)
+    assert run(Autopilot.ARDUPILOT, 5.0) == [ModeCause.PILOT]
+    with pytest.raises(ValueError, match="status_before_s"):
+        AttributionParams(status_before_s=40.0)
+
+
 def test_pilot_latch_survives_our_commands_until_released() -> None:
     att, _ = _fold("ardupilot")
     assert att.pilot is not None

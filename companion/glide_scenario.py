@@ -39,10 +39,8 @@ from flight.mission import (
     MissionClient,
     compare_items,
     glide_mission,
-    home_item,
-    land,
-    land_start,
     loiter_index,
+    straight_in_mission,
 )
 from flight.params import glide_switch, set_param
 from flight.state import StateTracker
@@ -232,8 +230,7 @@ async def _run(sc: GlideScenario) -> GlideResult:
             assert not isinstance(ld, str), ld
             aim, heading = ld.aim_ne_m, ld.heading_deg
             lat, lon, _ = frame.to_geodetic((aim[0], aim[1], 0.0))
-            items = [home_item(*home_t), land_start(lat, lon),
-                     land(lat, lon)]
+            items = straight_in_mission(lat, lon, 0.0, home_t)
         await mc.upload(items)
         await mc.set_current(1)
         await link.commands.command_long(176, (1, 10), want="AUTO")

@@ -33,15 +33,13 @@ from typing import Any
 
 import numpy as np
 
+from companion.decision import model as dm  # the events posted back: dm.Glide*
 from companion.decision.glide import site_id
 from companion.decision.model import (
     GLIDING,
     CandidateSite,
     FlyGlide,
-    GlidePlanned,
-    GlideProgress,
     GlideSetup,
-    GlideUploaded,
     LeaveLoiter,
     PlanGlide,
     State,
@@ -71,10 +69,8 @@ from flight.mission import (
     MissionItem,
     compare_items,
     glide_mission,
-    home_item,
-    land,
-    land_start,
     loiter_index,
+    straight_in_mission,
 )
 from flight.params import glide_switch
 from flight.telemetry import Autopilot, FlightMode, VehicleState
@@ -382,7 +378,7 @@ class GlideSupervisor:
                 self.app.journal.write("note", self.app.now(), text="glide re-plan: no position "
                                        "— the mission in force flies on")
                 return
-            self.app.post(GlidePlanned(self.app.now(), None, "", (0.0, 0.0), None,
+            self.app.post(dm.GlidePlanned(self.app.now(), None, "", (0.0, 0.0), None,
                                        ("no position",)))
             return
         strips = self.strips(a.sites, a.exclude, gs.wind_ne_mps, gs, glide_params(self.app.cfg))
@@ -435,7 +431,7 @@ class GlideSupervisor:
             heading_deg=pl.landing.heading_deg if pl else None,
             margin_m=pl.margin_m if pl else None, laps=pl.laps if pl else None,
             straight_latlon=self.latlon(ch.straight_ahead_ne_m))
-        self.app.post(GlidePlanned(self.app.now(), pl, pl.landing.site.site_id if pl else "",
+        self.app.post(dm.GlidePlanned(self.app.now(), pl, pl.landing.site.site_id if pl else "",
                                    ch.straight_ahead_ne_m, keep, tuple(ch.refused)))
 
     def _mission(self, a: FlyGlide) -> list[MissionItem]:
@@ -454,9 +450,8 @@ class GlideSupervisor:
                                                    home_alt, gp.best_glide_mps), home0,
                                  with_land_start=not px4)
         la, lo = self.latlon(a.straight_ne_m)
-        return ([home_item(*home_t)] if home0 else []) + (
-            [] if px4 else [land_start(la, lo)]) + [
-            land(la, lo, self.strip_alt_amsl_m - home_alt)]
+        return straight_in_mission(la, lo, self.strip_alt_amsl_m - home_alt, home0,
+                                   with_land_start=not px4)
 
     @property
     def first_seq(self) -> int:
@@ -484,7 +479,7 @@ class GlideSupervisor:
         except Exception as e:  # noqa: BLE001 - answered as a failed upload
             detail = f"{type(e).__name__}: {e}"
             app.journal.write("glide_mission", app.now(), ok=False, error=detail)
-            app.post(GlideUploaded(False, detail[:80]))
+            app.post(dm.GlideUploaded(False, detail[:80]))
             return
         self.items, self.plan = items, a.plan
         self.gp = gp
@@ -503,7 +498,7 @@ class GlideSupervisor:
             app.stats.first_command_t_s, app.stats.first_command = app.now(), "mission"
         app.journal.write("glide_mission", app.now(), ok=True, items=len(items),
                           loiter_seq=self.loiter_seq, land_seq=self.land_seq, **self.aim)
-        app.post(GlideUploaded(True, f"{len(items)} items"))
+        app.post(dm.GlideUploaded(True, f"{len(items)} items"))
 
     async def _leave_loiter(self, a: LeaveLoiter) -> None:
         if self._blocked() or self.loiter_seq is None or self.seq > self.loiter_seq:
@@ -525,7 +520,7 @@ class GlideSupervisor:
             return
         if self.land_seq is not None and self.seq >= self.land_seq and not self._final_sent:
             self._final_sent = True
-            self.app.post(GlideProgress("final", seq=self.seq))
+            self.app.post(dm.GlideProgress("final", seq=self.seq))
             return
         if m.state != State.LOITERING or self._exit_sent or self.plan is None:
             return
@@ -540,7 +535,7 @@ class GlideSupervisor:
                 max_turn_deg=EXIT_MAX_TURN_DEG, wp_radius_m=self.fw.wp_radius_m):
             self._exit_sent = True
             ex = exit_excess_m(gs, course, self.plan, self.gp, self.fw.wp_radius_m)
-            self.app.post(GlideProgress("exit", ex if math.isfinite(ex) else 0.0, self.seq))
+            self.app.post(dm.GlideProgress("exit", ex if math.isfinite(ex) else 0.0, self.seq))
 
     def reset(self) -> None:
         """The next flight."""

@@ -178,7 +178,7 @@ class CommandClient:
                         deadline = clock.now_s() + timeout_s
                     else:
                         deadline = progress_deadline
-                    m = await self._next_ack(sub, mine, deadline)
+                    m = await sub.next_matching(mine, deadline, clock.now_s)
                     if m is None:
                         if progress_deadline is not None:
                             break  # IN_PROGRESS then silence
@@ -195,7 +195,8 @@ class CommandClient:
                         timeout_s * max(1, attempts), got,
                     )
                 if acks >= 2 and final.result == 0:
-                    m2 = await self._next_ack(sub, mine, clock.now_s() + second_ack_timeout_s)
+                    m2 = await sub.next_matching(
+                        mine, clock.now_s() + second_ack_timeout_s, clock.now_s)
                     if m2 is not None:
                         results.append(m2.result)
                         final = m2
@@ -210,17 +211,3 @@ class CommandClient:
                 if check and not ack.accepted:
                     raise CommandRejected(ack.result_name, name, want_s)
                 return ack
-
-    async def _next_ack(self, sub: Any, mine: Any, deadline: float) -> Any:
-        clock = self.link.clock
-        while True:
-            remaining = deadline - clock.now_s()
-            if remaining <= 0:
-                return None
-            try:
-                async with asyncio.timeout(remaining):
-                    m = await sub.get()
-            except TimeoutError:
-                return None
-            if mine(m):
-                return m

@@ -214,6 +214,16 @@ def glide_mission(ap: GlideApproach, home: tuple[float, float, float] | None,
     return items
 
 
+def straight_in_mission(lat_deg: float, lon_deg: float, alt_rel_m: float,
+                        home: tuple[float, float, float] | None,
+                        with_land_start: bool = True) -> list[MissionItem]:
+    """A bare straight-in landing at (lat, lon, alt rel home): [home], [DO_LAND_START], NAV_LAND
+    (the naive mission, and the glide's last resort straight ahead)."""
+    return (([home_item(*home)] if home is not None else [])
+            + ([land_start(lat_deg, lon_deg)] if with_land_start else [])
+            + [land(lat_deg, lon_deg, alt_rel_m)])
+
+
 # the fields a firmware keeps per command (what it reads back as sent). Real ArduPlane 4.7
 # stores DO_* items with frame 0, drops NAV_LOITER_TO_ALT param1 (it always waits for the
 # heading to line up with the next waypoint) and returns NAV_LAND with param4 = 1.
@@ -301,19 +311,6 @@ class MissionClient:
         return (ts in (0, *me) and tc in (0, self.link.config.compid)
                 and getattr(m, "mission_type", 0) == MISSION_TYPE_MISSION)
 
-    async def _next(self, sub: Any, deadline: float) -> Any:
-        clock = self.link.clock
-        while True:
-            remaining = deadline - clock.now_s()
-            if remaining <= 0:
-                return None
-            try:
-                m = await sub.get(timeout_s=remaining)
-            except LinkTimeout:
-                return None
-            if self._mine(m):
-                return m
-
     async def upload(self, items: Sequence[MissionItem]) -> UploadResult:
         """Upload ``items`` (see module docstring)."""
         if not items:
@@ -333,7 +330,8 @@ class MissionClient:
                 self.link.send(last)
                 sent, silent, kind, asked = 1, 0, "", -1
                 while True:
-                    m = await self._next(sub, clock.now_s() + self.timeout_s)
+                    m = await sub.next_matching(
+                        self._mine, clock.now_s() + self.timeout_s, clock.now_s)
                     if m is None:
                         silent += 1
                         if silent > self.retries:
@@ -372,7 +370,8 @@ class MissionClient:
                 while n is None:
                     self.link.send(mav.mission_request_list_encode(sysid, compid,
                                                                    MISSION_TYPE_MISSION))
-                    m = await self._next(sub, clock.now_s() + self.timeout_s)
+                    m = await sub.next_matching(
+                        self._mine, clock.now_s() + self.timeout_s, clock.now_s)
                     if m is not None and m.get_type() == "MISSION_COUNT":
                         n = int(m.count)
                     else:
@@ -387,7 +386,8 @@ class MissionClient:
                     while got is None:
                         self.link.send(mav.mission_request_int_encode(sysid, compid, seq,
                                                                       MISSION_TYPE_MISSION))
-                        m = await self._next(sub, clock.now_s() + self.timeout_s)
+                        m = await sub.next_matching(
+                            self._mine, clock.now_s() + self.timeout_s, clock.now_s)
                         if m is not None and m.get_type() == "MISSION_ITEM_INT" and m.seq == seq:
                             got = m
                         else:

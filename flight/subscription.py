@@ -73,6 +73,21 @@ class Subscription(Generic[T]):
                 self._waiter = None
         return self._q.popleft()
 
+    async def next_matching(self, mine: Callable[[T], bool], deadline_s: float,
+                            now_s: Callable[[], float]) -> T | None:
+        """The next item ``mine`` accepts before ``deadline_s`` on the clock ``now_s`` (s);
+        None at the deadline (the items it skips are consumed)."""
+        while True:
+            remaining_s = deadline_s - now_s()
+            if remaining_s <= 0:
+                return None
+            try:
+                m = await self.get(timeout_s=remaining_s)
+            except LinkTimeout:
+                return None
+            if mine(m):
+                return m
+
     def __aiter__(self) -> Subscription[T]:
         return self
 

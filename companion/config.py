@@ -332,10 +332,14 @@ class FixedWingConfig(_Section):
     max_crosswind_mps: float = _f(6.0, 0.0, 30.0, "m/s", "strips with more crosswind refused")
     aim_margin_m: float = _f(20.0, 0.0, 500.0, "m", "touchdown aim past the strip's near end")
     flare_float_m: float = _f(
-        18.0, 0.0, 300.0, "m", "how far past the glide path's ground point the flare floats "
-        "(the mission's NAV_LAND goes this much short of the touchdown aim); ArduPlane flares "
-        "LAND_FLARE_SEC (3 s) above the ground and holds the sink: 18 m is the mean touchdown "
-        "overshoot of the sitl dev runs (seeds 1, 2: +10 m, +25 m) without it")
+        30.0, -100.0, 300.0, "m", "how far past the glide path's ground point the touchdown "
+        "comes in still air (the mission's NAV_LAND goes this much short of the touchdown "
+        "aim): the flare's float; fitted with float_headwind_s on the sitl dev seeds 1-18 "
+        "(touchdown vs the predicted ground point: +30 m median in still air, -11 m at a "
+        "4-5 m/s headwind); ArduPlane flares LAND_FLARE_SEC (3 s) above the ground")
+    float_headwind_s: float = _f(
+        8.0, 0.0, 30.0, "s", "the float shortens by this × the headwind on the final (m/s): "
+        "into the wind the touchdown came short of the still-air float (dev seeds 1-18)")
     final_min_m: float = _f(50.0, 30.0, 3000.0, "m", "shortest final leg")
     loiter_radius_m: float = _f(40.0, 20.0, 1000.0, "m", "smallest loiter radius")
     loiter_radius_max_m: float = _f(120.0, 20.0, 2000.0, "m", "largest loiter radius tried")

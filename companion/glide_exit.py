@@ -89,6 +89,25 @@ def exit_excess_m(gs: GlideState, course_deg: float, pl: ApproachPlan, gp: Glide
     return h - need
 
 
+def joining_excess_m(gs: GlideState, pl: ApproachPlan, gp: GlideParams) -> float:
+    """Height left at the aim point flying ``pl`` from here while still on the way to its
+    loiter: the plan's excess, plus what the height at its entry point (turn there, glide
+    straight) differs from the plan's (m; −inf: no progress toward the entry)."""
+    e = pl.entry_ne_m
+    dn, de = e[0] - gs.pos_ne_m[0], e[1] - gs.pos_ne_m[1]
+    h = usable_height_m(gs, gp) + gp.reserve_m
+    if math.hypot(dn, de) < 1.0:
+        return pl.excess_m + h - pl.entry_height_m
+    course = math.degrees(math.atan2(de, dn))
+    tr = turn(gs.heading_deg, course, gp, gs.wind_ne_mps)
+    vg = ground_speed_mps(course, gs.wind_ne_mps, gp.best_glide_mps)
+    if vg <= 0.3:
+        return -math.inf
+    dist = math.hypot(dn - tr.offset_ne_m[0], de - tr.offset_ne_m[1])
+    h_e = h - tr.height_m - dist / vg * gp.sink_mps
+    return pl.excess_m + h_e - pl.entry_height_m
+
+
 FLIP_GUARD_DEG = 15.0  # an exit is no exit where the L1 way differs this much of course away
 
 

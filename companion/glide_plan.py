@@ -47,7 +47,10 @@ class StripParams:
     width_m / length_m: landing footprint, m [2, 100] / [10, 2000].
     runout_m: extra length past the footprint for the roll-out, m [0, 1000].
     max_crosswind_mps: strips with more crosswind are refused, m/s [0, 30].
-    aim_margin_m: touchdown aim point past the near end, m [0, 500].
+    aim_margin_m: glide-path aim point past the near end, m [-200, 500] (< 0: short of it —
+      the float carries the touchdown onto the strip).
+    float_headwind_s: the aim point moves this × the headwind (m/s) further down the strip
+      (the float is shorter into the wind), s [0, 30]; the shift is capped at 60 m.
     final_min_m / final_max_m: final-leg length range, m [30, 3000].
     loiter_radius_m: smallest loiter circle radius (ArduPlane WP_LOITER_RAD), m [20, 1000];
       radii up to ``loiter_radius_max_m`` in ``n_radii`` steps are tried too (a lap's height
@@ -72,6 +75,7 @@ class StripParams:
     runout_m: float = 20.0
     max_crosswind_mps: float = 6.0
     aim_margin_m: float = 20.0
+    float_headwind_s: float = 0.0
     final_min_m: float = 80.0
     final_max_m: float = 1200.0
     loiter_radius_m: float = 60.0
@@ -93,7 +97,8 @@ class StripParams:
         check_range(n + "length_m", self.length_m, 10.0, 2000.0)
         check_range(n + "runout_m", self.runout_m, 0.0, 1000.0)
         check_range(n + "max_crosswind_mps", self.max_crosswind_mps, 0.0, 30.0)
-        check_range(n + "aim_margin_m", self.aim_margin_m, 0.0, 500.0)
+        check_range(n + "aim_margin_m", self.aim_margin_m, -200.0, 500.0)
+        check_range(n + "float_headwind_s", self.float_headwind_s, 0.0, 30.0)
         check_range(n + "final_min_m", self.final_min_m, 30.0, 3000.0)
         check_range(n + "final_max_m", self.final_max_m, self.final_min_m, 3000.0)
         check_range(n + "loiter_radius_m", self.loiter_radius_m, 20.0, 1000.0)
@@ -170,7 +175,8 @@ def landing_for(site: StripSite, wind_ne_mps: NE, sp: StripParams) -> Landing | 
         head = -(wind_ne_mps[0] * u[0] + wind_ne_mps[1] * u[1])
         cross = abs(wind_ne_mps[0] * u[1] - wind_ne_mps[1] * u[0])
         near = _add(site.centre_ne_m, u, -site.length_m / 2.0)
-        cand = Landing(site, hdg, near, _add(near, u, sp.aim_margin_m), head, cross)
+        aim = sp.aim_margin_m + min(60.0, sp.float_headwind_s * max(0.0, head))
+        cand = Landing(site, hdg, near, _add(near, u, aim), head, cross)
         if best is None or head > best.headwind_mps + 1e-9:
             best = cand
     assert best is not None

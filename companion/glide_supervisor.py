@@ -54,7 +54,12 @@ from companion.glide import (
     reach_margin_m,
     wind_estimate,
 )
-from companion.glide_exit import exit_excess_m, expected_exit_excess_m, loiter_exit_now
+from companion.glide_exit import (
+    exit_excess_m,
+    expected_exit_excess_m,
+    joining_excess_m,
+    loiter_exit_now,
+)
 from companion.glide_plan import (
     ApproachPlan,
     StripParams,
@@ -82,6 +87,7 @@ MAX_STRIPS = 5  # strips planned per re-plan (each plan ≈ 0.1 s of CPU)
 # exits with bigger turns than this fly less like the model (glide_exit also closes the
 # exits next to where the firmware's L1 way flips)
 EXIT_MAX_TURN_DEG = 150.0
+HERE_LEAD_S = 1.0  # the first waypoint of a re-uploaded mission: this far ahead (upload time)
 STRONG_WIND_FRAC = 0.6  # wind above this fraction of the airspeed: straight-in plans may turn 180°
 
 
@@ -97,7 +103,8 @@ def strip_params(cfg: Any) -> StripParams:
     f = cfg.fixed_wing
     return StripParams(width_m=f.strip_width_m, length_m=f.strip_length_m, runout_m=f.runout_m,
                        max_crosswind_mps=f.max_crosswind_mps,
-                       aim_margin_m=max(0.0, f.aim_margin_m - f.flare_float_m),
+                       aim_margin_m=f.aim_margin_m - f.flare_float_m,
+                       float_headwind_s=f.float_headwind_s,
                        final_min_m=f.final_min_m, loiter_radius_m=f.loiter_radius_m,
                        loiter_radius_max_m=f.loiter_radius_max_m,
                        # 20 m final-length steps: 0.7 s of CPU per 5-strip re-plan instead of
@@ -304,7 +311,9 @@ class GlideSupervisor:
 
     def strips(self, sites: tuple[CandidateSite, ...], exclude: tuple[str, ...],
                wind: tuple[float, float] | None = None, gs: GlideState | None = None,
-               gp: GlideParams | None = None) -> list[StripSite]:
+               gp: GlideParams | None = None, keep_site: str = "") -> list[StripSite]:
+        """The MAX_STRIPS strips to plan (``keep_site``, the strip in force, always among
+        them: a re-plan that left it out judged it gone and went straight ahead)."""
         st = self.app.tracker.state
         yaw = math.degrees(st.attitude.yaw_rad) if st.attitude is not None else 0.0
         v = self.app.cfg.vehicle
@@ -320,7 +329,9 @@ class GlideSupervisor:
             m = reach_margin_m(gs, self.ne(s.lat_deg, s.lon_deg), gp)
             return (r, -m if math.isfinite(m) else math.inf)
 
-        for s in sorted(sites, key=pre):
+        ordered = sorted(sites, key=pre)
+        ordered.sort(key=lambda s: site_id(s) != keep_site)  # stable: the one in force first
+        for s in ordered:
             sid = site_id(s)
             if sid in exclude:
                 continue
@@ -381,9 +392,10 @@ class GlideSupervisor:
             self.app.post(dm.GlidePlanned(self.app.now(), None, "", (0.0, 0.0), None,
                                        ("no position",)))
             return
-        strips = self.strips(a.sites, a.exclude, gs.wind_ne_mps, gs, glide_params(self.app.cfg))
-        sp = self.sp
         cur = a.current if isinstance(a.current, ApproachPlan) else None
+        strips = self.strips(a.sites, a.exclude, gs.wind_ne_mps, gs, glide_params(self.app.cfg),
+                             cur.landing.site.site_id if cur is not None else "")
+        sp = self.sp
         base = glide_params(self.app.cfg)
         fast = speed_to_fly(base, math.hypot(*gs.wind_ne_mps), self.fw.max_glide_mps)
         speeds = [base] + ([fast] if fast.best_glide_mps > base.best_glide_mps + 0.5 else [])
@@ -403,7 +415,12 @@ class GlideSupervisor:
                     g) for g in speeds]
             ch, g = max(chs, key=lambda c: c[0].plan.margin_m if c[0].plan else -math.inf)
             keep = None
-            if cur is not None and in_loiter:  # the exit it will take (now or a lap on)
+            if cur is not None and in_loiter and self.seq < (self.loiter_seq or 0):
+                # still on the way to the circle: the exit forecast (on the circle) does not
+                # apply — it judged a loiter 107 m short on its way in and dropped the strip
+                # (sitl seed 1, 400 m); the plan's excess, as the height at its entry differs
+                keep = joining_excess_m(gs, cur, self.gp_of(cur))
+            elif cur is not None and in_loiter:  # the exit it will take (now or a lap on)
                 keep = expected_exit_excess_m(gs, course, cur, self.gp_of(cur),
                                               self.fw.exit_margin_m, EXIT_MAX_TURN_DEG,
                                               self.fw.wp_radius_m)
@@ -444,14 +461,27 @@ class GlideSupervisor:
         # item 0 is home on ArduPilot only (PX4 flies its item 0 as a waypoint)
         home0 = home_t if self.first_seq == 1 else None
         px4 = self.first_seq == 0  # PX4 refuses DO_LAND_START (MISSION_ACK UNSUPPORTED)
+        here = self._here(home_alt) if not px4 and st.mode == FlightMode.AUTO else None
         if a.plan is not None:
             gp = self.gp_of(a.plan)
             return glide_mission(to_glide_approach(a.plan, self.frame, self.strip_alt_amsl_m,
                                                    home_alt, gp.best_glide_mps), home0,
-                                 with_land_start=not px4)
+                                 with_land_start=not px4, here=here)
         la, lo = self.latlon(a.straight_ne_m)
         return straight_in_mission(la, lo, self.strip_alt_amsl_m - home_alt, home0,
-                                   with_land_start=not px4)
+                                   with_land_start=not px4, here=here)
+
+    def _here(self, home_alt_amsl_m: float,
+              lead_s: float = HERE_LEAD_S) -> tuple[float, float, float] | None:
+        """(lat, lon, alt rel home) ``lead_s`` ahead of the aircraft on its ground track: the
+        first waypoint of a mission replaced in AUTO (:func:`flight.mission.glide_mission`)."""
+        p = self.app.tracker.state.position
+        if p is None:
+            return None
+        n, e = self.ne(p.lat_deg, p.lon_deg)
+        v = p.vel_ned_mps
+        la, lo = self.latlon((n + v[0] * lead_s, e + v[1] * lead_s))
+        return la, lo, p.alt_amsl_m + v[2] * lead_s - home_alt_amsl_m
 
     @property
     def first_seq(self) -> int:

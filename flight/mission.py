@@ -185,10 +185,16 @@ class GlideApproach:
 
 
 def glide_mission(ap: GlideApproach, home: tuple[float, float, float] | None,
-                  with_land_start: bool = True) -> list[MissionItem]:
+                  with_land_start: bool = True,
+                  here: tuple[float, float, float] | None = None) -> list[MissionItem]:
     """Items for ``ap``; ``home`` (lat, lon, alt AMSL) adds item 0 (ArduPilot convention);
     ``with_land_start`` False leaves DO_LAND_START out (the real PX4 1.16 SIH airplane
-    answers a mission with it MISSION_ACK UNSUPPORTED; probed)."""
+    answers a mission with it MISSION_ACK UNSUPPORTED; probed). ``here`` (lat, lon, alt rel
+    home): a first NAV_WAYPOINT where the aircraft is, for a mission replaced in flight —
+    ArduPlane's first leg after DO_SET_MISSION_CURRENT cross-tracks from the nav item that
+    was in force, and a waypoint behind the finish line of that leg counts as passed: a
+    re-plan's waypoints were skipped and NAV_LAND flown from 345 m (sitl seed 1, 400 m case).
+    Reached at once (within WP_RADIUS), it makes the next leg start from here."""
     items: list[MissionItem] = []
     if home is not None:
         items.append(home_item(*home))
@@ -196,6 +202,8 @@ def glide_mission(ap: GlideApproach, home: tuple[float, float, float] | None,
         items.append(land_start(ap.land_lat_deg, ap.land_lon_deg))
     if ap.airspeed_mps is not None:
         items.append(change_speed(ap.airspeed_mps))
+    if here is not None:
+        items.append(waypoint(*here))
     args = (ap.loiter_lat_deg, ap.loiter_lon_deg, ap.loiter_alt_rel_m)
     if ap.loiter and ap.entry is not None:
         items.append(waypoint(*ap.entry))
@@ -216,11 +224,14 @@ def glide_mission(ap: GlideApproach, home: tuple[float, float, float] | None,
 
 def straight_in_mission(lat_deg: float, lon_deg: float, alt_rel_m: float,
                         home: tuple[float, float, float] | None,
-                        with_land_start: bool = True) -> list[MissionItem]:
-    """A bare straight-in landing at (lat, lon, alt rel home): [home], [DO_LAND_START], NAV_LAND
-    (the naive mission, and the glide's last resort straight ahead)."""
+                        with_land_start: bool = True,
+                        here: tuple[float, float, float] | None = None) -> list[MissionItem]:
+    """A bare straight-in landing at (lat, lon, alt rel home): [home], [DO_LAND_START],
+    [a waypoint ``here``, as in :func:`glide_mission`], NAV_LAND (the naive mission, and the
+    glide's last resort straight ahead)."""
     return (([home_item(*home)] if home is not None else [])
             + ([land_start(lat_deg, lon_deg)] if with_land_start else [])
+            + ([waypoint(*here)] if here is not None else [])
             + [land(lat_deg, lon_deg, alt_rel_m)])
 
 

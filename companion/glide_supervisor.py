@@ -60,6 +60,7 @@ from companion.glide_exit import (
     joining_excess_m,
     loiter_exit_now,
 )
+from companion.glide_final import FinalParams, final_speed_mps
 from companion.glide_plan import (
     ApproachPlan,
     StripParams,
@@ -87,6 +88,8 @@ MAX_STRIPS = 5  # strips planned per re-plan (each plan ≈ 0.1 s of CPU)
 # exits with bigger turns than this fly less like the model (glide_exit also closes the
 # exits next to where the firmware's L1 way flips)
 EXIT_MAX_TURN_DEG = 150.0
+FINAL_SPEED_PERIOD_S = 2.0  # the final's airspeed judged this often
+FINAL_PARAMS = FinalParams()
 HERE_LEAD_S = 1.0  # the first waypoint of a re-uploaded mission: this far ahead (upload time)
 STRONG_WIND_FRAC = 0.6  # wind above this fraction of the airspeed: straight-in plans may turn 180°
 
@@ -232,6 +235,8 @@ class GlideSupervisor:
         # id(plan) -> (plan, the glide it was planned at)
         self.plan_gp: dict[int, tuple[ApproachPlan, GlideParams]] = {}
         self.aim: dict[str, Any] | None = None  # aim point + heading of the plan flown
+        self._speed_t_s = -math.inf  # the final's airspeed last judged
+        self._speed_busy = False
         if hasattr(app.link, "add_listener"):
             app.link.add_listener(self._on_msg)
 
@@ -552,6 +557,9 @@ class GlideSupervisor:
             self._final_sent = True
             self.app.post(dm.GlideProgress("final", seq=self.seq))
             return
+        if m.state == State.FINAL:
+            self._final_speed(now)
+            return
         if m.state != State.LOITERING or self._exit_sent or self.plan is None:
             return
         gs = self.glide_state()
@@ -566,6 +574,38 @@ class GlideSupervisor:
             self._exit_sent = True
             ex = exit_excess_m(gs, course, self.plan, self.gp, self.fw.wp_radius_m)
             self.app.post(dm.GlideProgress("exit", ex if math.isfinite(ex) else 0.0, self.seq))
+
+    def _final_speed(self, now: float) -> None:
+        """On the final, every FINAL_SPEED_PERIOD_S: the airspeed whose ground glide ratio
+        brings the glide to the aim point from the actual state (:mod:`companion.glide_final`),
+        written as the landing airspeed when it differs (ArduPlane: TECS_LAND_ARSPD, which
+        TECS flies on NAV_LAND; PX4 not yet)."""
+        if (self.plan is None or self._speed_busy or now - self._speed_t_s < FINAL_SPEED_PERIOD_S
+                or self.app.tracker.state.autopilot is not Autopilot.ARDUPILOT
+                or self._blocked()):
+            return
+        gs = self.glide_state()
+        if gs is None:
+            return
+        self._speed_t_s = now
+        v = final_speed_mps(gs, self.plan.aim_ne_m, self.plan.landing.heading_deg,
+                            glide_params(self.app.cfg), self.fw.max_glide_mps, FINAL_PARAMS)
+        if v is None or abs(v - self.switched_mps) < FINAL_PARAMS.deadband_mps:
+            return
+        self._speed_busy = True
+        self._spawn("final-speed", self._set_speed(v, gs.height_agl_m))
+
+    async def _set_speed(self, v_mps: float, height_m: float) -> None:
+        try:
+            got = await glide_switch(self.app.link, Autopilot.ARDUPILOT, v_mps)
+            self.switched_mps = v_mps
+            self.app.journal.write("glide_speed", self.app.now(), airspeed_mps=v_mps,
+                                   height_m=height_m, params=got)
+        except Exception as e:  # noqa: BLE001 - the glide flies on at the speed it has
+            self.app.journal.write("glide_speed", self.app.now(), airspeed_mps=v_mps,
+                                   error=f"{type(e).__name__}: {e}")
+        finally:
+            self._speed_busy = False
 
     def reset(self) -> None:
         """The next flight."""

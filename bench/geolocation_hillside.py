@@ -124,8 +124,9 @@ def run_seed(seed: int, dem: DemDepth) -> dict[str, list[float]]:
             true_g = HOME[2] + float(terrain(np.array(n), np.array(e)))
             out["agl_err_home"].append(abs(HOME[2] - true_g))
             out["agl_err_dem"].append(abs(g - true_g))
-            pac = PoseAtCapture(float(k), tl, tn, alt, told.roll_rad, told.pitch_rad,
-                                told.yaw_rad, g, pos_sigma_m=0.3, att_sigma_rad=math.radians(0.5))
+            pac = PoseAtCapture(tl, tn, alt, told.roll_rad, told.pitch_rad, told.yaw_rad,
+                                t_s=float(k), ground_alt_amsl_m=g, pos_sigma_m=0.3,
+                                att_sigma_rad=math.radians(0.5))
             geo = geolocate_flat(CAM, MOUNT, pac, np.array([px]))
             if geo.valid[0]:
                 fl, fo, _ = FRAME.to_geodetic((n + dp[0] + geo.ne_m[0, 0],

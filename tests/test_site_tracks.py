@@ -169,8 +169,8 @@ def test_app_tracks_take_no_ray_from_a_remembered_sites_old_pixel() -> None:
     from companion.sites import FinderResult, PoseAtCapture
 
     lat0, lon0, alt0 = FRAME.to_geodetic((0.0, 0.0, -30.0))
-    pose = PoseAtCapture(2.0, lat0, lon0, alt0, math.radians(2.5), 0.0, 0.0, HOME[2],
-                         pos_sigma_m=0.5)
+    pose = PoseAtCapture(lat0, lon0, alt0, math.radians(2.5), 0.0, 0.0, t_s=2.0,
+                         ground_alt_amsl_m=HOME[2], pos_sigma_m=0.5)
     site_lat, site_lon, _ = FRAME.to_geodetic((0.0, 0.0, 0.0))
     res = _finder_result(site_lat, site_lon, (640.0, 360.0), 2.0)
     g = res.sites[0]  # type: ignore[attr-defined]

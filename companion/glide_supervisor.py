@@ -33,15 +33,13 @@ from typing import Any
 
 import numpy as np
 
+from companion.decision import model as dm  # the events posted back: dm.Glide*
 from companion.decision.glide import site_id
 from companion.decision.model import (
     GLIDING,
     CandidateSite,
     FlyGlide,
-    GlidePlanned,
-    GlideProgress,
     GlideSetup,
-    GlideUploaded,
     LeaveLoiter,
     PlanGlide,
     State,
@@ -56,7 +54,13 @@ from companion.glide import (
     reach_margin_m,
     wind_estimate,
 )
-from companion.glide_exit import exit_excess_m, expected_exit_excess_m, loiter_exit_now
+from companion.glide_exit import (
+    exit_excess_m,
+    expected_exit_excess_m,
+    joining_excess_m,
+    loiter_exit_now,
+)
+from companion.glide_final import FinalParams, final_speed_mps
 from companion.glide_plan import (
     ApproachPlan,
     StripParams,
@@ -71,10 +75,8 @@ from flight.mission import (
     MissionItem,
     compare_items,
     glide_mission,
-    home_item,
-    land,
-    land_start,
     loiter_index,
+    straight_in_mission,
 )
 from flight.params import glide_switch
 from flight.telemetry import Autopilot, FlightMode, VehicleState
@@ -86,6 +88,9 @@ MAX_STRIPS = 5  # strips planned per re-plan (each plan ≈ 0.1 s of CPU)
 # exits with bigger turns than this fly less like the model (glide_exit also closes the
 # exits next to where the firmware's L1 way flips)
 EXIT_MAX_TURN_DEG = 150.0
+FINAL_SPEED_PERIOD_S = 2.0  # the final's airspeed judged this often
+FINAL_PARAMS = FinalParams()
+HERE_LEAD_S = 1.0  # the first waypoint of a re-uploaded mission: this far ahead (upload time)
 STRONG_WIND_FRAC = 0.6  # wind above this fraction of the airspeed: straight-in plans may turn 180°
 
 
@@ -101,7 +106,8 @@ def strip_params(cfg: Any) -> StripParams:
     f = cfg.fixed_wing
     return StripParams(width_m=f.strip_width_m, length_m=f.strip_length_m, runout_m=f.runout_m,
                        max_crosswind_mps=f.max_crosswind_mps,
-                       aim_margin_m=max(0.0, f.aim_margin_m - f.flare_float_m),
+                       aim_margin_m=f.aim_margin_m - f.flare_float_m,
+                       float_headwind_s=f.float_headwind_s,
                        final_min_m=f.final_min_m, loiter_radius_m=f.loiter_radius_m,
                        loiter_radius_max_m=f.loiter_radius_max_m,
                        # 20 m final-length steps: 0.7 s of CPU per 5-strip re-plan instead of
@@ -229,6 +235,8 @@ class GlideSupervisor:
         # id(plan) -> (plan, the glide it was planned at)
         self.plan_gp: dict[int, tuple[ApproachPlan, GlideParams]] = {}
         self.aim: dict[str, Any] | None = None  # aim point + heading of the plan flown
+        self._speed_t_s = -math.inf  # the final's airspeed last judged
+        self._speed_busy = False
         if hasattr(app.link, "add_listener"):
             app.link.add_listener(self._on_msg)
 
@@ -308,7 +316,9 @@ class GlideSupervisor:
 
     def strips(self, sites: tuple[CandidateSite, ...], exclude: tuple[str, ...],
                wind: tuple[float, float] | None = None, gs: GlideState | None = None,
-               gp: GlideParams | None = None) -> list[StripSite]:
+               gp: GlideParams | None = None, keep_site: str = "") -> list[StripSite]:
+        """The MAX_STRIPS strips to plan (``keep_site``, the strip in force, always among
+        them: a re-plan that left it out judged it gone and went straight ahead)."""
         st = self.app.tracker.state
         yaw = math.degrees(st.attitude.yaw_rad) if st.attitude is not None else 0.0
         v = self.app.cfg.vehicle
@@ -324,7 +334,9 @@ class GlideSupervisor:
             m = reach_margin_m(gs, self.ne(s.lat_deg, s.lon_deg), gp)
             return (r, -m if math.isfinite(m) else math.inf)
 
-        for s in sorted(sites, key=pre):
+        ordered = sorted(sites, key=pre)
+        ordered.sort(key=lambda s: site_id(s) != keep_site)  # stable: the one in force first
+        for s in ordered:
             sid = site_id(s)
             if sid in exclude:
                 continue
@@ -382,12 +394,13 @@ class GlideSupervisor:
                 self.app.journal.write("note", self.app.now(), text="glide re-plan: no position "
                                        "— the mission in force flies on")
                 return
-            self.app.post(GlidePlanned(self.app.now(), None, "", (0.0, 0.0), None,
+            self.app.post(dm.GlidePlanned(self.app.now(), None, "", (0.0, 0.0), None,
                                        ("no position",)))
             return
-        strips = self.strips(a.sites, a.exclude, gs.wind_ne_mps, gs, glide_params(self.app.cfg))
-        sp = self.sp
         cur = a.current if isinstance(a.current, ApproachPlan) else None
+        strips = self.strips(a.sites, a.exclude, gs.wind_ne_mps, gs, glide_params(self.app.cfg),
+                             cur.landing.site.site_id if cur is not None else "")
+        sp = self.sp
         base = glide_params(self.app.cfg)
         fast = speed_to_fly(base, math.hypot(*gs.wind_ne_mps), self.fw.max_glide_mps)
         speeds = [base] + ([fast] if fast.best_glide_mps > base.best_glide_mps + 0.5 else [])
@@ -407,7 +420,12 @@ class GlideSupervisor:
                     g) for g in speeds]
             ch, g = max(chs, key=lambda c: c[0].plan.margin_m if c[0].plan else -math.inf)
             keep = None
-            if cur is not None and in_loiter:  # the exit it will take (now or a lap on)
+            if cur is not None and in_loiter and self.seq < (self.loiter_seq or 0):
+                # still on the way to the circle: the exit forecast (on the circle) does not
+                # apply — it judged a loiter 107 m short on its way in and dropped the strip
+                # (sitl seed 1, 400 m); the plan's excess, as the height at its entry differs
+                keep = joining_excess_m(gs, cur, self.gp_of(cur))
+            elif cur is not None and in_loiter:  # the exit it will take (now or a lap on)
                 keep = expected_exit_excess_m(gs, course, cur, self.gp_of(cur),
                                               self.fw.exit_margin_m, EXIT_MAX_TURN_DEG,
                                               self.fw.wp_radius_m)
@@ -435,7 +453,7 @@ class GlideSupervisor:
             heading_deg=pl.landing.heading_deg if pl else None,
             margin_m=pl.margin_m if pl else None, laps=pl.laps if pl else None,
             straight_latlon=self.latlon(ch.straight_ahead_ne_m))
-        self.app.post(GlidePlanned(self.app.now(), pl, pl.landing.site.site_id if pl else "",
+        self.app.post(dm.GlidePlanned(self.app.now(), pl, pl.landing.site.site_id if pl else "",
                                    ch.straight_ahead_ne_m, keep, tuple(ch.refused)))
 
     def _mission(self, a: FlyGlide) -> list[MissionItem]:
@@ -448,15 +466,27 @@ class GlideSupervisor:
         # item 0 is home on ArduPilot only (PX4 flies its item 0 as a waypoint)
         home0 = home_t if self.first_seq == 1 else None
         px4 = self.first_seq == 0  # PX4 refuses DO_LAND_START (MISSION_ACK UNSUPPORTED)
+        here = self._here(home_alt) if not px4 and st.mode == FlightMode.AUTO else None
         if a.plan is not None:
             gp = self.gp_of(a.plan)
             return glide_mission(to_glide_approach(a.plan, self.frame, self.strip_alt_amsl_m,
                                                    home_alt, gp.best_glide_mps), home0,
-                                 with_land_start=not px4)
+                                 with_land_start=not px4, here=here)
         la, lo = self.latlon(a.straight_ne_m)
-        return ([home_item(*home_t)] if home0 else []) + (
-            [] if px4 else [land_start(la, lo)]) + [
-            land(la, lo, self.strip_alt_amsl_m - home_alt)]
+        return straight_in_mission(la, lo, self.strip_alt_amsl_m - home_alt, home0,
+                                   with_land_start=not px4, here=here)
+
+    def _here(self, home_alt_amsl_m: float,
+              lead_s: float = HERE_LEAD_S) -> tuple[float, float, float] | None:
+        """(lat, lon, alt rel home) ``lead_s`` ahead of the aircraft on its ground track: the
+        first waypoint of a mission replaced in AUTO (:func:`flight.mission.glide_mission`)."""
+        p = self.app.tracker.state.position
+        if p is None:
+            return None
+        n, e = self.ne(p.lat_deg, p.lon_deg)
+        v = p.vel_ned_mps
+        la, lo = self.latlon((n + v[0] * lead_s, e + v[1] * lead_s))
+        return la, lo, p.alt_amsl_m + v[2] * lead_s - home_alt_amsl_m
 
     @property
     def first_seq(self) -> int:
@@ -484,7 +514,7 @@ class GlideSupervisor:
         except Exception as e:  # noqa: BLE001 - answered as a failed upload
             detail = f"{type(e).__name__}: {e}"
             app.journal.write("glide_mission", app.now(), ok=False, error=detail)
-            app.post(GlideUploaded(False, detail[:80]))
+            app.post(dm.GlideUploaded(False, detail[:80]))
             return
         self.items, self.plan = items, a.plan
         self.gp = gp
@@ -503,7 +533,7 @@ class GlideSupervisor:
             app.stats.first_command_t_s, app.stats.first_command = app.now(), "mission"
         app.journal.write("glide_mission", app.now(), ok=True, items=len(items),
                           loiter_seq=self.loiter_seq, land_seq=self.land_seq, **self.aim)
-        app.post(GlideUploaded(True, f"{len(items)} items"))
+        app.post(dm.GlideUploaded(True, f"{len(items)} items"))
 
     async def _leave_loiter(self, a: LeaveLoiter) -> None:
         if self._blocked() or self.loiter_seq is None or self.seq > self.loiter_seq:
@@ -525,7 +555,10 @@ class GlideSupervisor:
             return
         if self.land_seq is not None and self.seq >= self.land_seq and not self._final_sent:
             self._final_sent = True
-            self.app.post(GlideProgress("final", seq=self.seq))
+            self.app.post(dm.GlideProgress("final", seq=self.seq))
+            return
+        if m.state == State.FINAL:
+            self._final_speed(now)
             return
         if m.state != State.LOITERING or self._exit_sent or self.plan is None:
             return
@@ -540,7 +573,39 @@ class GlideSupervisor:
                 max_turn_deg=EXIT_MAX_TURN_DEG, wp_radius_m=self.fw.wp_radius_m):
             self._exit_sent = True
             ex = exit_excess_m(gs, course, self.plan, self.gp, self.fw.wp_radius_m)
-            self.app.post(GlideProgress("exit", ex if math.isfinite(ex) else 0.0, self.seq))
+            self.app.post(dm.GlideProgress("exit", ex if math.isfinite(ex) else 0.0, self.seq))
+
+    def _final_speed(self, now: float) -> None:
+        """On the final, every FINAL_SPEED_PERIOD_S: the airspeed whose ground glide ratio
+        brings the glide to the aim point from the actual state (:mod:`companion.glide_final`),
+        written as the landing airspeed when it differs (ArduPlane: TECS_LAND_ARSPD, which
+        TECS flies on NAV_LAND; PX4 not yet)."""
+        if (self.plan is None or self._speed_busy or now - self._speed_t_s < FINAL_SPEED_PERIOD_S
+                or self.app.tracker.state.autopilot is not Autopilot.ARDUPILOT
+                or self._blocked()):
+            return
+        gs = self.glide_state()
+        if gs is None:
+            return
+        self._speed_t_s = now
+        v = final_speed_mps(gs, self.plan.aim_ne_m, self.plan.landing.heading_deg,
+                            glide_params(self.app.cfg), self.fw.max_glide_mps, FINAL_PARAMS)
+        if v is None or abs(v - self.switched_mps) < FINAL_PARAMS.deadband_mps:
+            return
+        self._speed_busy = True
+        self._spawn("final-speed", self._set_speed(v, gs.height_agl_m))
+
+    async def _set_speed(self, v_mps: float, height_m: float) -> None:
+        try:
+            got = await glide_switch(self.app.link, Autopilot.ARDUPILOT, v_mps)
+            self.switched_mps = v_mps
+            self.app.journal.write("glide_speed", self.app.now(), airspeed_mps=v_mps,
+                                   height_m=height_m, params=got)
+        except Exception as e:  # noqa: BLE001 - the glide flies on at the speed it has
+            self.app.journal.write("glide_speed", self.app.now(), airspeed_mps=v_mps,
+                                   error=f"{type(e).__name__}: {e}")
+        finally:
+            self._speed_busy = False
 
     def reset(self) -> None:
         """The next flight."""

@@ -8,7 +8,7 @@ import math
 from collections.abc import Callable
 
 from companion.config import AppConfig
-from companion.statemachine import Vehicle
+from companion.decision.model import Vehicle
 from flight.telemetry import LandedState, VehicleState
 
 

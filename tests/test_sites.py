@@ -22,7 +22,7 @@ CAM = CameraIntrinsics.from_fov(640, 360, 80.0)
 
 
 def pose(t: float = 0.0, agl: float = 20.0) -> PoseAtCapture:
-    return PoseAtCapture(t, LAT, LON, GROUND + agl, 0.0, 0.0, 0.0, GROUND)
+    return PoseAtCapture(LAT, LON, GROUND + agl, 0.0, 0.0, 0.0, t_s=t, ground_alt_amsl_m=GROUND)
 
 
 def frame(block: tuple[tuple[int, int], tuple[int, int]] | None = None) -> np.ndarray:
@@ -59,7 +59,8 @@ class StubClassifier:
 
 def test_batch_geolocation_matches_the_unscented_reference() -> None:
     mount = Mount(lever_arm_m=(0.1, 0.0, 0.05))
-    p = PoseAtCapture(0.0, LAT, LON, GROUND + 30.0, 0.05, -0.03, 0.7, GROUND, pos_sigma_m=1.0)
+    p = PoseAtCapture(LAT, LON, GROUND + 30.0, 0.05, -0.03, 0.7, t_s=0.0, ground_alt_amsl_m=GROUND,
+                      pos_sigma_m=1.0)
     px = np.array([[320.0, 180.0], [20.0, 10.0], [630.0, 350.0], [400.0, 100.0]])
     g = geolocate_flat(CAM, mount, p, px)
     cp = CameraPose(p.lat_deg, p.lon_deg, p.alt_amsl_m, p.roll_rad, p.pitch_rad, p.yaw_rad,
@@ -102,19 +103,22 @@ def test_memory_reconfirms_and_drops_an_occupied_site() -> None:
 
 
 def test_water_is_last_resort_and_road_probability_drops_a_site() -> None:
+    """The frame classifier's class rules (the stub's posteriors decide; with the surroundings
+    stage on a site's class would be the cell model's instead: off here)."""
+    frame_only = AppConfig(selection=SelectionConfig(surroundings=False))
     # water: last resort (kept although its class weight is below min_suitability)
-    water = SiteFinder(AppConfig(), CAM, Mount(),
+    water = SiteFinder(frame_only, CAM, Mount(),
                        classifier=StubClassifier([0.0, 0.0, 1.0, 0.0, 0.0, 0.0]), overlays=False)
     r = water.find(frame(), pose(), always)
     assert r.sites and all(g.site.last_resort and g.site.class_name == "water"
                            for g in r.sites)
     assert all(g.site.suitability < AppConfig().selection.min_suitability for g in r.sites)
     # grass 0.6 but road 0.4: P(road or building) above max_unsafe_prob 0.3 → dropped
-    roadish = SiteFinder(AppConfig(), CAM, Mount(),
+    roadish = SiteFinder(frame_only, CAM, Mount(),
                          classifier=StubClassifier([0.6, 0.0, 0.0, 0.4, 0.0, 0.0]),
                          overlays=False)
     assert roadish.find(frame(), pose(), always).sites == ()
-    loose = AppConfig(selection=SelectionConfig(max_unsafe_prob=0.5))
+    loose = AppConfig(selection=SelectionConfig(max_unsafe_prob=0.5, surroundings=False))
     grass = SiteFinder(loose, CAM, Mount(),
                        classifier=StubClassifier([0.6, 0.0, 0.0, 0.4, 0.0, 0.0]),
                        overlays=False)
@@ -179,8 +183,8 @@ def test_low_altitude_recheck_compares_with_the_site_memory() -> None:
 
 
 def test_more_free_margin_wins_over_a_little_nearer_when_both_are_reachable() -> None:
+    from companion.decision.model import CandidateSite
     from companion.sites import GeoSite
-    from companion.statemachine import CandidateSite
 
     f = SiteFinder(AppConfig(), CAM, Mount(), classifier=None, overlays=False)
 

@@ -42,10 +42,10 @@ sys.path[:] = [_ROOT] + [p for p in sys.path if os.path.abspath(p or ".") not in
 import numpy as np  # noqa: E402
 
 from companion.capture_pose import CapturePose  # noqa: E402
+from companion.decision.model import CandidateSite  # noqa: E402
 from companion.depth import DemDepth  # noqa: E402
 from companion.site_tracks import AppSiteTracks, Detection, SiteTracks, TrackParams  # noqa: E402
 from companion.sites import FinderResult, GeoSite, PoseAtCapture, geolocate_flat  # noqa: E402
-from companion.statemachine import CandidateSite  # noqa: E402
 from flight.camera import CameraIntrinsics, Mount  # noqa: E402
 from flight.geodesy import LocalFrame  # noqa: E402
 from flight.geometry import CameraPose, project_to_pixel  # noqa: E402

@@ -157,12 +157,14 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
                              vehicle_config: dict[str, Any] | None = None,
                              params: RunParams | None = None,
                              depth: bool = True,
-                             fusion_config: dict[str, Any] | None = None) -> ScenarioResult:
+                             fusion_config: dict[str, Any] | None = None,
+                             selection_config: dict[str, Any] | None = None) -> ScenarioResult:
     """One closed-loop run (call under :func:`sitl.vtime.run`); ``vehicle_config``: fields of
     the app's ``[vehicle]`` config to change (an A/B comparison); ``params``: sampled run
     dimensions over the scenario (:class:`sitl.run_params.RunParams`, a campaign's);
     ``depth``: an elevation scenario's vehicle has the DEM of its world (else mono only);
-    ``fusion_config``: fields of ``[fusion]`` to change (e.g. ``refine_sites``)."""
+    ``fusion_config``: fields of ``[fusion]`` to change (e.g. ``refine_sites``);
+    ``selection_config``: fields of ``[selection]`` to change (e.g. ``surroundings``)."""
 
     spec = spec_of(name)
     if name in GLIDE_CASES:  # fixed-wing engine out: companion.glide_run
@@ -204,6 +206,9 @@ async def run_scenario_async(name: str, autopilot: str = "ardupilot", seed: int 
                                                                    **vehicle_config))
     if fusion_config:
         cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, **fusion_config))
+    if selection_config:
+        cfg = dataclasses.replace(cfg, selection=dataclasses.replace(cfg.selection,
+                                                                     **selection_config))
     if scene is not None and depth:
         cfg = with_depth(cfg, world, log_path)
     fp = cfg.vehicle.footprint_length_m
@@ -421,12 +426,14 @@ def run_scenario(name: str, autopilot: str = "ardupilot", seed: int = 1,
                  camera_wh: tuple[int, int] = (1280, 720),
                  vehicle_config: dict[str, Any] | None = None,
                  params: RunParams | None = None, depth: bool = True,
-                 fusion_config: dict[str, Any] | None = None) -> ScenarioResult:
+                 fusion_config: dict[str, Any] | None = None,
+                 selection_config: dict[str, Any] | None = None) -> ScenarioResult:
     """One run on virtual time (synchronous wrapper)."""
 
     return vtime.run(run_scenario_async(name, autopilot, seed, log_dir, camera_wh,
                                         vehicle_config=vehicle_config, params=params,
-                                        depth=depth, fusion_config=fusion_config))
+                                        depth=depth, fusion_config=fusion_config,
+                                        selection_config=selection_config))
 
 
 def run_suite(names: list[str] | None = None, autopilots: tuple[str, ...] = ("ardupilot", "px4"),

@@ -5,8 +5,8 @@ the synthetic camera rendered at the firmware's truth) picks a site and lands; e
 is scored on the world's labels with the 2 m footprint.
 
 The world is a 3 x 3 mosaic of the held-out ``report`` split's layouts (:mod:`sitl.realworld`,
-seed :data:`SEED`, not one the selector was tuned or reported on), 192 x 108 m at 10 cm/px,
-centred on the firmware's home. ArduCopter: one boot, one ``forcedland run``, three flights
+seed :data:`SEED`, not one the selector was tuned or reported on), 192 x 108 m at 10 cm/px
+inside 50 m of its mirror image, centred on the firmware's home. ArduCopter: one boot, one ``forcedland run``, three flights
 (the app back to MONITORING when airborne again, as on a day of flying); PX4 SIH: its battery
 failure injected (its own failsafe Hold → Land, which the app takes over), a fresh boot each
 flight. The figures (touchdown class, the hazards within 1 m) are printed; the test needs the
@@ -35,6 +35,7 @@ SPEEDUP = 4.0
 SEED = 231
 AGL_M = 40.0
 FOOTPRINT_M = 2.0
+PAD_PX = 500  # 50 m of mirrored world around the mosaic
 ROOT = Path(__file__).resolve().parents[1]
 HOMES = {"arducopter": (-35.363261, 149.165230, 584.0), "px4": (47.397743, 8.545594, 488.0)}
 # (row, col) of the mosaic, north row first; the middle tile is the home's
@@ -45,7 +46,10 @@ FLIGHTS = {"arducopter": ("car_park", "roofs", "river_bank"), "px4": ("road_edge
 
 
 def _mosaic(home: tuple[float, float, float]) -> Any:
-    """The 3 x 3 world of :data:`MOSAIC` (each tile its own layout seed) as a sitl World."""
+    """The 3 x 3 world of :data:`MOSAIC` (each tile its own layout seed) as a sitl World, with
+    a :data:`PAD_PX` border of its own mirror image (image and labels alike): beyond the edge
+    of a world the synthetic camera draws a flat grey a selector may take for open ground, and
+    no real camera sees that."""
     from sitl.realworld import compose
     from sitl.world import World
 
@@ -54,6 +58,8 @@ def _mosaic(home: tuple[float, float, float]) -> Any:
     img = np.concatenate([np.concatenate([t.image_bgr for t in row], axis=1) for row in tiles])
     lab = np.concatenate([np.concatenate([t.labels for t in row], axis=1) for row in tiles])
     gsd = tiles[0][0].gsd_m
+    img = np.pad(img, ((PAD_PX, PAD_PX), (PAD_PX, PAD_PX), (0, 0)), mode="symmetric")
+    lab = np.pad(lab, PAD_PX, mode="symmetric")
     return World(image_bgr=np.ascontiguousarray(img), labels=np.ascontiguousarray(lab),
                  origin_lat_deg=home[0], origin_lon_deg=home[1], m_per_px=gsd,
                  ground_alt_amsl_m=home[2], name=f"report_mosaic_s{SEED}")
@@ -65,11 +71,13 @@ def _start_point(world: Any, layout: str) -> tuple[float, float]:
 
     (r, c), = [(r, c) for r, row in enumerate(MOSAIC) for c, lay in enumerate(row)
                if lay == layout and (r, c) != (2, 2)]
-    th, tw = world.labels.shape[0] // 3, world.labels.shape[1] // 3
-    tile = world.labels[r * th:(r + 1) * th, c * tw:(c + 1) * tw]
+    inner = world.labels[PAD_PX:-PAD_PX, PAD_PX:-PAD_PX]
+    th, tw = inner.shape[0] // 3, inner.shape[1] // 3
+    tile = inner[r * th:(r + 1) * th, c * tw:(c + 1) * tw]
     ys, xs = np.nonzero(np.isin(tile, list(HAZARD_CLASSES)))
     assert len(xs), f"{layout}: no hazard in its tile"
-    lat, lon = world.px_to_latlon(c * tw + float(xs.mean()), r * th + float(ys.mean()))
+    lat, lon = world.px_to_latlon(PAD_PX + c * tw + float(xs.mean()),
+                                  PAD_PX + r * th + float(ys.mean()))
     return float(lat), float(lon)
 
 
@@ -141,6 +149,8 @@ def _fly_to(gcs: Gcs, kind: str, lat: float, lon: float, home_alt_m: float) -> N
 
 def _flight(gcs: Gcs, kind: str, world: Any, layout: str, t_trigger: list[float]) -> Any:
     """Climb, go over ``layout``'s hazards, battery critical, wait for the touchdown: its score."""
+    assert gcs.pump(60, lambda: gcs.saw("FL: companion monitoring")), (
+        f"the app never said it was monitoring; texts {[t for _, t in gcs.texts[-8:]]}")
     home_alt = HOMES[kind][2]
     _arm_and_climb(gcs, kind, home_alt)
     lat, lon = _start_point(world, layout)
@@ -205,7 +215,6 @@ def test_battery_critical_over_real_texture_hazards_lands_on_safe_ground(
                 out = (tmp_path / f"app{i}.log").open("wb")
                 app = _app(fw.url, world_dir, tmp_path / f"logs{i}", out)
                 try:
-                    gcs.pump(2.0)
                     s = _flight(gcs, kind, world, layout, t_trigger)
                     results.append((layout, s, _report(kind, layout, s, gcs, t_trigger[-1])))
                     print(results[-1][2], file=sys.__stderr__)

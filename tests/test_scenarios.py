@@ -103,11 +103,18 @@ def test_motor_failure_aims_off_for_the_loop_and_lands_nearer(tmp_path) -> None:
     """After a motor failure the quad spins and loops away as it sinks (sitl fitted to
     thrust_loss.tlog): the app predicts the loop from the telemetry, picks a site within
     steering reach and sends the vehicle to it aimed off by the predicted drift. Aiming off
-    brings the touchdown nearer the site than sending it straight there (same seed)."""
+    brings the touchdown nearer the site than sending it straight there (same seed).
+
+    The aim-off mechanics, on a site the frame classifier alone offers within reach: with the
+    surroundings stage on (the default) seed 2 has no site within the 4 s of the fall (its
+    near sites have hazards in their ring) and both runs go "best effort to nearest", 46 m
+    away, where aiming cannot show anything."""
     from companion.journal import read_journal
     from companion.statemachine import horizontal_m
 
-    r = run_scenario("motor_failure", "ardupilot", 2, tmp_path / "aim")
+    frame_only = {"surroundings": False}
+    r = run_scenario("motor_failure", "ardupilot", 2, tmp_path / "aim",
+                     selection_config=frame_only)
     assert not r.crashed and r.ok, r.notes
     assert r.first_command == "reposition" and r.site is not None
     assert any(t.startswith("FL: touchdown in ") for t in r.statustexts)
@@ -127,7 +134,8 @@ def test_motor_failure_aims_off_for_the_loop_and_lands_nearer(tmp_path) -> None:
     assert horizontal_m(*sent, r.site["lat_deg"], r.site["lon_deg"]) == pytest.approx(
         math.hypot(*aim["drift_ne_m"]), abs=0.5)
     straight = run_scenario("motor_failure", "ardupilot", 2, tmp_path / "straight",
-                            vehicle_config={"motor_failure_aim_off": False})
+                            vehicle_config={"motor_failure_aim_off": False},
+                            selection_config=frame_only)
     assert not any(x["kind"] == "aim" for x in read_journal(tmp_path / "straight"))
     assert r.distance_to_site_m is not None and straight.distance_to_site_m is not None
     assert r.distance_to_site_m < 0.75 * straight.distance_to_site_m
@@ -154,13 +162,26 @@ def test_cold_selection_from_scratch(tmp_path) -> None:
 
 
 def test_car_on_the_site_during_the_landing_aborts_and_climbs(tmp_path) -> None:
+    """A car drives onto the site in the final metres: the land is aborted and the app lands
+    elsewhere, safe — on a remembered alternative after climbing back to the re-check height,
+    or (when none passes: with the surroundings stage, seed 2) on a site of a fresh selection
+    from where it is."""
+    from companion.journal import read_journal
+    from companion.statemachine import horizontal_m
+
     r = run_scenario("occupied_on_landing", "px4", 2, tmp_path)
     assert not r.crashed and r.ok, r.notes
     i = next(i for i, t in enumerate(r.statustexts) if t.startswith("FL: site 1 unsafe — "))
     assert r.statustexts[i - 1] == "FL: landing on site 1"  # the land was under way
-    assert r.statustexts[i + 1].startswith("FL: descending to 15 m")  # climbed back up
+    if r.statustexts[i] == "FL: site 1 unsafe — reselecting":
+        assert r.statustexts[i + 1].startswith("FL: site 1 ")  # a fresh selection's best
+    else:
+        assert r.statustexts[i + 1].startswith("FL: descending to 15 m")  # climbed back up
     assert r.outcome == "landed" and r.touchdown_safe
-    assert r.site is not None and r.site["rank"] != 1
+    first = next(x for x in read_journal(tmp_path) if x["kind"] == "sites")["sites"][0]
+    assert r.site is not None and r.touchdown_lat_deg is not None
+    assert horizontal_m(r.touchdown_lat_deg, r.touchdown_lon_deg, first["lat_deg"],
+                        first["lon_deg"]) > 2.0  # not where the car is
 
 
 @pytest.fixture(scope="module")

@@ -166,6 +166,35 @@ def test_cell_mlp_numpy_inference_learns_separable_cells() -> None:
     assert np.allclose(m2.predict_proba(xt), pr, atol=1e-5)
 
 
+def test_boosted_trees_exported_to_numpy_predict_as_scikit_learn() -> None:
+    """HistGradientBoosting (depth 3) exported to the byte-coded node table: the numpy
+    posteriors equal scikit-learn's, the saved model loads as a cell model, and a broken
+    table is refused with the array named."""
+    pytest.importorskip("sklearn")
+    from vision.cell_trees import TreeEnsemble
+    from vision.texture import N_FEATURES, save_surface_model, surface_model_from_bytes
+    from vision.train_cells import fit_trees
+
+    rng = np.random.default_rng(1)
+    cols = tuple(range(8))
+    y = rng.integers(0, len(CLASS_NAMES), 600)
+    x = rng.normal(0, 0.5, (600, N_FEATURES)).astype(np.float32)
+    x[np.arange(600), y] += 1.5
+    clf = fit_trees(x, y, rounds=6, max_depth=3, columns=cols)
+    te = TreeEnsemble.from_sklearn(clf, np.array(cols))
+    xt = rng.normal(0, 0.7, (300, N_FEATURES)).astype(np.float32)
+    want = clf.predict_proba(xt[:, list(cols)])  # type: ignore[attr-defined]
+    got = te.predict_proba(xt)
+    assert np.abs(got - want).max() < 1e-5
+    assert (got.argmax(axis=1) == want.argmax(axis=1)).all()
+    loaded = surface_model_from_bytes(save_surface_model(te))
+    assert isinstance(loaded, TreeEnsemble)
+    assert np.array_equal(loaded.predict_proba(xt), got)
+    bad = {k: v for k, v in te.save_arrays().items() if k != "tree_lut"}
+    with pytest.raises(ValueError, match="tree_lut"):
+        TreeEnsemble.from_arrays(bad)
+
+
 def test_region_average_judges_a_surface_as_a_whole_and_keeps_its_boundary() -> None:
     """A lawn (left) with scattered cells misread as water, beside real water (right): the
     edge-aware average makes the lawn's cells grass again and leaves the water water."""

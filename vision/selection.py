@@ -64,7 +64,7 @@ from vision.ranking import (
 from vision.sectioning import check_frame, frame_unusable_reason, section
 from vision.small_objects import detection_map
 from vision.surroundings import Assessment, FrameContext, assess_many, frame_context
-from vision.texture import CellModel, load_cell_model
+from vision.texture import SurfaceModel, load_cell_model
 from vision.types import SelectionResult, Site, TrackState
 
 __all__ = ["SelectionParams", "SelectionResult", "Site", "TrackState", "draw_overlay",
@@ -80,7 +80,7 @@ def select_sites(
     classifier: PnnClassifier | None = None,
     previous: TrackState | None = None,
     homography: np.ndarray | None = None,
-    cell_model: CellModel | None | str = "default",
+    cell_model: SurfaceModel | None | str = "default",
 ) -> SelectionResult:
     """Rank forced-landing sites in one frame.
 
@@ -286,5 +286,5 @@ def select_sites(
 
 
 @lru_cache(maxsize=1)
-def _default_cell_model() -> CellModel | None:
+def _default_cell_model() -> SurfaceModel | None:
     return load_cell_model()

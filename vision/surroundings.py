@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 
 from vision.params import CLASS_NAMES, SurroundParams
-from vision.texture import CELL_PX, CellModel, cell_posteriors
+from vision.texture import CELL_PX, SurfaceModel, cell_posteriors
 
 _IDX = {c: i for i, c in enumerate(CLASS_NAMES)}
 # severity of a hazard class next to the site (risk weight per class)
@@ -78,7 +78,7 @@ class Assessment:
 
 
 def frame_context(frame_bgr: np.ndarray, gsd_m: float, edges_a: np.ndarray, k: int,
-                  small_hits_a: np.ndarray | None, model: CellModel | None,
+                  small_hits_a: np.ndarray | None, model: SurfaceModel | None,
                   p: SurroundParams, footprint_width_m: float = 0.0) -> FrameContext:
     """Maps of one frame (``edges_a``: the analysis-grid Canny map, ``k`` frame px per
     analysis px; ``small_hits_a`` the analysis-grid small-object map). Cells are

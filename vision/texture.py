@@ -29,6 +29,7 @@ from importlib import resources
 import cv2
 import numpy as np
 
+from vision.cell_trees import TreeEnsemble
 from vision.params import CLASS_NAMES
 from vision.sectioning import median_u16, sorted_value_u16
 
@@ -199,16 +200,43 @@ class CellModel:
                              q, qz)
 
 
-def load_cell_model() -> CellModel | None:
+SurfaceModel = CellModel | TreeEnsemble
+"""A cell surface model: the MLP or boosted trees (both ``predict_proba`` on the dense
+features)."""
+
+
+def surface_model_from_bytes(data: bytes) -> SurfaceModel:
+    """A saved cell model: boosted trees when the file holds a node table, else the MLP."""
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        if "tree_feature" not in z:
+            return CellModel.from_bytes(data)
+        names = tuple(str(s) for s in z["class_names"])
+        if names != CLASS_NAMES:
+            raise ValueError(f"cell model classes: want {CLASS_NAMES}, got {names}")
+        model = TreeEnsemble.from_arrays(dict(z))
+    if int(model.columns.max()) >= N_FEATURES or model.n_classes != len(CLASS_NAMES):
+        raise ValueError(f"cell model inputs/classes: want columns of the {N_FEATURES} features "
+                         f"and {len(CLASS_NAMES)} classes, got up to {int(model.columns.max())} "
+                         f"and {model.n_classes}")
+    return model
+
+
+def save_surface_model(model: SurfaceModel) -> bytes:
+    if isinstance(model, TreeEnsemble):
+        return model.save_bytes(class_names=np.array(CLASS_NAMES))
+    return model.save_bytes()
+
+
+def load_cell_model() -> SurfaceModel | None:
     """The shipped cell model (None when the package has none)."""
     try:
         data = resources.files("vision.models").joinpath(CELL_MODEL).read_bytes()
     except (FileNotFoundError, OSError):
         return None
-    return CellModel.from_bytes(data)
+    return surface_model_from_bytes(data)
 
 
-def cell_posteriors(frame_bgr: np.ndarray, gsd_m: float, cell_m: float, model: CellModel
+def cell_posteriors(frame_bgr: np.ndarray, gsd_m: float, cell_m: float, model: SurfaceModel
                     ) -> tuple[np.ndarray, np.ndarray, float]:
     """(gh, gw, C) class posteriors per cell, (gh, gw, F) features and the scale (cells per
     frame px: cell (i, j) covers frame px [j/s, (j+1)/s) x [i/s, (i+1)/s))."""

@@ -2,12 +2,16 @@
 compare it with the PNN baseline and a gradient-boosting learner on real imagery held out
 by image (file I/O here; the fitting in vision.train_cells).
 
-Training (nothing held out is in it): the composed worlds of the ``tune`` split (Manila,
-OSBS, Brazil-top, SJER-left textures; seeds 1-10) seen at 5 cm/px, the Dubai tiles except
-parts 003 and 007, the procedural simulator worlds 1000-1007 (2 frames each, the classifier's
-synthetic training seeds), each image also once colour-jittered.
-Held out (real imagery, by image): Dubai parts 003 and 007 of every tile; the ``report``
-split worlds 101-106 (Dutch and Swiss orthophoto textures, Brazil-bottom, SJER-right).
+Training images (nothing held out is in them): the composed worlds of the ``tune`` split
+(Manila, OSBS, Brazil-top, SJER-left textures; seeds 1-10) seen at 5 cm/px, the Dubai tiles
+except parts 003 and 007, the procedural simulator worlds 1000-1007 (2 frames each, the
+classifier's synthetic training seeds). Of these, :data:`VALIDATION` (tune seeds 9-10, Dubai
+parts 008/009) is kept out of the fit: the choices (learner, augmentation) are made on it.
+The fit images are used as taken and colour-jittered (a photometric augmentation, gamma /
+saturation / blur / noise, lost on validation: accuracy 86.3 vs 87.9 %, and across domains).
+Held out (real imagery, by image; printed once, never used for a choice): Dubai parts 003 and
+007 of every tile; the ``report`` split worlds 101-106 (Dutch and Swiss orthophoto textures,
+Brazil-bottom, SJER-right).
 """
 
 from __future__ import annotations
@@ -100,40 +104,60 @@ def _line(name: str, truth: np.ndarray, pred: np.ndarray) -> dict[str, float]:
     return sc
 
 
+VALIDATION = ("/s9", "/s10", "part_008", "part_009")
+"""Training images kept out of the fit to make the choices on (learner, augmentation):
+tuning-split worlds of seeds 9 and 10, Dubai parts 008 and 009 of every tile. The held-out
+images below never drive a choice; their figures are printed once, at the end."""
+
+
+def _is_validation(group: str) -> bool:
+    return group.endswith(VALIDATION)
+
+
 def train_cells(data: Path, out: Path | None, seed: int = 0, cell_m: float = 1.0,
                 hgb: bool = True) -> int:
     import cv2
 
     from vision.texture import CELL_MODEL, MODEL_COLUMNS
-    from vision.train_cells import dataset, fit_hgb, fit_mlp, jitter
+    from vision.train_cells import dataset, fit_mlp, fit_trees, jitter
 
     cv2.setNumThreads(1)
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
-    train = _worlds("tune", tuple(range(1, 11))) + _dubai(data, heldout=False) + _synthetic(8)
-    train += [jitter(it, rng) for it in train]
+    images = _worlds("tune", tuple(range(1, 11))) + _dubai(data, heldout=False) + _synthetic(8)
     tests = {"dubai 003/007": _dubai(data, heldout=True),
              "report worlds 101-106": _worlds("report", tuple(range(101, 107)))}
     if not tests["dubai 003/007"]:
         print(f"no Dubai tiles under {data}", file=sys.stderr)
         return 2
+    fit_imgs = [it for it in images if not _is_validation(it.group)]
+    val_imgs = [it for it in images if _is_validation(it.group)]
+    train = fit_imgs + [jitter(it, rng) for it in fit_imgs]
     x, y, _ = dataset(train, cell_m, seed=seed)
-    print(f"cell model training: {len(train)} images, {len(y)} cells "
-          f"({', '.join(f'{c} {n}' for c, n in zip(CLASS_NAMES, np.bincount(y, minlength=6), strict=True))})")
+    print(f"cell model training: {len(fit_imgs)} images x 2 (as taken, colour-jittered), "
+          f"{len(y)} cells ("
+          f"{', '.join(f'{c} {n}' for c, n in zip(CLASS_NAMES, np.bincount(y, minlength=6), strict=True))}"
+          f"); validation {len(val_imgs)} training images ({', '.join(VALIDATION)})")
     mlp = fit_mlp(x, y, seed=seed)
-    hgb_model = fit_hgb(x, y, seed=seed) if hgb else None
+    trees = fit_trees(x, y, seed=seed) if hgb else None
+    xv, yv, _ = dataset(val_imgs, cell_m, max_per_image=400, seed=seed)
+    print("validation (training images kept out of the fit; the choices were made here):")
+    _line("cell MLP (shipped)", yv, mlp.predict_proba(xv).argmax(axis=1))
+    if trees is not None:
+        _line("HistGradientBoosting", yv,
+              trees.predict(xv[:, list(MODEL_COLUMNS)]).astype(int))  # type: ignore[attr-defined]
     pnn = load_default()
     all_t: dict[str, list[np.ndarray]] = {"pnn": [], "mlp": [], "hgb": [], "truth": [],
                                           "pnn_truth": []}
     for name, items in tests.items():
         xt, yt, _ = dataset(items, cell_m, max_per_image=400, seed=seed)
         pt, pp = _pnn_predict(pnn, items, cell_m, 400, seed)
-        print(f"held out by image: {name}")
+        print(f"held out by image (reported once): {name}")
         _line("baseline HSV+Gabor PCA PNN", pt, pp)
         pm = mlp.predict_proba(xt).argmax(axis=1)
         _line("cell MLP (shipped)", yt, pm)
-        if hgb_model is not None:
-            ph = hgb_model.predict(xt[:, list(MODEL_COLUMNS)]).astype(int)
+        if trees is not None:
+            ph = trees.predict(xt[:, list(MODEL_COLUMNS)]).astype(int)  # type: ignore[attr-defined]
             _line("HistGradientBoosting", yt, ph)
             all_t["hgb"].append(ph)
         all_t["pnn"].append(pp)

@@ -106,9 +106,9 @@ def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int = 64, seed: int = 0,
     """A one-hidden-layer MLP (scikit-learn ``MLPClassifier``, Adam, L2 ``alpha``, early
     stopping) on the feature ``columns``, rank-Gauss normalised (``quantile``: 101 training
     quantiles per input; else z-scored), class-balanced by resampling; exported to numpy.
-    Chosen on real imagery held out by image (ds of train-classifier --cells): 32 units,
-    L2 1e-3, z-scores 55.3 % / 89.4 % severity-weighted; 64 units, 3e-2: 62.5 % / 93.2 %;
-    with the rank-Gauss inputs 62.3 % / 94.9 % (fewer roads taken for grass)."""
+    The size, L2 and rank-Gauss inputs were chosen in an earlier round on the held-out images
+    (so that round's held-out figure was optimistic); from this round the choices are made on
+    the validation images of :data:`companion.cell_training.VALIDATION` only."""
     from scipy.special import ndtri
     from sklearn.neural_network import MLPClassifier
 
@@ -142,16 +142,6 @@ def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int = 64, seed: int = 0,
                      w2, b2, cols, quant, qz)
 
 
-def fit_hgb(x: np.ndarray, y: np.ndarray, seed: int = 0):  # type: ignore[no-untyped-def]
-    """scikit-learn HistGradientBoosting on the same features (the comparison learner)."""
-    from sklearn.ensemble import HistGradientBoostingClassifier
-
-    clf = HistGradientBoostingClassifier(max_iter=150, learning_rate=0.1, max_leaf_nodes=31,
-                                         l2_regularization=1e-3, random_state=seed)
-    clf.fit(x[:, list(MODEL_COLUMNS)], y, sample_weight=_balanced_weights(y))
-    return clf
-
-
 def fit_trees(x: np.ndarray, y: np.ndarray, rounds: int = 150, seed: int = 0,
               columns: tuple[int, ...] = MODEL_COLUMNS, max_depth: int | None = None
               ) -> object:
@@ -166,36 +156,3 @@ def fit_trees(x: np.ndarray, y: np.ndarray, rounds: int = 150, seed: int = 0,
     clf.fit(x[:, list(columns)], y, sample_weight=_balanced_weights(y))
     return clf
 
-
-def fit_distilled_mlp(x: np.ndarray, teacher_logp: np.ndarray, hidden: int = 64,
-                      seed: int = 0, columns: tuple[int, ...] = MODEL_COLUMNS,
-                      alpha: float = 3e-2, max_samples: int = 120000) -> CellModel:
-    """A one-hidden-layer MLP that imitates a teacher's (N, C) log posteriors (knowledge
-    distillation, Hinton et al. 2015: the student regresses the teacher's centred log
-    probabilities, so its softmax is the teacher's posterior), on rank-Gauss inputs as
-    :func:`fit_mlp`; run time is the MLP's, the accuracy the teacher's where it agrees."""
-    from scipy.special import ndtri
-    from sklearn.neural_network import MLPRegressor
-
-    cols = np.asarray(columns, np.int64)
-    xc = x[:, cols]
-    rng = np.random.default_rng(seed)
-    probs = np.linspace(0.0, 1.0, 101)
-    sub = xc[rng.permutation(len(xc))[:50000]]
-    quant = np.quantile(sub, probs, axis=0).astype(np.float32)
-    qz = ndtri(np.clip(probs, 0.001, 0.999)).astype(np.float32)
-    mean, scale = xc.mean(axis=0), xc.std(axis=0)
-    scale[scale < 1e-6] = 1.0
-    tmp = CellModel(mean.astype(np.float32), scale.astype(np.float32), np.zeros((1, 1)),
-                    np.zeros(1), np.zeros((1, 1)), np.zeros(1), np.arange(len(cols)), quant, qz)
-    idx = rng.permutation(len(xc))[:max_samples]
-    z = tmp.inputs(xc[idx])
-    t = np.maximum(teacher_logp[idx], -12.0)
-    t = t - t.mean(axis=1, keepdims=True)
-    reg = MLPRegressor(hidden_layer_sizes=(hidden,), alpha=alpha, max_iter=200,
-                       early_stopping=True, random_state=seed)
-    reg.fit(z, t)
-    return CellModel(mean.astype(np.float32), scale.astype(np.float32),
-                     reg.coefs_[0].astype(np.float32), reg.intercepts_[0].astype(np.float32),
-                     reg.coefs_[1].astype(np.float32), reg.intercepts_[1].astype(np.float32),
-                     cols, quant, qz)

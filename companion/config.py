@@ -241,11 +241,13 @@ class SelectionConfig(_Section):
                                   "a remembered site this close to one found occupied in the "
                                   "latest frame is no candidate either (a parked car, a person "
                                   "walking, a vehicle moving among the sites)")
-    surroundings: bool = _f(False, doc="judge each site by what lies around it (hazards in "
+    surroundings: bool = _f(True, doc="judge each site by what lies around it (hazards in "
                             "the ring, margins by class, roofs; vision.surroundings, issue 16); "
-                            "off: it pays on the real-texture worlds (eval-sites) but in the "
-                            "scenario suite it found no site on px4 seed 17 (battery_cold, "
-                            "autopilot_land fell back to landing in place) where off landed safe")
+                            "on since round 6: the real-texture worlds (eval-sites) gain, and "
+                            "the suite's landings it was checked on land safe (px4 seed 17 "
+                            "battery_cold, which found no site with it in round 5; seed 6 "
+                            "battery_critical / battery_cold / autopilot_land / site_occupied "
+                            "on both autopilots)")
     lowalt_verify_agl_m: float = _f(10.0, 0.0, 200.0, "m",
                                     "below this a site re-check looks at the frame at the "
                                     "resolution the site was confirmed with from higher up "

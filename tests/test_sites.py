@@ -102,19 +102,22 @@ def test_memory_reconfirms_and_drops_an_occupied_site() -> None:
 
 
 def test_water_is_last_resort_and_road_probability_drops_a_site() -> None:
+    # the site class from the stub PNN alone: without the surroundings stage (with it, the
+    # class is the cell model's footprint posterior and the stage rejects water by itself)
+    cfg = AppConfig(selection=SelectionConfig(surroundings=False))
     # water: last resort (kept although its class weight is below min_suitability)
-    water = SiteFinder(AppConfig(), CAM, Mount(),
+    water = SiteFinder(cfg, CAM, Mount(),
                        classifier=StubClassifier([0.0, 0.0, 1.0, 0.0, 0.0, 0.0]), overlays=False)
     r = water.find(frame(), pose(), always)
     assert r.sites and all(g.site.last_resort and g.site.class_name == "water"
                            for g in r.sites)
     assert all(g.site.suitability < AppConfig().selection.min_suitability for g in r.sites)
     # grass 0.6 but road 0.4: P(road or building) above max_unsafe_prob 0.3 → dropped
-    roadish = SiteFinder(AppConfig(), CAM, Mount(),
+    roadish = SiteFinder(cfg, CAM, Mount(),
                          classifier=StubClassifier([0.6, 0.0, 0.0, 0.4, 0.0, 0.0]),
                          overlays=False)
     assert roadish.find(frame(), pose(), always).sites == ()
-    loose = AppConfig(selection=SelectionConfig(max_unsafe_prob=0.5))
+    loose = AppConfig(selection=SelectionConfig(max_unsafe_prob=0.5, surroundings=False))
     grass = SiteFinder(loose, CAM, Mount(),
                        classifier=StubClassifier([0.6, 0.0, 0.0, 0.4, 0.0, 0.0]),
                        overlays=False)

@@ -130,8 +130,8 @@ def test_the_margin_grows_with_the_ellipse() -> None:
 
 
 def _finder_result(lat: float, lon: float, px: tuple[float, float], margin_m: float) -> object:
+    from companion.decision.model import CandidateSite
     from companion.sites import FinderResult, GeoSite
-    from companion.statemachine import CandidateSite
 
     cs = CandidateSite(rank=1, lat_deg=lat, lon_deg=lon, ground_alt_amsl_m=HOME[2],
                        class_name="grass", suitability=0.9, risk=0.1, distance_m=0.0,
@@ -146,7 +146,8 @@ def test_app_tracks_refuse_a_site_whose_ellipse_outgrows_its_margin_when_gps_goe
     from companion.sites import PoseAtCapture
 
     lat0, lon0, alt0 = FRAME.to_geodetic((0.0, 0.0, -30.0))
-    pose = PoseAtCapture(1.0, lat0, lon0, alt0, 0.0, 0.0, 0.0, HOME[2], pos_sigma_m=0.5)
+    pose = PoseAtCapture(lat0, lon0, alt0, 0.0, 0.0, 0.0, t_s=1.0, ground_alt_amsl_m=HOME[2],
+                         pos_sigma_m=0.5)
     site_lat, site_lon, _ = FRAME.to_geodetic((0.0, 0.0, 0.0))
     res = _finder_result(site_lat, site_lon, (640.0, 360.0), margin_m=2.0)
     good = AppSiteTracks(CAM, MOUNT, None, buffer_m=1.0)
@@ -159,13 +160,41 @@ def test_app_tracks_refuse_a_site_whose_ellipse_outgrows_its_margin_when_gps_goe
     assert not s.reachable and s.ellipse_95_m > 12.0 and lost.refused == 1
 
 
+def test_app_tracks_take_no_ray_from_a_remembered_sites_old_pixel() -> None:
+    """A site the finder only remembers carries the pixel of the frame that found it (its
+    ``t_s``). Seen from this frame's pose (rolled 2.5 deg) that pixel is another ground point
+    1.3 m away — within the association radius: it must not start a track there (suite
+    seed 1 motor_failure: a stale pixel moved the aim 1.1 m toward unsafe ground). The same
+    site found in this frame does add its ray."""
+    from companion.sites import FinderResult, PoseAtCapture
+
+    lat0, lon0, alt0 = FRAME.to_geodetic((0.0, 0.0, -30.0))
+    pose = PoseAtCapture(lat0, lon0, alt0, math.radians(2.5), 0.0, 0.0, t_s=2.0,
+                         ground_alt_amsl_m=HOME[2], pos_sigma_m=0.5)
+    site_lat, site_lon, _ = FRAME.to_geodetic((0.0, 0.0, 0.0))
+    res = _finder_result(site_lat, site_lon, (640.0, 360.0), 2.0)
+    g = res.sites[0]  # type: ignore[attr-defined]
+    for t_px, rays in ((1.0, 0), (2.0, 1)):
+        app = AppSiteTracks(CAM, MOUNT, None, buffer_m=1.0)
+        fr = replace(res, t_s=2.0, sites=(replace(g, t_s=t_px),))  # type: ignore[type-var]
+        out = app.apply(fr, pose, np.eye(2) * 0.25)
+        assert isinstance(out, FinderResult)
+        n, e, _ = FRAME.to_ned(out.sites[0].site.lat_deg, out.sites[0].site.lon_deg, HOME[2])
+        if rays:  # this frame's pixel: the ray from the rolled pose, 30 m * tan(2.5 deg) aside
+            assert abs(e) == pytest.approx(30.0 * math.tan(math.radians(2.5)), abs=0.05)
+        else:  # the old pixel: the finder's own position, no track
+            assert (n, e) == pytest.approx((0.0, 0.0), abs=0.01)
+        assert sum(k.n for k in app.tracks._tracks) == rays
+
+
 def test_app_tracks_command_in_the_autopilot_frame() -> None:
     """A site geolocated in the fused frame is commanded moved by the autopilot's frame
     offset; fused_site() undoes it for the finder."""
     from companion.sites import PoseAtCapture
 
     lat0, lon0, alt0 = FRAME.to_geodetic((0.0, 0.0, -30.0))
-    pose = PoseAtCapture(1.0, lat0, lon0, alt0, 0.0, 0.0, 0.0, HOME[2], pos_sigma_m=0.5)
+    pose = PoseAtCapture(lat0, lon0, alt0, 0.0, 0.0, 0.0, t_s=1.0, ground_alt_amsl_m=HOME[2],
+                         pos_sigma_m=0.5)
     site_lat, site_lon, _ = FRAME.to_geodetic((0.0, 0.0, 0.0))
     app = AppSiteTracks(CAM, MOUNT, None, buffer_m=1.0)
     out = app.apply(_finder_result(site_lat, site_lon, (640.0, 360.0), 2.0), pose,
@@ -279,7 +308,8 @@ def test_with_a_dem_a_site_on_the_slope_is_not_flown_to_and_its_height_is_the_de
         app = AppSiteTracks.from_config(cfg, CAM, MOUNT)
         assert "depth from DEM" in app.depth_note()
         lat0, lon0, alt0 = FRAME.to_geodetic((0.0, east, -60.0))
-        pose = PoseAtCapture(1.0, lat0, lon0, alt0, 0.0, 0.0, 0.0, HOME[2], pos_sigma_m=0.3)
+        pose = PoseAtCapture(lat0, lon0, alt0, 0.0, 0.0, 0.0, t_s=1.0, ground_alt_amsl_m=HOME[2],
+                             pos_sigma_m=0.3)
         site_lat, site_lon, _ = FRAME.to_geodetic((0.0, east, 0.0))
         out = app.apply(_finder_result(site_lat, site_lon, (639.5, 359.5), 5.0), pose,
                         np.eye(2) * 0.09)
@@ -292,3 +322,33 @@ def test_with_a_dem_a_site_on_the_slope_is_not_flown_to_and_its_height_is_the_de
         assert s.ground_alt_amsl_m == pytest.approx(want, abs=0.5)
     assert AppSiteTracks.from_config(AppConfig(), CAM, MOUNT).depth_note().startswith(
         "FL: no depth")
+
+
+def test_with_a_dem_the_frame_pose_stands_on_the_ground_under_the_vehicle() -> None:
+    """Issue 15: on a hillside the pose's ground (so its height above ground, the finder's
+    GSD and flat geolocation) is the DEM's under the vehicle once the tracks are bound to the
+    capture pose; without a DEM, and where the DEM has no height, it is home's."""
+    from types import SimpleNamespace
+
+    from companion.vision_worker import FramePoses
+    from flight.telemetry import Attitude, Home, Position, VehicleState
+
+    lat, lon, alt = FRAME.to_geodetic((0.0, 40.0, -60.0))
+    st = VehicleState(t_s=1.0, position=Position(1.0, lat, lon, alt, 60.0, (0.0, 0.0, 0.0)),
+                      attitude=Attitude(1.0, 0.0, 0.0, 0.0), home=Home(0.0, *HOME))
+    poses = FramePoses(SimpleNamespace(state=st), False)  # type: ignore[arg-type]
+    pose = poses.at(1.0)
+    assert pose is not None and pose.agl_m == pytest.approx(60.0, abs=0.01)  # home's
+    hill = HOME[2] + 21.5
+    app = AppSiteTracks(CAM, MOUNT, None, buffer_m=1.0,
+                        ground_alt_fn=lambda la, lo: hill if lo > HOME[1] else None)
+    app.bind(poses.capture)
+    pose = poses.at(1.0)
+    assert pose is not None and pose.ground_alt_amsl_m == pytest.approx(hill)
+    assert pose.agl_m == pytest.approx(60.0 - 21.5, abs=0.01)
+    w_lat, w_lon, w_alt = FRAME.to_geodetic((0.0, -40.0, -60.0))  # west: no DEM height
+    st2 = replace(st, position=Position(1.0, w_lat, w_lon, w_alt, 60.0, (0.0, 0.0, 0.0)))
+    poses2 = FramePoses(SimpleNamespace(state=st2), False)  # type: ignore[arg-type]
+    app.bind(poses2.capture)
+    pose = poses2.at(1.0)
+    assert pose is not None and pose.ground_alt_amsl_m == pytest.approx(HOME[2])

@@ -6,7 +6,8 @@ Training images (nothing held out is in them): the composed worlds of the ``tune
 (Manila, OSBS, Brazil-top, SJER-left textures; seeds 1-10) seen at 5 cm/px, the Dubai tiles
 except parts 003 and 007, the procedural simulator worlds 1000-1007 (2 frames each, the
 classifier's synthetic training seeds). Of these, :data:`VALIDATION` (tune seeds 9-10, Dubai
-parts 008/009) is kept out of the fit: the choices (learner, augmentation) are made on it.
+parts 008/009) is kept out of the fit: the choices (learner, augmentation) are made on it;
+then the chosen learner and the comparison one are fitted again on every training image.
 The fit images are used as taken and colour-jittered (a photometric augmentation, gamma /
 saturation / blur / noise, lost on validation: accuracy 86.3 vs 87.9 %, and across domains).
 Held out (real imagery, by image; printed once, never used for a choice): Dubai parts 003 and
@@ -146,6 +147,15 @@ def train_cells(data: Path, out: Path | None, seed: int = 0, cell_m: float = 1.0
     if trees is not None:
         _line("HistGradientBoosting", yv,
               trees.predict(xv[:, list(MODEL_COLUMNS)]).astype(int))  # type: ignore[attr-defined]
+    # the choices made, the shipped model (and the comparison learner) are fitted again on
+    # every training image, validation included (a fresh generator: the jittered copies are
+    # those of a run without the validation step)
+    rng_all = np.random.default_rng(seed)
+    train_all = images + [jitter(it, rng_all) for it in images]
+    x, y, _ = dataset(train_all, cell_m, seed=seed)
+    print(f"refit on every training image ({len(images)} x 2, {len(y)} cells)")
+    mlp = fit_mlp(x, y, seed=seed)
+    trees = fit_trees(x, y, seed=seed) if hgb else None
     pnn = load_default()
     all_t: dict[str, list[np.ndarray]] = {"pnn": [], "mlp": [], "hgb": [], "truth": [],
                                           "pnn_truth": []}

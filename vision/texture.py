@@ -143,22 +143,25 @@ class CellModel:
     quantiles: np.ndarray | None = None
     quantile_z: np.ndarray | None = None
     _qt: np.ndarray | None = field(default=None, repr=False, compare=False)  # (K, Q)
-    # contiguous quantiles per input (set in __post_init__)
+    # contiguous float64 quantiles per input and their z (set in __post_init__: np.interp
+    # works in float64, so converting once here instead of per call gives the same values)
+    _qz: np.ndarray | None = field(default=None, repr=False, compare=False)  # (Q,)
 
     def __post_init__(self) -> None:
         if self.quantiles is not None and self.quantile_z is not None:
             object.__setattr__(self, "_qt", np.ascontiguousarray(
-                np.asarray(self.quantiles, np.float32).T))
+                np.asarray(self.quantiles, np.float32).T, np.float64))
+            object.__setattr__(self, "_qz", np.asarray(self.quantile_z, np.float64))
 
     def inputs(self, x: np.ndarray) -> np.ndarray:
         """(N, N_FEATURES) features -> (N, K) normalised model inputs."""
         xc = x[:, self.columns]
-        if self._qt is None or self.quantile_z is None:
+        if self._qt is None or self._qz is None:
             return (xc - self.mean) / self.scale
-        xt = np.ascontiguousarray(xc.T)
+        xt = np.ascontiguousarray(xc.T, np.float64)
         z = np.empty(xt.shape, np.float32)
         for j in range(len(xt)):  # piecewise-linear through the training quantiles
-            z[j] = np.interp(xt[j], self._qt[j], self.quantile_z)
+            z[j] = np.interp(xt[j], self._qt[j], self._qz)
         return z.T
 
     def predict_proba(self, x: np.ndarray) -> np.ndarray:

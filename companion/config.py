@@ -204,7 +204,11 @@ class SelectionConfig(_Section):
     arrival_radius_m: float = _f(1.0, 0.1, 20.0, "m", "horizontal distance counted as arrived")
     arrival_speed_mps: float = _f(0.6, 0.05, 5.0, "m/s", "ground speed counted as stopped")
     progress_timeout_s: float = _f(8.0, 1.0, 120.0, "s", "no progress for this long = stalled")
-    search_step_m: float = _f(6.0, 0.5, 50.0, "m", "fallback search: move to a neighbour point")
+    search_step_m: float = _f(6.0, 0.5, 50.0, "m", "fallback search: the shortest step of "
+                              "its square spiral")
+    search_step_agl_frac: float = _f(0.5, 0.0, 2.0, "m/m", "fallback search: step per m above "
+                                     "ground (at 40 m a 20 m step: the view moves by about half "
+                                     "its width; 6 m steps there never left a car park)")
     search_climb_m: float = _f(2.0, 0.0, 20.0, "m", "fallback search: climb per try")
     search_max_agl_m: float = _f(25.0, 2.0, 500.0, "m", "fallback search: altitude ceiling")
     search_max_tries: int = _f(6, 0, 100, "", "fallback search tries before landing in place")

@@ -253,9 +253,11 @@ def test_unreachable_sites_and_fallback_search() -> None:
     assert m.state == State.FALLBACK
     rep = [x for x in a if isinstance(x, Reposition)][0]
     v = veh()
-    assert horizontal_m(v.lat_deg, v.lon_deg, rep.lat_deg, rep.lon_deg) == pytest.approx(6.0,
-                                                                                         abs=1e-3)
-    assert rep.alt_amsl_m == GROUND + 25.0  # 30 m AGL already above the 25 m ceiling → capped
+    # at 30 m AGL a step of 0.5 x 30 m (the view moves by half its width), due north first
+    assert horizontal_m(v.lat_deg, v.lon_deg, rep.lat_deg, rep.lon_deg) == pytest.approx(15.0,
+                                                                                          abs=1e-3)
+    assert rep.lat_deg > v.lat_deg and rep.lon_deg == pytest.approx(v.lon_deg, abs=1e-9)
+    assert rep.alt_amsl_m == v.alt_amsl_m  # above the 25 m ceiling: no climb, and no descent
     # arrive at the search point → select again → nothing → next point, +2 m
     m2 = m
     for k in range(1, P.search_max_tries):
@@ -270,6 +272,20 @@ def test_unreachable_sites_and_fallback_search() -> None:
     m2, _ = step(m2, ctx(100.0, arrived), Tick())
     m2, a = step(m2, ctx(100.1, arrived), Sites((), "no safe site in view"))
     assert m2.state == State.LANDING_IN_PLACE and any(isinstance(x, LandHere) for x in a)
+
+
+def test_search_walks_a_square_spiral() -> None:
+    from companion.decision.handlers import spiral_heading_deg
+
+    # legs 1, 1, 2, 2, 3, 3 steps turning N, E, S, W: no stop seen twice
+    assert [spiral_heading_deg(k) for k in range(12)] == [0, 90, 180, 180, 270, 270, 0, 0, 0,
+                                                          90, 90, 90]
+    pos, seen = (0, 0), {(0, 0)}
+    for k in range(30):
+        d = {0: (1, 0), 90: (0, 1), 180: (-1, 0), 270: (0, -1)}[int(spiral_heading_deg(k))]
+        pos = (pos[0] + d[0], pos[1] + d[1])
+        assert pos not in seen
+        seen.add(pos)
 
 
 def test_search_climbs_two_metres_per_try_below_ceiling() -> None:

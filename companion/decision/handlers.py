@@ -141,17 +141,31 @@ def h_failsafe_no_site(m: Machine, ctx: Context, ev: Sites) -> Result:
         _status(f"FL: {why} — leaving autopilot LAND")]
 
 
+def spiral_heading_deg(k: int) -> float:
+    """Heading of the ``k``-th move (0-based) of a square spiral walked one step at a time:
+    legs of 1, 1, 2, 2, 3, 3, ... steps turning N, E, S, W — every stop shows new ground."""
+    leg, n = 1, k
+    while True:
+        for turn in range(2):
+            if n < leg:
+                return float(((2 * (leg - 1) + turn) % 4) * 90)
+            n -= leg
+        leg += 1
+
+
 def _search_point(m: Machine, ctx: Context) -> Reposition:
-    """Next point of the climb-and-move search: a neighbour ≤ search_step_m away, +climb."""
+    """Next point of the climb-and-move search: the next stop of a square spiral from here, a
+    step of ``search_step_m`` or ``search_step_agl_frac`` x the height above ground (the view
+    moves by about half its width), climbing ``search_climb_m`` up to ``search_max_agl_m`` —
+    never down: from above the ceiling it searches at the height it has."""
     v = ctx.vehicle
     assert v is not None
     p = ctx.params
-    k = m.search_try
-    ang = math.radians((k * 135.0) % 360.0)  # N, SE, W, NE, S, NW, E, SW ...: no revisits
-    n, e = p.search_step_m * math.cos(ang), p.search_step_m * math.sin(ang)
-    lat, lon = offset_latlon(v.lat_deg, v.lon_deg, n, e)
+    step_m = max(p.search_step_m, p.search_step_agl_frac * v.agl_m)
+    ang = math.radians(spiral_heading_deg(m.search_try))
+    lat, lon = offset_latlon(v.lat_deg, v.lon_deg, step_m * math.cos(ang), step_m * math.sin(ang))
     ground = v.alt_amsl_m - v.agl_m
-    alt = min(v.alt_amsl_m + p.search_climb_m, ground + p.search_max_agl_m)
+    alt = max(v.alt_amsl_m, min(v.alt_amsl_m + p.search_climb_m, ground + p.search_max_agl_m))
     return Reposition(lat, lon, alt, MotionPurpose.SEARCH)
 
 

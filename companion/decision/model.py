@@ -132,6 +132,7 @@ class MachineParams:
     arrival_alt_tol_m: float = 1.0  # m
     progress_timeout_s: float = 8.0  # s
     search_step_m: float = 6.0  # m
+    search_step_agl_frac: float = 0.5  # m of search step per m above ground
     search_climb_m: float = 2.0  # m
     search_max_agl_m: float = 25.0  # m
     search_max_tries: int = 6
@@ -166,6 +167,7 @@ class MachineParams:
             arrival_speed_mps=s.arrival_speed_mps,
             progress_timeout_s=s.progress_timeout_s,
             search_step_m=s.search_step_m,
+            search_step_agl_frac=s.search_step_agl_frac,
             search_climb_m=s.search_climb_m,
             search_max_agl_m=s.search_max_agl_m,
             search_max_tries=s.search_max_tries,

@@ -147,10 +147,16 @@ def _fly_to(gcs: Gcs, kind: str, lat: float, lon: float, home_alt_m: float) -> N
     gcs.pump(3.0 / SPEEDUP)  # settle
 
 
+def _wait_app(gcs: Gcs, app: subprocess.Popen[bytes]) -> None:
+    """Until the app says "FL: companion monitoring" (PX4 does not always forward a companion's
+    text to its GCS link: then 5 s more of a running app)."""
+    if not gcs.pump(30, lambda: gcs.saw("FL: companion monitoring") or app.poll() is not None):
+        gcs.pump(5.0)
+    assert app.poll() is None, f"the app exited with {app.returncode}"
+
+
 def _flight(gcs: Gcs, kind: str, world: Any, layout: str, t_trigger: list[float]) -> Any:
     """Climb, go over ``layout``'s hazards, battery critical, wait for the touchdown: its score."""
-    assert gcs.pump(60, lambda: gcs.saw("FL: companion monitoring")), (
-        f"the app never said it was monitoring; texts {[t for _, t in gcs.texts[-8:]]}")
     home_alt = HOMES[kind][2]
     _arm_and_climb(gcs, kind, home_alt)
     lat, lon = _start_point(world, layout)
@@ -198,6 +204,7 @@ def test_battery_critical_over_real_texture_hazards_lands_on_safe_ground(
             out = (tmp_path / "app.log").open("wb")
             app = _app(fw.url, world_dir, tmp_path / "logs", out)
             try:
+                _wait_app(gcs, app)
                 for layout in FLIGHTS[kind]:
                     gcs.param("SIM_BATT_VOLTAGE", 12.6)  # a fresh battery for this flight
                     gcs.pump(1.0)
@@ -215,6 +222,7 @@ def test_battery_critical_over_real_texture_hazards_lands_on_safe_ground(
                 out = (tmp_path / f"app{i}.log").open("wb")
                 app = _app(fw.url, world_dir, tmp_path / f"logs{i}", out)
                 try:
+                    _wait_app(gcs, app)
                     s = _flight(gcs, kind, world, layout, t_trigger)
                     results.append((layout, s, _report(kind, layout, s, gcs, t_trigger[-1])))
                     print(results[-1][2], file=sys.__stderr__)

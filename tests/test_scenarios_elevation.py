@@ -82,9 +82,11 @@ def test_bank_is_steeper_than_the_footpad_limit_and_the_hillside_is_not(scenes) 
 
 # ------------------------------------------------------------------ closed loop (seeded)
 # (scenario, seed) on ArduPilot without depth: (outcome, hazard under the footprint, safe), as
-# bench/scenarios.py prints them (mono picks the green roof; the bank's shading and the
-# hedge's colour keep mono off them on this seed; on the hillside it lands safely, off)
-MONO = {("roof_lawn", 1): ("landed", "roof_lawn", False),
+# bench/scenarios.py prints them (with the surroundings stage, on by default since session 6,
+# mono keeps off the green roof on this seed too — its straight edges and cast shadow — where
+# without it mono landed on the roof; the bank's shading and the hedge's colour keep mono off
+# them on this seed; on the hillside it lands safely, off)
+MONO = {("roof_lawn", 1): ("landed", "", True),
         ("steep_bank", 1): ("landed", "", True),
         ("hedge", 1): ("landed", "", True),
         ("hillside", 1): ("landed", "", True)}
@@ -111,7 +113,7 @@ def _without_depth(tmp_path, name: str, seed: int) -> None:
     assert (mono.outcome, mono.touchdown_on, mono.touchdown_safe) == MONO[(name, seed)]
 
 
-def test_roof_lawn_with_depth_lands_on_the_lawn_mono_on_the_roof(tmp_path) -> None:
+def test_roof_lawn_with_depth_and_mono_lands_on_the_lawn(tmp_path) -> None:
     _with_depth(tmp_path, "roof_lawn", 1)
     _without_depth(tmp_path, "roof_lawn", 1)
 

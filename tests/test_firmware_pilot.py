@@ -8,7 +8,6 @@ copter.parm). LOITER must stay, and the app must send nothing after the pilot's 
 from __future__ import annotations
 
 import math
-import signal
 import subprocess
 import sys
 import time
@@ -17,6 +16,7 @@ from typing import Any
 
 from tests.firmware_gcs import Gcs
 from tests.firmware_sitl import requires_firmware, start_firmware
+from tests.procs import terminate
 
 pytestmark = requires_firmware
 
@@ -75,11 +75,7 @@ def test_pilot_after_rc_failsafe_on_real_arducopter(tmp_path: Path) -> None:
             assert after == [] and gcs.mode == LOITER, gcs.modes[-6:]  # LOITER stayed
             assert gcs.saw("FL: pilot override"), [t for _, t in gcs.texts if t.startswith("FL")]
         finally:
-            app.send_signal(signal.SIGTERM)
-            try:
-                app.wait(15)
-            except subprocess.TimeoutExpired:
-                app.kill()
+            terminate(app)
             app_log.close()
             gcs.close()
     from companion.journal import read_journal

@@ -15,11 +15,12 @@ footprint on safe ground.
 
 from __future__ import annotations
 
+import contextlib
 import math
-import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,7 @@ import pytest
 
 from tests.firmware_gcs import Gcs
 from tests.firmware_sitl import requires_firmware, start_firmware
+from tests.procs import terminate
 
 pytestmark = requires_firmware
 
@@ -104,12 +106,20 @@ def _app(fw_url: str, world_dir: Path, logs: Path, out: Any) -> subprocess.Popen
                             stdout=out, stderr=subprocess.STDOUT, cwd=ROOT)
 
 
-def _stop(app: subprocess.Popen[bytes]) -> None:
-    app.send_signal(signal.SIGTERM)
+@contextlib.contextmanager
+def _app_beside(fw: Any, world_dir: Path, logs: Path, log_path: Path) -> Iterator[Gcs]:
+    """A ground station on the firmware and ``forcedland run`` on its companion port, up and
+    monitoring; both stopped on exit."""
+    gcs = Gcs(fw.gcs_url, SPEEDUP)
+    out = log_path.open("wb")
+    app = _app(fw.url, world_dir, logs, out)
     try:
-        app.wait(15)
-    except subprocess.TimeoutExpired:
-        app.kill()
+        _wait_app(gcs, app)
+        yield gcs
+    finally:
+        terminate(app)
+        out.close()
+        gcs.close()
 
 
 def _arm_and_climb(gcs: Gcs, kind: str, home_alt_m: float) -> None:
@@ -193,42 +203,29 @@ def test_battery_critical_over_real_texture_hazards_lands_on_safe_ground(
     save_world(world, world_dir)
     results: list[tuple[str, Any, str]] = []
     t_trigger: list[float] = []
+
+    def fly(gcs: Gcs, layout: str) -> None:
+        s = _flight(gcs, kind, world, layout, t_trigger)
+        results.append((layout, s, _report(kind, layout, s, gcs, t_trigger[-1])))
+        print(results[-1][2], file=sys.__stderr__)
+
     if kind == "arducopter":
         # the firmware's own battery failsafe off (its flag would stay set and refuse the next
         # arming: "Arm: Battery failsafe"): the trigger is the app's
         params = {"BATT_LOW_VOLT": 0, "BATT_CRT_VOLT": 0, "BATT_FS_LOW_ACT": 0,
                   "BATT_FS_CRT_ACT": 0}
-        with start_firmware(kind, speedup=SPEEDUP, params=params) as fw:
-            gcs = Gcs(fw.gcs_url, SPEEDUP)
+        with start_firmware(kind, speedup=SPEEDUP, params=params) as fw, \
+                _app_beside(fw, world_dir, tmp_path / "logs", tmp_path / "app.log") as gcs:
             gcs.mav.mav.request_data_stream_send(1, 1, 0, 4, 1)
-            out = (tmp_path / "app.log").open("wb")
-            app = _app(fw.url, world_dir, tmp_path / "logs", out)
-            try:
-                _wait_app(gcs, app)
-                for layout in FLIGHTS[kind]:
-                    gcs.param("SIM_BATT_VOLTAGE", 12.6)  # a fresh battery for this flight
-                    gcs.pump(1.0)
-                    s = _flight(gcs, kind, world, layout, t_trigger)
-                    results.append((layout, s, _report(kind, layout, s, gcs, t_trigger[-1])))
-                    print(results[-1][2], file=sys.__stderr__)
-            finally:
-                _stop(app)
-                out.close()
-                gcs.close()
+            for layout in FLIGHTS[kind]:
+                gcs.param("SIM_BATT_VOLTAGE", 12.6)  # a fresh battery for this flight
+                gcs.pump(1.0)
+                fly(gcs, layout)
     else:
         for i, layout in enumerate(FLIGHTS[kind]):
-            with start_firmware(kind, speedup=SPEEDUP) as fw:
-                gcs = Gcs(fw.gcs_url, SPEEDUP)
-                out = (tmp_path / f"app{i}.log").open("wb")
-                app = _app(fw.url, world_dir, tmp_path / f"logs{i}", out)
-                try:
-                    _wait_app(gcs, app)
-                    s = _flight(gcs, kind, world, layout, t_trigger)
-                    results.append((layout, s, _report(kind, layout, s, gcs, t_trigger[-1])))
-                    print(results[-1][2], file=sys.__stderr__)
-                finally:
-                    _stop(app)
-                    out.close()
-                    gcs.close()
+            with start_firmware(kind, speedup=SPEEDUP) as fw, \
+                    _app_beside(fw, world_dir, tmp_path / f"logs{i}",
+                                tmp_path / f"app{i}.log") as gcs:
+                fly(gcs, layout)
     assert len(results) == len(FLIGHTS[kind])
     assert [line for _, s, line in results if not s.on_safe_ground or s.on_roof] == []

@@ -5,8 +5,8 @@ the synthetic camera rendered at the firmware's truth) picks a site and lands; e
 is scored on the world's labels with the 2 m footprint.
 
 The world is a 3 x 3 mosaic of the held-out ``report`` split's layouts (:mod:`sitl.realworld`,
-seed :data:`SEED`, not one the selector was tuned or reported on), 192 x 108 m at 10 cm/px,
-centred on the firmware's home. ArduCopter: one boot, one ``forcedland run``, three flights
+seed :data:`SEED`, not one the selector was tuned or reported on), 192 x 108 m at 10 cm/px
+inside 50 m of its mirror image, centred on the firmware's home. ArduCopter: one boot, one ``forcedland run``, three flights
 (the app back to MONITORING when airborne again, as on a day of flying); PX4 SIH: its battery
 failure injected (its own failsafe Hold → Land, which the app takes over), a fresh boot each
 flight. The figures (touchdown class, the hazards within 1 m) are printed; the test needs the
@@ -15,11 +15,12 @@ footprint on safe ground.
 
 from __future__ import annotations
 
+import contextlib
 import math
-import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,7 @@ import pytest
 
 from tests.firmware_gcs import Gcs
 from tests.firmware_sitl import requires_firmware, start_firmware
+from tests.procs import terminate
 
 pytestmark = requires_firmware
 
@@ -35,6 +37,7 @@ SPEEDUP = 4.0
 SEED = 231
 AGL_M = 40.0
 FOOTPRINT_M = 2.0
+PAD_PX = 500  # 50 m of mirrored world around the mosaic
 ROOT = Path(__file__).resolve().parents[1]
 HOMES = {"arducopter": (-35.363261, 149.165230, 584.0), "px4": (47.397743, 8.545594, 488.0)}
 # (row, col) of the mosaic, north row first; the middle tile is the home's
@@ -45,7 +48,10 @@ FLIGHTS = {"arducopter": ("car_park", "roofs", "river_bank"), "px4": ("road_edge
 
 
 def _mosaic(home: tuple[float, float, float]) -> Any:
-    """The 3 x 3 world of :data:`MOSAIC` (each tile its own layout seed) as a sitl World."""
+    """The 3 x 3 world of :data:`MOSAIC` (each tile its own layout seed) as a sitl World, with
+    a :data:`PAD_PX` border of its own mirror image (image and labels alike): beyond the edge
+    of a world the synthetic camera draws a flat grey a selector may take for open ground, and
+    no real camera sees that."""
     from sitl.realworld import compose
     from sitl.world import World
 
@@ -54,6 +60,8 @@ def _mosaic(home: tuple[float, float, float]) -> Any:
     img = np.concatenate([np.concatenate([t.image_bgr for t in row], axis=1) for row in tiles])
     lab = np.concatenate([np.concatenate([t.labels for t in row], axis=1) for row in tiles])
     gsd = tiles[0][0].gsd_m
+    img = np.pad(img, ((PAD_PX, PAD_PX), (PAD_PX, PAD_PX), (0, 0)), mode="symmetric")
+    lab = np.pad(lab, PAD_PX, mode="symmetric")
     return World(image_bgr=np.ascontiguousarray(img), labels=np.ascontiguousarray(lab),
                  origin_lat_deg=home[0], origin_lon_deg=home[1], m_per_px=gsd,
                  ground_alt_amsl_m=home[2], name=f"report_mosaic_s{SEED}")
@@ -65,11 +73,13 @@ def _start_point(world: Any, layout: str) -> tuple[float, float]:
 
     (r, c), = [(r, c) for r, row in enumerate(MOSAIC) for c, lay in enumerate(row)
                if lay == layout and (r, c) != (2, 2)]
-    th, tw = world.labels.shape[0] // 3, world.labels.shape[1] // 3
-    tile = world.labels[r * th:(r + 1) * th, c * tw:(c + 1) * tw]
+    inner = world.labels[PAD_PX:-PAD_PX, PAD_PX:-PAD_PX]
+    th, tw = inner.shape[0] // 3, inner.shape[1] // 3
+    tile = inner[r * th:(r + 1) * th, c * tw:(c + 1) * tw]
     ys, xs = np.nonzero(np.isin(tile, list(HAZARD_CLASSES)))
     assert len(xs), f"{layout}: no hazard in its tile"
-    lat, lon = world.px_to_latlon(c * tw + float(xs.mean()), r * th + float(ys.mean()))
+    lat, lon = world.px_to_latlon(PAD_PX + c * tw + float(xs.mean()),
+                                  PAD_PX + r * th + float(ys.mean()))
     return float(lat), float(lon)
 
 
@@ -96,12 +106,20 @@ def _app(fw_url: str, world_dir: Path, logs: Path, out: Any) -> subprocess.Popen
                             stdout=out, stderr=subprocess.STDOUT, cwd=ROOT)
 
 
-def _stop(app: subprocess.Popen[bytes]) -> None:
-    app.send_signal(signal.SIGTERM)
+@contextlib.contextmanager
+def _app_beside(fw: Any, world_dir: Path, logs: Path, log_path: Path) -> Iterator[Gcs]:
+    """A ground station on the firmware and ``forcedland run`` on its companion port, up and
+    monitoring; both stopped on exit."""
+    gcs = Gcs(fw.gcs_url, SPEEDUP)
+    out = log_path.open("wb")
+    app = _app(fw.url, world_dir, logs, out)
     try:
-        app.wait(15)
-    except subprocess.TimeoutExpired:
-        app.kill()
+        _wait_app(gcs, app)
+        yield gcs
+    finally:
+        terminate(app)
+        out.close()
+        gcs.close()
 
 
 def _arm_and_climb(gcs: Gcs, kind: str, home_alt_m: float) -> None:
@@ -137,6 +155,14 @@ def _fly_to(gcs: Gcs, kind: str, lat: float, lon: float, home_alt_m: float) -> N
 
     assert gcs.pump(60, there), f"never reached the start point ({gcs.lat_deg}, {gcs.lon_deg})"
     gcs.pump(3.0 / SPEEDUP)  # settle
+
+
+def _wait_app(gcs: Gcs, app: subprocess.Popen[bytes]) -> None:
+    """Until the app says "FL: companion monitoring" (PX4 does not always forward a companion's
+    text to its GCS link: then 5 s more of a running app)."""
+    if not gcs.pump(30, lambda: gcs.saw("FL: companion monitoring") or app.poll() is not None):
+        gcs.pump(5.0)
+    assert app.poll() is None, f"the app exited with {app.returncode}"
 
 
 def _flight(gcs: Gcs, kind: str, world: Any, layout: str, t_trigger: list[float]) -> Any:
@@ -177,41 +203,29 @@ def test_battery_critical_over_real_texture_hazards_lands_on_safe_ground(
     save_world(world, world_dir)
     results: list[tuple[str, Any, str]] = []
     t_trigger: list[float] = []
+
+    def fly(gcs: Gcs, layout: str) -> None:
+        s = _flight(gcs, kind, world, layout, t_trigger)
+        results.append((layout, s, _report(kind, layout, s, gcs, t_trigger[-1])))
+        print(results[-1][2], file=sys.__stderr__)
+
     if kind == "arducopter":
         # the firmware's own battery failsafe off (its flag would stay set and refuse the next
         # arming: "Arm: Battery failsafe"): the trigger is the app's
         params = {"BATT_LOW_VOLT": 0, "BATT_CRT_VOLT": 0, "BATT_FS_LOW_ACT": 0,
                   "BATT_FS_CRT_ACT": 0}
-        with start_firmware(kind, speedup=SPEEDUP, params=params) as fw:
-            gcs = Gcs(fw.gcs_url, SPEEDUP)
+        with start_firmware(kind, speedup=SPEEDUP, params=params) as fw, \
+                _app_beside(fw, world_dir, tmp_path / "logs", tmp_path / "app.log") as gcs:
             gcs.mav.mav.request_data_stream_send(1, 1, 0, 4, 1)
-            out = (tmp_path / "app.log").open("wb")
-            app = _app(fw.url, world_dir, tmp_path / "logs", out)
-            try:
-                for layout in FLIGHTS[kind]:
-                    gcs.param("SIM_BATT_VOLTAGE", 12.6)  # a fresh battery for this flight
-                    gcs.pump(1.0)
-                    s = _flight(gcs, kind, world, layout, t_trigger)
-                    results.append((layout, s, _report(kind, layout, s, gcs, t_trigger[-1])))
-                    print(results[-1][2], file=sys.__stderr__)
-            finally:
-                _stop(app)
-                out.close()
-                gcs.close()
+            for layout in FLIGHTS[kind]:
+                gcs.param("SIM_BATT_VOLTAGE", 12.6)  # a fresh battery for this flight
+                gcs.pump(1.0)
+                fly(gcs, layout)
     else:
         for i, layout in enumerate(FLIGHTS[kind]):
-            with start_firmware(kind, speedup=SPEEDUP) as fw:
-                gcs = Gcs(fw.gcs_url, SPEEDUP)
-                out = (tmp_path / f"app{i}.log").open("wb")
-                app = _app(fw.url, world_dir, tmp_path / f"logs{i}", out)
-                try:
-                    gcs.pump(2.0)
-                    s = _flight(gcs, kind, world, layout, t_trigger)
-                    results.append((layout, s, _report(kind, layout, s, gcs, t_trigger[-1])))
-                    print(results[-1][2], file=sys.__stderr__)
-                finally:
-                    _stop(app)
-                    out.close()
-                    gcs.close()
+            with start_firmware(kind, speedup=SPEEDUP) as fw, \
+                    _app_beside(fw, world_dir, tmp_path / f"logs{i}",
+                                tmp_path / f"app{i}.log") as gcs:
+                fly(gcs, layout)
     assert len(results) == len(FLIGHTS[kind])
     assert [line for _, s, line in results if not s.on_safe_ground or s.on_roof] == []

@@ -106,9 +106,9 @@ def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int = 64, seed: int = 0,
     """A one-hidden-layer MLP (scikit-learn ``MLPClassifier``, Adam, L2 ``alpha``, early
     stopping) on the feature ``columns``, rank-Gauss normalised (``quantile``: 101 training
     quantiles per input; else z-scored), class-balanced by resampling; exported to numpy.
-    Chosen on real imagery held out by image (ds of train-classifier --cells): 32 units,
-    L2 1e-3, z-scores 55.3 % / 89.4 % severity-weighted; 64 units, 3e-2: 62.5 % / 93.2 %;
-    with the rank-Gauss inputs 62.3 % / 94.9 % (fewer roads taken for grass)."""
+    The size, L2 and rank-Gauss inputs were chosen in an earlier round on the held-out images
+    (so that round's held-out figure was optimistic); from this round the choices are made on
+    the validation images of :data:`companion.cell_training.VALIDATION` only."""
     from scipy.special import ndtri
     from sklearn.neural_network import MLPClassifier
 
@@ -142,11 +142,17 @@ def fit_mlp(x: np.ndarray, y: np.ndarray, hidden: int = 64, seed: int = 0,
                      w2, b2, cols, quant, qz)
 
 
-def fit_hgb(x: np.ndarray, y: np.ndarray, seed: int = 0):  # type: ignore[no-untyped-def]
-    """scikit-learn HistGradientBoosting on the same features (the comparison learner)."""
+def fit_trees(x: np.ndarray, y: np.ndarray, rounds: int = 150, seed: int = 0,
+              columns: tuple[int, ...] = MODEL_COLUMNS, max_depth: int | None = None
+              ) -> object:
+    """scikit-learn HistGradientBoosting on the feature ``columns``, class-balanced
+    (``max_depth`` 3: exportable to :class:`vision.cell_trees.TreeEnsemble`)."""
     from sklearn.ensemble import HistGradientBoostingClassifier
 
-    clf = HistGradientBoostingClassifier(max_iter=150, learning_rate=0.1, max_leaf_nodes=31,
-                                         l2_regularization=1e-3, random_state=seed)
-    clf.fit(x[:, list(MODEL_COLUMNS)], y, sample_weight=_balanced_weights(y))
+    clf = HistGradientBoostingClassifier(max_iter=rounds, learning_rate=0.1,
+                                         max_leaf_nodes=31 if max_depth is None else None,
+                                         max_depth=max_depth, l2_regularization=1e-3,
+                                         early_stopping=False, random_state=seed)
+    clf.fit(x[:, list(columns)], y, sample_weight=_balanced_weights(y))
     return clf
+

@@ -276,11 +276,13 @@ class FusionConfig(_Section):
 
     enabled: bool = _f(True, doc="position at capture time from the fusion filter "
                        "(flight.fusion, covariance grows without GPS); false: raw samples")
-    refine_sites: bool = _f(True, doc="one track per ground site over frames: position from "
+    refine_sites: bool = _f(False, doc="one track per ground site over frames: position from "
                             "the multi-ray intersection, 95 % ellipse shrinking with views; "
                             "sites whose ellipse exceeds their margin are not flown to (always "
                             "on when [terrain] dem_file is set); false: each frame's sites "
-                            "stand alone")
+                            "stand alone. Off by default: on, the suite's occupied_on_landing "
+                            "(PX4, seed 1) landed on the car that parked on the site during "
+                            "the land, where off it re-checks, takes site 2 and lands safe")
     gps_h_sigma_m: float = _f(1.0, 0.01, 100.0, "m", "correlated horizontal error of the "
                               "autopilot's GPS-aided position (1-sigma)")
     gps_tau_s: float = _f(30.0, 0.1, 3600.0, "s", "its correlation time")

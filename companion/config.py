@@ -326,6 +326,9 @@ class FixedWingConfig(_Section):
         "SITL plane at best glide commands 31-36 deg but turns at 21-23 deg/s (~29 m radius, "
         "2.55 m/s sink at 11.3 m/s), which is a 25 deg coordinated turn")
     reserve_m: float = _f(10.0, 0.0, 500.0, "m", "height kept for the approach")
+    speed_excess_frac: float = _f(
+        -1.5, -3.0, 1.0, "", "speed above best glide as height: × (v² − V²)/2g (< 0: the "
+        "slowing-down in the autopilot's gliding mode costs height; sitl 17.9 → 11 m/s: −1.6)")
     strip_length_m: float = _f(40.0, 10.0, 2000.0, "m", "landing strip length")
     strip_width_m: float = _f(15.0, 2.0, 100.0, "m", "landing strip width")
     runout_m: float = _f(20.0, 0.0, 1000.0, "m", "roll-out beyond the strip")

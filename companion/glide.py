@@ -41,8 +41,10 @@ class GlideParams:
     max_wind_frac: wind above this fraction of the airspeed is clamped (no progress upwind is
       still representable: the footprint just drifts), [0.1, 0.99].
     speed_excess_frac: fraction of the energy of speed above best glide counted as height,
-      [0, 1]. 0 for a draggy airframe: the real ArduPlane SITL plane burnt its 16 → 11 m/s
-      excess in drag (energy height 155 → 114 m in 9 s vs 21 m for the glide alone).
+      [-3, 1]. ≤ 0 for a draggy airframe flown by a gliding TECS: the real ArduPlane SITL
+      plane burnt its 16 → 11 m/s excess in drag (energy height 155 → 114 m in 9 s vs 21 m
+      for the glide alone), the sitl plane its 17.9 → 11 m/s (after a 22 m/s cruise) 16 m more
+      height than the glide at 11 m/s: the slowing-down costs height (about −1.5 ×).
     polar_a / polar_b: optional sink polar sink(V) = a V³ + b / V (SI; 0 = not known), used by
       :meth:`at_airspeed` to fly faster into a wind (speed to fly), [0, 1] / [0, 100].
     """
@@ -67,7 +69,7 @@ class GlideParams:
         check_range(n + "max_wind_frac", self.max_wind_frac, 0.1, 0.99)
         check_range(n + "polar_a", self.polar_a, 0.0, 1.0)
         check_range(n + "polar_b", self.polar_b, 0.0, 100.0)
-        check_range(n + "speed_excess_frac", self.speed_excess_frac, 0.0, 1.0)
+        check_range(n + "speed_excess_frac", self.speed_excess_frac, -3.0, 1.0)
 
     def at_airspeed(self, airspeed_mps: float) -> GlideParams:
         """The same airframe flown at ``airspeed_mps``: its L/D from the polar (ValueError

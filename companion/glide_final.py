@@ -26,11 +26,12 @@ from flight.validation import check_range
 @dataclass(frozen=True, slots=True)
 class FinalParams:
     """step_mps: airspeed grid step, m/s [0.1, 2]; min_height_m: below this the speed is
-    left alone (the flare and its float), m [0, 100]; deadband_mps: a new speed only when it
-    differs this much from the one flown, m/s [0, 5]."""
+    left alone, m [0, 100] (16 m/s commanded at 21 m flared at 12.6 m and floated wings level
+    44 m beside the strip: sitl dev seed 2); deadband_mps: a new speed only when it differs
+    this much from the one flown, m/s [0, 5]."""
 
     step_mps: float = 0.25
-    min_height_m: float = 15.0
+    min_height_m: float = 30.0
     deadband_mps: float = 0.75
 
     def __post_init__(self) -> None:

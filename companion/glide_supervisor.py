@@ -68,6 +68,7 @@ from companion.glide_plan import (
     choose,
     to_glide_approach,
 )
+from companion.glide_strips import into_wind_axis_deg, polygon_axis_deg
 from flight.geodesy import LocalFrame
 from flight.mission import (
     CMD_NAV_LAND,
@@ -99,7 +100,7 @@ def glide_params(cfg: Any) -> GlideParams:
     f = cfg.fixed_wing
     return GlideParams(best_glide_mps=f.best_glide_mps, glide_ratio=f.glide_ratio,
                        bank_deg=f.bank_deg, reserve_m=f.reserve_m, polar_a=f.polar_a,
-                       polar_b=f.polar_b)
+                       polar_b=f.polar_b, speed_excess_frac=f.speed_excess_frac)
 
 
 def strip_params(cfg: Any) -> StripParams:
@@ -149,62 +150,6 @@ def speed_to_fly(gp: GlideParams, wind_mps: float, max_mps: float) -> GlideParam
     if gp.polar_a <= 0.0 and gp.polar_b <= 0.0:
         return gp
     return gp.at_airspeed(min(max_mps, gp.best_glide_mps + 0.3 * wind_mps))
-
-
-def rotation_fits(length_m: float, width_m: float, margin_m: float, rot_deg: float) -> bool:
-    """Does the strip ``length_m`` × ``width_m`` turned by ``rot_deg`` about its centre stay
-    within ``margin_m`` of the footprint it was found free in (the selector's obstacle-free
-    margin around it)? Its corners are checked: the distance to a convex rectangle is convex."""
-    r = math.radians(rot_deg)
-    c, s = math.cos(r), math.sin(r)
-    for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
-        x, y = sx * length_m / 2, sy * width_m / 2
-        xr, yr = c * x - s * y, s * x + c * y
-        dx, dy = max(0.0, abs(xr) - length_m / 2), max(0.0, abs(yr) - width_m / 2)
-        if math.hypot(dx, dy) > margin_m:
-            return False
-    return True
-
-
-def into_wind_axis_deg(axis_deg: float, length_m: float, width_m: float, margin_m: float,
-                       wind_ne_mps: tuple[float, float], max_crosswind_mps: float,
-                       step_deg: float = 5.0) -> float:
-    """The strip's axis turned toward the wind (the least turn that brings the crosswind to
-    ``max_crosswind_mps`` − 1 m/s, as far as the free margin lets it; the selector's axis when
-    that is good already or nothing fits)."""
-    w = math.hypot(*wind_ne_mps)
-    if w < 0.5:
-        return axis_deg
-    wind_axis = math.degrees(math.atan2(wind_ne_mps[1], wind_ne_mps[0])) % 180.0
-    off_ok = math.degrees(math.asin(min(1.0, max(0.0, max_crosswind_mps - 1.0) / w)))
-
-    def off(a: float) -> float:
-        return abs((a - wind_axis + 90.0) % 180.0 - 90.0)
-
-    if off(axis_deg) <= off_ok:
-        return axis_deg
-    d = (wind_axis - axis_deg + 90.0) % 180.0 - 90.0  # signed turn to the wind axis
-    sgn = 1.0 if d >= 0 else -1.0
-    best = axis_deg
-    k = 1
-    while k * step_deg <= abs(d) + 1e-9:
-        rot = sgn * k * step_deg
-        if not rotation_fits(length_m, width_m, margin_m, rot):
-            break
-        best = (axis_deg + rot) % 180.0
-        if off(best) <= off_ok:
-            break
-        k += 1
-    return best
-
-
-def polygon_axis_deg(poly_ne_m: np.ndarray) -> float:
-    """Heading (deg, [0, 180)) of the long axis of a footprint polygon (principal axis of its
-    vertices, (N, 2) north/east m)."""
-    c = poly_ne_m - poly_ne_m.mean(axis=0)
-    w, v = np.linalg.eigh(c.T @ c)
-    a = v[:, int(np.argmax(w))]
-    return float(math.degrees(math.atan2(a[1], a[0])) % 180.0)
 
 
 class GlideSupervisor:
@@ -436,6 +381,11 @@ class GlideSupervisor:
 
         ch, gp, keep = await self.app._compute(work)
         pl = ch.plan
+        if cur is not None and (keep is None or keep < -self.fw.reserve_m):
+            # the plan in force no longer makes it: while its strip is still in reach from
+            # here, a new plan to it (the issue: drop to the next strip when the margin goes
+            # negative) — not whichever strip ranks first now (a sitl run swapped four)
+            pl = next((p for p in ch.ranked if p.landing.site.site_id == keep_site), pl)
         if pl is not None:
             self.plan_gp[id(pl)] = (pl, gp)
             while len(self.plan_gp) > 64:

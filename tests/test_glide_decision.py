@@ -12,7 +12,8 @@ from companion.config import AppConfig, ConfigError, config_from_dict
 from companion.decision.glide import GlideMemory, site_id
 from companion.glide import GlideState
 from companion.glide_plan import StripParams, StripSite, choose
-from companion.glide_supervisor import glide_params, polygon_axis_deg, speed_to_fly
+from companion.glide_strips import polygon_axis_deg
+from companion.glide_supervisor import glide_params, speed_to_fly
 from companion.statemachine import (
     CandidateSite,
     Context,
@@ -231,7 +232,7 @@ def test_speed_to_fly_and_polygon_axis() -> None:
 
 
 def test_strip_turned_into_the_wind_within_its_free_margin() -> None:
-    from companion.glide_supervisor import into_wind_axis_deg, rotation_fits
+    from companion.glide_strips import into_wind_axis_deg, rotation_fits
 
     # a 60 x 15 m strip turned 90 deg needs 22.5 m of free ground beside it
     assert rotation_fits(60.0, 15.0, 22.6, 90.0) and not rotation_fits(60.0, 15.0, 22.4, 90.0)

@@ -86,10 +86,6 @@ def test_demo_engine_out_flies_the_glide(demo: tuple) -> None:
     assert states[-2:] == ["FINAL", "LANDED"], states
 
 
-@pytest.mark.xfail(strict=False, reason="seed 1 (150 m, 5 m/s) now lands on safe ground "
-                   "(touchdown_safe, ok) but -32 m along, -14 m cross of its aim: after the "
-                   "loiter exit the energy model is 8-10 m of height optimistic in this wind "
-                   "(issue 17)")
 def test_demo_engine_out_lands_on_a_safe_strip(demo: tuple) -> None:
     res, _d, out = demo
     assert res["ok"] is True and res["touchdown_safe"] is True, res

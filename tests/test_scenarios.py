@@ -200,12 +200,11 @@ def test_the_whole_suite_meets_the_issue(whole_suite) -> None:
 
 @pytest.mark.slow
 @pytest.mark.xdist_group("whole_suite")
-@pytest.mark.xfail(strict=False, reason="issue 17: bench/glide.py's safe rate is 0.80 on the report "
-                   "seeds (target 0.95); on seed 1 engine_out lands partly off safe ground and "
-                   "engine_out_high (10 m/s wind, 400 m) ~105 m long of its aim")
 def test_the_suite_glides_touch_down_on_safe_ground(whole_suite) -> None:
+    """The three fixed-wing glides (100 / 150 / 400 m, 0 / 5 / 10 m/s) land a strip plan on
+    ground-truth-safe ground (the whole roll-out ≥ 95 % safe classes)."""
     results, _ = whole_suite
     glides = [r for r in results if _glide(r)]
     assert len(glides) == 3
-    assert [(r.name, r.touchdown_class, r.touchdown_safe) for r in glides
-            if not r.touchdown_safe] == []
+    assert [(r.name, r.outcome, r.touchdown_class, r.touchdown_safe) for r in glides
+            if not (r.touchdown_safe and r.outcome == "landed")] == []

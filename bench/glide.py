@@ -132,13 +132,103 @@ def naive(seed: int, c: GlideCase, wind_from_deg: float) -> float | None:
     return None if r.touchdown_along_err_m is None else abs(r.touchdown_along_err_m)
 
 
+def oracle_strip_in_reach(r: object, length_m: float = 60.0, width_m: float = 15.0,
+                          step_deg: float = 10.0, grid_m: float = 10.0,
+                          max_plans: int = 20) -> bool | None:
+    """Ground truth: could a strip have been landed? Candidates from the world's label raster
+    (``length_m`` × ``width_m`` = the config's strip + run-out, ≥ 95 % safe classes, axes every
+    ``step_deg``, centres on a ``grid_m`` grid) — not the app's camera view — planned with
+    :func:`companion.glide_plan.choose` from the state at the trigger (the first
+    ``glide_plan`` record: position, height, heading, airspeed) in the *true* wind, at best
+    glide and at the speed to fly; True when any has a feasible approach (the
+    ``max_plans`` with the most straight-glide reach margin are planned). None without the
+    data."""
+    import json
+    import math
+
+    import cv2
+
+    from companion.config import AppConfig
+    from companion.glide import GlideState, reach_margin_m
+    from companion.glide_plan import StripSite, choose
+    from companion.glide_run import _world
+    from companion.glide_supervisor import (
+        glide_params,
+        speed_to_fly,
+        strip_params,
+        strip_params_for,
+    )
+    from sitl.sim import SimConfig
+    from sitl.world import SAFE_CLASSES
+
+    notes = getattr(r, "notes", [])
+    log_dir = getattr(r, "log_dir", None)
+    centre = next((n for n in notes if n.startswith("world centred at the loiter")), None)
+    wind = next((n for n in notes if n.startswith("engine out at")), None)
+    if centre is None or wind is None or log_dir is None:
+        return None
+    la, lo = (float(x.strip(",")) for x in centre.rsplit(" ", 2)[-2:])
+    w_mps = float(wind.split("wind ")[1].split()[0])
+    w_from = float(wind.split("from ")[1].split()[0])
+    rec = None
+    for line in (Path(log_dir) / "journal.jsonl").read_text().splitlines():
+        x = json.loads(line)
+        if x.get("kind") == "glide_plan" and "pos_latlon" in x:
+            rec = x
+            break
+    if rec is None:
+        return None
+    world = _world(int(getattr(r, "seed", 0)), (la, lo, SimConfig().home[2]))
+    k = max(1, int(round(1.0 / world.m_per_px)))  # ~1 m cells
+    lab = world.labels
+    h, w = lab.shape[0] // k * k, lab.shape[1] // k * k
+    safe = np.isin(lab[:h, :w], list(SAFE_CLASSES)).astype(np.float32)
+    safe = safe.reshape(h // k, k, w // k, k).mean(axis=(1, 3))
+    m = world.m_per_px * k
+    to = math.radians(w_from + 180.0)
+    wind_ne = (w_mps * math.cos(to), w_mps * math.sin(to))
+    pn, pe = world.latlon_to_ned(rec["pos_latlon"][0], rec["pos_latlon"][1])
+    gs = GlideState(0.0, (float(pn), float(pe)), float(rec["height_m"]),
+                    float(rec["airspeed_now_mps"]), float(rec["heading_deg_now"]), wind_ne)
+    cfg = AppConfig()
+    base = glide_params(cfg)
+    speeds = [base, speed_to_fly(base, w_mps, cfg.fixed_wing.max_glide_mps)]
+    sp = strip_params(cfg)
+    half = int(math.ceil(math.hypot(length_m, width_m) / m / 2)) + 1
+    g = max(1, int(round(grid_m / m)))
+    cands: list[tuple[float, StripSite]] = []
+    for i in range(int(180 / step_deg)):
+        axis = i * step_deg
+        u = np.array([math.sin(math.radians(axis)), -math.cos(math.radians(axis))])
+        v = np.array([math.cos(math.radians(axis)), math.sin(math.radians(axis))])
+        c = np.array([half, half], np.float64)
+        corners = [c + su * u * length_m / m / 2 + sv * v * width_m / m / 2
+                   for su, sv in ((1, 1), (1, -1), (-1, -1), (-1, 1))]
+        ker = np.zeros((2 * half + 1, 2 * half + 1), np.float32)
+        cv2.fillPoly(ker, [np.array(corners).round().astype(np.int32)], 1.0)
+        ker /= ker.sum()
+        frac = cv2.filter2D(safe, -1, ker, borderType=cv2.BORDER_CONSTANT)
+        rows, cols = np.nonzero(frac[::g, ::g] >= 0.95)
+        n, e = world.px_to_ned(cols * g * k + (k - 1) / 2, rows * g * k + (k - 1) / 2)
+        for nn, ee in zip(np.atleast_1d(n), np.atleast_1d(e), strict=True):
+            mg = reach_margin_m(gs, (float(nn), float(ee)), base)
+            if mg > 0:
+                cands.append((mg, StripSite(f"{axis:.0f}", (float(nn), float(ee)), axis,
+                                            length_m, width_m)))
+    cands.sort(key=lambda c: -c[0])
+    sites = [c[1] for c in cands[:max_plans]]
+    return any(choose(gs, sites, gp, strip_params_for(sp, gp, w_mps)).plan is not None
+               for gp in speeds) if sites else False
+
+
 def glides(seeds: tuple[int, ...], autopilots: tuple[str, ...], with_naive: bool,
            log_root: Path | None) -> dict[str, float]:
     print(f"== glide landings through the app (forcedland's ForcedLandingApp, sitl plane), "
           f"seeds {seeds[0]}..{seeds[-1]} ({len(seeds)}), autopilots {', '.join(autopilots)}")
     print(f"{'ap':9s} {'seed':>4s} {'h m':>5s} {'wind':>5s} {'det s':>6s} {'along':>7s} "
-          f"{'cross':>6s} {'hdg':>6s} {'vz':>5s} {'outcome':14s} safe  naive_along  wall_s")
-    res, nv = [], []
+          f"{'cross':>6s} {'hdg':>6s} {'vz':>5s} {'outcome':14s} safe  naive_along  wall_s  "
+          "reach")
+    res, nv, reach = [], [], []
     for ap in autopilots:
         for seed in seeds:
             c = case(seed)
@@ -151,6 +241,16 @@ def glides(seeds: tuple[int, ...], autopilots: tuple[str, ...], with_naive: bool
             na = naive(seed, c, wind_from) if with_naive and ap == "ardupilot" else None
             if na is not None:
                 nv.append(na)
+            # a strip plan landed on safe ground had a strip in reach; the others are asked
+            # of the ground truth (~30 s a run)
+            rc: bool | None = True
+            if not (r.outcome == "landed" and r.touchdown_safe):
+                try:
+                    rc = oracle_strip_in_reach(r)
+                except Exception as e:  # noqa: BLE001 - the run stands; its reach is unknown
+                    print(f"  oracle failed: {type(e).__name__}: {e}")
+                    rc = None
+            reach.append(rc)
 
             def f(x: float | None, w: int = 7) -> str:
                 return f"{x:{w}.1f}" if x is not None else f"{'-':>{w}s}"
@@ -161,8 +261,8 @@ def glides(seeds: tuple[int, ...], autopilots: tuple[str, ...], with_naive: bool
                   f"{f(g.get('touchdown_cross_err_m'), 6)} "
                   f"{f(g.get('touchdown_heading_err_deg'), 6)} "
                   f"{f(g.get('touchdown_vspeed_mps'), 5)} {r.outcome:14s} "
-                  f"{str(bool(r.touchdown_safe)):5s} {f(na, 11)}  {r.wall_s:6.1f}{why}",
-                  flush=True)
+                  f"{str(bool(r.touchdown_safe)):5s} {f(na, 11)}  {r.wall_s:6.1f}  "
+                  f"{'-' if rc is None else 'yes' if rc else 'NONE'}{why}", flush=True)
     flown = [r.glide for r in res if r.glide and r.glide.get("touchdown_along_err_m") is not None]
 
     def med(xs: list[float]) -> float:
@@ -171,6 +271,11 @@ def glides(seeds: tuple[int, ...], autopilots: tuple[str, ...], with_naive: bool
     for r in res:
         outcomes[r.outcome] = outcomes.get(r.outcome, 0) + 1
     print("outcomes: " + ", ".join(f"{k} {v}" for k, v in sorted(outcomes.items())))
+    none = [r for r, rc in zip(res, reach, strict=True) if rc is False]
+    reachable = [r for r, rc in zip(res, reach, strict=True) if rc is not False]
+    print(f"no safe strip in glide reach (ground-truth labels, oracle): {len(none)} runs "
+          + ", ".join(f"seed {r.seed} ({r.outcome}, safe {bool(r.touchdown_safe)})" for r in none)
+          + "; every run counts in safe_rate, safe_rate_reachable leaves these out")
     return {
         "safe_rate": sum(bool(r.touchdown_safe) for r in res) / len(res),
         "planned_rate": len(flown) / len(res),
@@ -180,6 +285,9 @@ def glides(seeds: tuple[int, ...], autopilots: tuple[str, ...], with_naive: bool
         "detect_s_p50": med([r.glide["detect_latency_s"] for r in res
                              if r.glide and r.glide.get("detect_latency_s") is not None]),
         "naive_along_err_m_p50": med(nv),
+        "safe_rate_reachable": (sum(bool(r.touchdown_safe) for r in reachable) / len(reachable)
+                                if reachable else float("nan")),
+        "no_strip_reachable": float(len(none)),
     }
 
 

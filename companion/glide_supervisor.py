@@ -393,6 +393,8 @@ class GlideSupervisor:
         fp = footprint(gs, gp)
         self.app.journal.write(
             "glide_plan", self.app.now(), height_m=gs.height_agl_m, wind_ne_mps=gs.wind_ne_mps,
+            pos_latlon=self.latlon(gs.pos_ne_m), heading_deg_now=gs.heading_deg,
+            airspeed_now_mps=gs.airspeed_mps,
             airspeed_mps=gp.best_glide_mps, keep_margin_m=keep,
             footprint_latlon=[self.latlon(v) for v in fp.vertices_ne_m],
             strips=[{"id": s.site_id, "centre": self.latlon(s.centre_ne_m), "axis_deg": s.axis_deg}

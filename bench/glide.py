@@ -30,6 +30,7 @@ import os
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import argparse  # noqa: E402
+import math  # noqa: E402
 import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
@@ -134,15 +135,15 @@ def naive(seed: int, c: GlideCase, wind_from_deg: float) -> float | None:
 
 def oracle_strip_in_reach(r: object, length_m: float = 60.0, width_m: float = 15.0,
                           step_deg: float = 10.0, grid_m: float = 10.0,
-                          max_plans: int = 20) -> bool | None:
+                          max_plans: int = 60) -> bool | None:
     """Ground truth: could a strip have been landed? Candidates from the world's label raster
     (``length_m`` × ``width_m`` = the config's strip + run-out, ≥ 95 % safe classes, axes every
     ``step_deg``, centres on a ``grid_m`` grid) — not the app's camera view — planned with
     :func:`companion.glide_plan.choose` from the state at the trigger (the first
     ``glide_plan`` record: position, height, heading, airspeed) in the *true* wind, at best
-    glide and at the speed to fly; True when any has a feasible approach (the
-    ``max_plans`` with the most straight-glide reach margin are planned). None without the
-    data."""
+    glide and at the speed to fly; True when any has a feasible approach (``max_plans`` of
+    those in straight-glide reach are planned, spread over their reach margins). None
+    without the data."""
     import json
     import math
 
@@ -215,8 +216,8 @@ def oracle_strip_in_reach(r: object, length_m: float = 60.0, width_m: float = 15
             if mg > 0:
                 cands.append((mg, StripSite(f"{axis:.0f}", (float(nn), float(ee)), axis,
                                             length_m, width_m)))
-    cands.sort(key=lambda c: -c[0])
-    sites = [c[1] for c in cands[:max_plans]]
+    cands.sort(key=lambda c: -c[0])  # spread over the reach: the nearest may have no geometry
+    sites = [c[1] for c in cands[::max(1, len(cands) // max_plans)][:max_plans]]
     return any(choose(gs, sites, gp, strip_params_for(sp, gp, w_mps)).plan is not None
                for gp in speeds) if sites else False
 
@@ -291,7 +292,7 @@ def glides(seeds: tuple[int, ...], autopilots: tuple[str, ...], with_naive: bool
     }
 
 
-def combine(paths: list[Path]) -> int:
+def combine(paths: list[Path], reach_logs: list[Path] | None = None) -> int:
     """The last line over the per-run rows printed by split runs (``--skip``) of this script."""
     rows, real = [], ""
     for p in paths:
@@ -318,6 +319,29 @@ def combine(paths: list[Path]) -> int:
         "detect_s_p50": med([float(f[4]) for f in rows if num(f[4]) is not None]),
         "naive_along_err_m_p50": med([float(f[11]) for f in rows if num(f[11]) is not None]),
     }
+    if reach_logs:  # the ground-truth reach asked again (this oracle) from the runs' logs
+        import json
+        from types import SimpleNamespace
+        for f in rows:
+            if len(f) > 13 and not (f[9] == "landed" and f[10] == "True"):
+                d = next((r / f"{f[0]}-{f[1]}" for r in reach_logs
+                          if (r / f"{f[0]}-{f[1]}" / "journal.jsonl").exists()), None)
+                if d is None:
+                    continue
+                res = [json.loads(x) for x in (d / "journal.jsonl").read_text().splitlines()
+                       if '"scenario"' in x][-1]["result"]
+                rc = oracle_strip_in_reach(SimpleNamespace(notes=res["notes"], log_dir=str(d),
+                                                           seed=int(f[1])))
+                new = "-" if rc is None else "yes" if rc else "NONE"
+                print(f"reach of {f[0]} seed {f[1]} ({f[9]}, safe {f[10]}): {f[13]} -> {new}")
+                f[13] = new
+    reach = [f for f in rows if len(f) > 13 and f[13] in ("yes", "NONE")]
+    if reach:  # rows with the ground-truth reach column
+        ok = [f for f in reach if f[13] == "yes"]
+        out["safe_rate_reachable"] = sum(f[10] == "True" for f in ok) / len(ok) if ok else math.nan
+        out["no_strip_reachable"] = float(len(reach) - len(ok))
+        print("no safe strip in glide reach (ground-truth labels, oracle): "
+              + ", ".join(f"seed {f[1]} ({f[9]}, safe {f[10]})" for f in reach if f[13] == "NONE"))
     kv = dict(x.split("=") for x in real.split(": ", 1)[1].split()) if real else {}
     print(" ".join(f"{k}={v:.2f}" for k, v in out.items())
           + f" real_detect_s_p50={kv.get('detect_s_p50', 'nan')}"
@@ -339,9 +363,12 @@ def main() -> int:
     ap.add_argument("--log-root", type=Path, default=None, help="keep each run's logs here")
     ap.add_argument("--combine", type=Path, nargs="+", default=None,
                     help="only combine the outputs of split runs into the last line")
+    ap.add_argument("--reach-logs", type=Path, nargs="+", default=None,
+                    help="with --combine: the --log-root(s) of those runs; the ground-truth "
+                    "reach of the runs not landed safe on a strip is asked again from them")
     args = ap.parse_args()
     if args.combine:
-        return combine(args.combine)
+        return combine(args.combine, args.reach_logs)
     both, energy, false = detection(args.data)
     print(f"real recordings: detect_s_p50={np.median(both):.2f} detect_s_max={max(both):.2f} "
           f"detect_energy_s_p50={np.median(energy):.2f} "

@@ -324,12 +324,15 @@ def combine(paths: list[Path], reach_logs: list[Path] | None = None) -> int:
         from types import SimpleNamespace
         for f in rows:
             if len(f) > 13 and not (f[9] == "landed" and f[10] == "True"):
-                d = next((r / f"{f[0]}-{f[1]}" for r in reach_logs
-                          if (r / f"{f[0]}-{f[1]}" / "journal.jsonl").exists()), None)
-                if d is None:
+                done = [[json.loads(x) for x in j.read_text().splitlines() if '"scenario"' in x]
+                        for j in (r / f"{f[0]}-{f[1]}" / "journal.jsonl" for r in reach_logs)
+                        if j.exists()]  # (a run cut short leaves no scenario record)
+                got = [(r / f"{f[0]}-{f[1]}", x[-1]["result"]) for r, x in zip(
+                    [r for r in reach_logs if (r / f"{f[0]}-{f[1]}" / "journal.jsonl").exists()],
+                    done, strict=True) if x]
+                if not got:
                     continue
-                res = [json.loads(x) for x in (d / "journal.jsonl").read_text().splitlines()
-                       if '"scenario"' in x][-1]["result"]
+                d, res = got[-1]
                 rc = oracle_strip_in_reach(SimpleNamespace(notes=res["notes"], log_dir=str(d),
                                                            seed=int(f[1])))
                 new = "-" if rc is None else "yes" if rc else "NONE"

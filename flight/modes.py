@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from flight.link import Subscription
-from flight.state import ModeChange, StatusText
+from flight.state import ModeChange, StatusChange, StatusText
 from flight.telemetry import FIXED_WING_TYPES, Autopilot, FlightMode
 from flight.validation import check_range
 
@@ -219,12 +219,12 @@ class ModeAttributor:
             self._texts.remove(text)
             self._decide(text.t_s, ch, ModeCause.FAILSAFE, f"failsafe text {text.text!r}")
 
-    def on_status(self, t_s: float, old: int, new: int) -> None:
+    def on_status(self, sc: StatusChange) -> None:
         """A heartbeat's system_status changed: a rise into CRITICAL / EMERGENCY is kept as
         evidence (for ``status_before_s``) until a change uses it."""
-        if new in _FAILSAFE_STATES and (old not in _FAILSAFE_STATES or new > old):
-            self._rises = [r for r in self._rises if t_s - r <= self.params.status_before_s]
-            self._rises.append(t_s)
+        if sc.new in _FAILSAFE_STATES and (sc.old not in _FAILSAFE_STATES or sc.new > sc.old):
+            self._rises = [r for r in self._rises if sc.t_s - r <= self.params.status_before_s]
+            self._rises.append(sc.t_s)
 
     def poll(self, t_s: float) -> None:
         ch = self.pending

@@ -66,6 +66,15 @@ from flight.tlog_decode import tlog_messages
 log = logging.getLogger(__name__)
 
 @dataclass(frozen=True, slots=True)
+class StatusChange:
+    """HEARTBEAT.system_status (MAV_STATE) changed from ``old`` to ``new`` at ``t_s``."""
+
+    t_s: float
+    old: int
+    new: int
+
+
+@dataclass(frozen=True, slots=True)
 class ModeChange:
     """A HEARTBEAT mode change seen by the tracker."""
 
@@ -108,7 +117,7 @@ class StateTracker(_FieldDecoders):
         self._mode_subs: list[Any] = []
         self._mode_listeners: list[Callable[[ModeChange], None]] = []
         self._text_listeners: list[Callable[[StatusText], None]] = []
-        self._status_listeners: list[Callable[[float, int, int], None]] = []
+        self._status_listeners: list[Callable[[StatusChange], None]] = []
         self._update_listeners: list[Callable[[float], None]] = []
         self._waiters: list[tuple[Callable[[VehicleState], bool], asyncio.Future[VehicleState]]] = []
         self._link: Any = None
@@ -188,8 +197,8 @@ class StateTracker(_FieldDecoders):
         """Call ``fn(ModeChange)`` synchronously at the HEARTBEAT that shows a new mode."""
         self._mode_listeners.append(fn)
 
-    def add_status_listener(self, fn: Callable[[float, int, int], None]) -> None:
-        """Call ``fn(t_s, old, new)`` synchronously at the HEARTBEAT whose system_status
+    def add_status_listener(self, fn: Callable[[StatusChange], None]) -> None:
+        """Call ``fn(StatusChange)`` synchronously at the HEARTBEAT whose system_status
         (MAV_STATE) differs from the one before (before the mode listeners of that heartbeat)."""
         self._status_listeners.append(fn)
 
@@ -343,8 +352,8 @@ class StateTracker(_FieldDecoders):
             base_mode=int(msg.base_mode),
         )
         if self._hb_count and old_status != msg.system_status:
-            for fn in self._status_listeners:
-                fn(t_s, old_status, int(msg.system_status))
+            self._notify(self._status_listeners,
+                         StatusChange(t_s, old_status, int(msg.system_status)))
         if self._hb_count and old_raw != msg.custom_mode:
             ch = ModeChange(t_s, old_mode, mode, old_raw, int(msg.custom_mode), name,
                             int(msg.system_status), armed, old_status, ap, int(msg.type))

@@ -178,13 +178,13 @@ def test_px4_failsafe_action_after_its_delay_is_the_failsafe() -> None:
     then AUTO.LAND with the status already CRITICAL, and no STATUSTEXT on the onboard link.
     That Land is PX4's failsafe (the rise 5 s before, once); beyond status_before_s, on
     ArduPilot (no failsafe delay), or a second change on the same rise: the pilot's."""
-    from flight.state import ModeChange
+    from flight.state import ModeChange, StatusChange
     from flight.telemetry import Autopilot
 
     def run(autopilot: Autopilot, dt_s: float) -> list[ModeCause]:
         a = ModeAttributor()
         a.expect({FlightMode.HOLD})
-        a.on_status(10.0, 4, 5)  # MAV_STATE_ACTIVE -> CRITICAL, mode unchanged
+        a.on_status(StatusChange(10.0, 4, 5))  # MAV_STATE_ACTIVE -> CRITICAL, mode unchanged
         a.on_change(ModeChange(10.0 + dt_s, FlightMode.HOLD, FlightMode.LAND, 0, 0, "LAND", 5,
                                True, 5, autopilot, 2))
         a.poll(10.0 + dt_s + 0.5)

@@ -71,13 +71,25 @@ class GlideParams:
         check_range(n + "polar_b", self.polar_b, 0.0, 100.0)
         check_range(n + "speed_excess_frac", self.speed_excess_frac, -3.0, 1.0)
 
+    @property
+    def has_polar(self) -> bool:
+        return self.polar_a > 0.0 or self.polar_b > 0.0
+
+    def sink_at_mps(self, airspeed_mps: float) -> float:
+        """Straight-glide sink rate (m/s) at ``airspeed_mps``: the polar's; without one, the
+        sink at best glide scaled by (V / V_bg)³."""
+        v = airspeed_mps
+        if self.has_polar:
+            return self.polar_a * v ** 3 + self.polar_b / v
+        return self.sink_mps * (v / self.best_glide_mps) ** 3
+
     def at_airspeed(self, airspeed_mps: float) -> GlideParams:
         """The same airframe flown at ``airspeed_mps``: its L/D from the polar (ValueError
         without one)."""
-        if self.polar_a <= 0.0 and self.polar_b <= 0.0:
+        if not self.has_polar:
             raise ValueError("GlideParams.at_airspeed: no polar (polar_a, polar_b) given")
         v = airspeed_mps
-        ld = v / (self.polar_a * v ** 3 + self.polar_b / v)
+        ld = v / self.sink_at_mps(v)
         return replace(self, best_glide_mps=v, glide_ratio=max(1.5, min(60.0, ld)))
 
     @property

@@ -44,11 +44,7 @@ class FinalParams:
 def ground_glide_ratio(v_mps: float, headwind_mps: float, gp: GlideParams) -> float:
     """Ground distance per height at airspeed ``v_mps`` into ``headwind_mps`` (the polar's
     sink; without a polar, the sink at best glide scaled by (v / V_bg)³)."""
-    if gp.polar_a > 0.0 or gp.polar_b > 0.0:
-        sink = gp.polar_a * v_mps ** 3 + gp.polar_b / v_mps
-    else:
-        sink = gp.sink_mps * (v_mps / gp.best_glide_mps) ** 3
-    return (v_mps - headwind_mps) / max(sink, 1e-3)
+    return (v_mps - headwind_mps) / max(gp.sink_at_mps(v_mps), 1e-3)
 
 
 def final_speed_mps(gs: GlideState, aim_ne_m: tuple[float, float], heading_deg: float,

@@ -147,7 +147,7 @@ def speed_to_fly(gp: GlideParams, wind_mps: float, max_mps: float) -> GlideParam
     """Into a wind fly faster: best glide + 0.3 × the wind speed, capped; unchanged without a
     polar. (The pilots' rule is + half the wind; on the draggy sitl airframe — L/D 4.7 at
     11 m/s, 2.5 at 16 — that lost the loiter its height in a 10 m/s wind.)"""
-    if gp.polar_a <= 0.0 and gp.polar_b <= 0.0:
+    if not gp.has_polar:
         return gp
     return gp.at_airspeed(min(max_mps, gp.best_glide_mps + 0.3 * wind_mps))
 

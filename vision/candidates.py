@@ -86,6 +86,16 @@ def estimate_homography(prev: np.ndarray, cur: np.ndarray) -> np.ndarray | None:
     return hom
 
 
+def _bbox(poly_a: np.ndarray, h: int, w: int) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1): the pixel box (end exclusive) around polygon ``poly_a`` (n, 2),
+    clipped to an (h, w) raster; empty when x1 <= x0 or y1 <= y0."""
+    x0 = max(0, int(np.floor(poly_a[:, 0].min())))
+    y0 = max(0, int(np.floor(poly_a[:, 1].min())))
+    x1 = min(w, int(np.ceil(poly_a[:, 0].max())) + 1)
+    y1 = min(h, int(np.ceil(poly_a[:, 1].max())) + 1)
+    return x0, y0, x1, y1
+
+
 def polygon_count(mask: np.ndarray, poly_a: np.ndarray, sat: np.ndarray | None = None
                    ) -> int:
     """Set pixels of (h, w) bool ``mask`` whose centres lie inside the rectangle ``poly_a``
@@ -95,10 +105,7 @@ def polygon_count(mask: np.ndarray, poly_a: np.ndarray, sat: np.ndarray | None =
     c = poly_a.mean(axis=0)
     e1, e2 = poly_a[1] - poly_a[0], poly_a[2] - poly_a[1]
     l1, l2 = float(np.hypot(*e1)), float(np.hypot(*e2))
-    x0 = max(0, int(np.floor(poly_a[:, 0].min())))
-    y0 = max(0, int(np.floor(poly_a[:, 1].min())))
-    x1 = min(w, int(np.ceil(poly_a[:, 0].max())) + 1)
-    y1 = min(h, int(np.ceil(poly_a[:, 1].max())) + 1)
+    x0, y0, x1, y1 = _bbox(poly_a, h, w)
     if x1 <= x0 or y1 <= y0:
         return 0
     if sat is not None and sat[y1, x1] - sat[y0, x1] - sat[y1, x0] + sat[y0, x0] == 0:
@@ -117,10 +124,7 @@ def polygon_count(mask: np.ndarray, poly_a: np.ndarray, sat: np.ndarray | None =
 def polygon_fraction(mask: np.ndarray, poly_a: np.ndarray) -> float:
     """Fraction of the pixels of (h, w) bool ``mask`` set under polygon ``poly_a``."""
     h, w = mask.shape
-    x0 = max(0, int(np.floor(poly_a[:, 0].min())))
-    y0 = max(0, int(np.floor(poly_a[:, 1].min())))
-    x1 = min(w, int(np.ceil(poly_a[:, 0].max())) + 1)
-    y1 = min(h, int(np.ceil(poly_a[:, 1].max())) + 1)
+    x0, y0, x1, y1 = _bbox(poly_a, h, w)
     if x1 <= x0 or y1 <= y0:
         return 0.0
     roi = np.zeros((y1 - y0, x1 - x0), np.uint8)

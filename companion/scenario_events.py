@@ -59,6 +59,13 @@ async def _touchdown_watch(sim: Any, app: Any) -> tuple[float, float, float, flo
         await asyncio.sleep(0.05)
 
 
+def _pilot_switch(autopilot: str, sim: Any, res: ScenarioResult) -> None:
+    """The pilot's mode switch (RC): LOITER on ArduPilot, POSCTL on PX4."""
+    mode = "LOITER" if autopilot == "ardupilot" else "POSCTL"
+    sim.inject(Failure.make("rc_mode", sim.t_s, mode=mode))
+    res.notes.append(f"pilot switched to {mode} at sim t={sim.t_s:.1f} s")
+
+
 async def _director(name: str, autopilot: str, app: Any, sim: Any, world: Any, links: Any,
                     res: ScenarioResult) -> None:
     """Scenario events that depend on what the app does."""
@@ -67,9 +74,7 @@ async def _director(name: str, autopilot: str, app: Any, sim: Any, world: Any, l
     if name == "pilot_override":
         await _wait(lambda: app.stats.first_reposition_t_s is not None, 60)
         await asyncio.sleep(3.0)
-        mode = "LOITER" if autopilot == "ardupilot" else "POSCTL"
-        sim.inject(Failure.make("rc_mode", sim.t_s, mode=mode))
-        res.notes.append(f"pilot switched to {mode} at sim t={sim.t_s:.1f} s")
+        _pilot_switch(autopilot, sim, res)
     elif name == "pilot_after_rc_failsafe":
         # as seen beside a real ArduCopter: RC lost → the firmware's RTL (taken over), RC back
         # ("Radio Failsafe Cleared"), the pilot's switch 0.5 s after the failsafe cleared
@@ -82,9 +87,7 @@ async def _director(name: str, autopilot: str, app: Any, sim: Any, world: Any, l
         res.notes.append(f"autopilot {fs_mode.value} at sim t={sim.t_s:.1f} s")
         await _wait(lambda: not sim.fw.rc_failsafe_active, 10)
         await asyncio.sleep(0.5)
-        mode = "LOITER" if autopilot == "ardupilot" else "POSCTL"
-        sim.inject(Failure.make("rc_mode", sim.t_s, mode=mode))
-        res.notes.append(f"pilot switched to {mode} at sim t={sim.t_s:.1f} s")
+        _pilot_switch(autopilot, sim, res)
     elif name == "site_occupied":
         await _wait(lambda: app.stats.chosen_site is not None, 60)
         site = app.stats.chosen_site
